@@ -1,0 +1,53 @@
+# wbvla: the two set-up commands are `make demo` and `make test` (see README.md).
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+# Exact torch build: on Linux x86-64 PyPI serves CUDA wheels for this pin; a CPU build is taken where present.
+TORCH_PIN ?= torch==2.13.0
+RUNS ?= runs
+export MUJOCO_GL ?= egl
+
+.PHONY: help venv install install-dev demo test lint typecheck bench clean
+
+help:
+	@echo "make demo   - create $(VENV), install wbvla, run the pipeline on embedded defaults into $(RUNS)/"
+	@echo "make test   - create $(VENV), install wbvla[g1,dev], run the test suite"
+	@echo "make lint   - ruff format check and lint;  make typecheck - mypy on the library"
+	@echo "make bench  - run the benchmarks (JSON on stdout)"
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+
+$(VENV)/.installed: $(BIN)/python pyproject.toml
+	$(BIN)/pip install -q "$(TORCH_PIN)"
+	$(BIN)/pip install -q -e .
+	touch $@
+
+$(VENV)/.installed-dev: $(VENV)/.installed
+	$(BIN)/pip install -q "$(TORCH_PIN)" -e ".[g1,dev]"
+	touch $@
+
+install: $(VENV)/.installed
+install-dev: $(VENV)/.installed-dev
+
+demo: install
+	$(BIN)/wbvla robots
+	$(BIN)/wbvla sim --robot x2 --motion stand-squat --runs-root $(RUNS) --name demo
+	@echo "demo runs written under $(RUNS)/"
+
+test: install-dev
+	$(BIN)/python -m pytest -q
+
+lint: install-dev
+	$(BIN)/ruff format --check src tests benchmarks examples
+	$(BIN)/ruff check src tests benchmarks examples
+
+typecheck: install-dev
+	$(BIN)/mypy
+
+bench: install-dev
+	$(BIN)/python benchmarks/sim_throughput.py --robot x2 --json
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache

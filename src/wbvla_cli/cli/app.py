@@ -1,0 +1,61 @@
+"""The `wbvla` entry point: registers one subcommand per pipeline stage and turns user errors into one line."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import typer
+
+from wbvla_cli import __version__
+from wbvla_cli.cli import robots as robots_cmd
+from wbvla_cli.cli import sim as sim_cmd
+from wbvla_cli.errors import WbvlaError
+
+app = typer.Typer(
+    name="wbvla",
+    help="WholeBodyVLA toolkit: egocentric data, latent actions, VLA, LMO controller, MuJoCo evaluation, serving.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"wbvla {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+) -> None:
+    """WholeBodyVLA toolkit. Each subcommand is one pipeline stage writing a run directory."""
+
+
+app.command("robots", help="List the registered robots (or describe one).")(robots_cmd.robots)
+app.command("sim", help="Simulate a robot standing and squatting under PD; writes an MP4 and a CoM plot.")(sim_cmd.sim)
+
+
+def main(argv: list[str] | None = None) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        rc = app(args=argv, prog_name="wbvla", standalone_mode=False)
+    except WbvlaError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(e.exit_code)
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        sys.exit(130)
+    except Exception as e:
+        # typer's usage errors (bad option value, unknown option) carry format_message and exit_code
+        if hasattr(e, "format_message") and hasattr(e, "exit_code"):
+            msg = " ".join(str(e.format_message()).split())
+            print(f"error: {msg}", file=sys.stderr)
+            sys.exit(int(e.exit_code) or 2)
+        if isinstance(e, (typer.Abort, EOFError)):
+            print("error: aborted", file=sys.stderr)
+            sys.exit(1)
+        raise
+    sys.exit(rc if isinstance(rc, int) else 0)

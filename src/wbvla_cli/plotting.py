@@ -1,0 +1,60 @@
+"""PNG figures (matplotlib, Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def com_plot(path: str | Path, t: np.ndarray, com: np.ndarray, pelvis_z: np.ndarray,
+             phases: list[tuple[str, float, float]], title: str) -> None:
+    """CoM x/y (relative to its start) and pelvis height over time; phases shaded. com (T, 3), pelvis_z (T,)."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)
+    rel = com[:, :2] - com[0, :2]
+    axes[0].plot(t, rel[:, 0] * 1000, label="CoM x")
+    axes[0].plot(t, rel[:, 1] * 1000, label="CoM y")
+    axes[0].set_ylabel("horizontal CoM (mm)")
+    axes[0].legend(loc="upper right")
+    axes[1].plot(t, pelvis_z, color="k", label="pelvis height")
+    axes[1].plot(t, com[:, 2], color="tab:green", label="CoM height")
+    axes[1].set_ylabel("height (m)")
+    axes[1].set_xlabel("time (s)")
+    axes[1].legend(loc="upper right")
+    colors = ["#f0f0f0", "#e0ecf8"]
+    for ax in axes:
+        for i, (_, a, b) in enumerate(phases):
+            ax.axvspan(a, b, color=colors[i % 2], zorder=0)
+    for name, a, b in phases:
+        axes[1].text((a + b) / 2, axes[1].get_ylim()[0], name, ha="center", va="bottom", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, format="png")
+    plt.close(fig)
+
+
+def contact_sheet(path: str | Path, frames: np.ndarray, cols: int = 8, title: str | None = None) -> None:
+    """A grid of (N, H, W, 3) uint8 frames."""
+    plt = _plt()
+    n = len(frames)
+    rows = max(1, int(np.ceil(n / cols)))
+    fig, axes = plt.subplots(rows, cols, figsize=(cols * 1.6, rows * 1.6 + (0.4 if title else 0)))
+    for i, ax in enumerate(np.atleast_1d(axes).ravel()):
+        ax.axis("off")
+        if i < n:
+            ax.imshow(frames[i])
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, format="png")
+    plt.close(fig)

@@ -1,0 +1,267 @@
+"""The batched simulator: N environments of one scene stepped together in C on several threads.
+
+Built on ``mujoco.batch.Batch`` (MuJoCo >= 4): each call loads every simulation's state row into an
+MjData, runs ``mj_step`` ``decimation`` times with the PD targets held (PD runs inside the physics as
+position actuators), computes position and velocity quantities at the new state, and saves the row
+back, on ``threads`` threads including the caller's. No Python runs inside the substeps, and results
+are bit-identical to stepping one MjData per environment.
+
+Shapes: N = num_envs, J = number of actuated joints (``robot.actuated_joints`` order).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import mujoco
+import mujoco.batch
+import numpy as np
+
+from wbvla_cli.errors import ConfigError
+from wbvla_cli.sim.delay import DelayLine
+from wbvla_cli.sim.scene import Scene
+
+IdsLike = Sequence[int] | np.ndarray | None
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """(N, 4) wxyz unit quaternions -> (N, 3, 3) rotation matrices."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def yaw_of(q: np.ndarray) -> np.ndarray:
+    """(N, 4) wxyz -> (N,) heading angle about world z."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+class BatchedSim:
+    """N environments of ``scene``; control at ``1 / (timestep * decimation)`` Hz."""
+
+    def __init__(self, scene: Scene, num_envs: int, threads: int = 1, decimation: int = 4, max_action_delay: int = 0):
+        if int(num_envs) < 1:
+            raise ConfigError(f"num_envs must be >= 1 (got {num_envs})")
+        if int(threads) < 1:
+            raise ConfigError(f"threads must be >= 1 (got {threads})")
+        if int(decimation) < 1:
+            raise ConfigError(f"decimation must be >= 1 (got {decimation})")
+        self.scene = scene
+        self.model = scene.model
+        self.num_envs = int(num_envs)
+        self.decimation = int(decimation)
+        self.threads = int(threads)
+        self.batch = mujoco.batch.Batch(self.model, nsim=self.num_envs, nthread=self.threads, persistent=True)
+        b = self.batch
+        self._qpos = b.bind("qpos")
+        self._qvel = b.bind("qvel")
+        self._ctrl = b.bind("ctrl")
+        self._xfrc = b.bind("xfrc_applied")
+        self._time = b.bind("time")
+        self._subtree_com = b.bind("subtree_com")
+        self._xpos = b.bind("xpos")
+        self._xquat = b.bind("xquat")
+        self._sensordata = b.bind("sensordata")
+        self.nj = scene.num_joints
+        self.all_ids = np.arange(self.num_envs)
+        # randomisation hooks used by step(): joint-target offset (N, J), action delay (control steps)
+        self.actuation_offset = np.zeros((self.num_envs, self.nj))
+        self.action_delay = DelayLine(self.num_envs, self.nj, max_action_delay)
+        self.default_targets = scene.robot.default_vector()
+        self._stand = None
+        self.reset()
+
+    # ----------------------------------------------------------------- timing
+    @property
+    def physics_dt(self) -> float:
+        return float(self.model.opt.timestep)
+
+    @property
+    def control_dt(self) -> float:
+        return self.physics_dt * self.decimation
+
+    @property
+    def time(self) -> np.ndarray:
+        return self._time.reshape(self.num_envs).copy()
+
+    # ------------------------------------------------------------------ reset
+    def _ids(self, env_ids: IdsLike) -> np.ndarray:
+        if env_ids is None:
+            return self.all_ids
+        ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.num_envs):
+            raise IndexError(f"env ids must lie in [0, {self.num_envs})")
+        return ids
+
+    def standing_qpos(self) -> np.ndarray:
+        if self._stand is None:
+            from wbvla_cli.robots.posture import standing_qpos
+
+            self._stand = standing_qpos(self.scene)
+        return self._stand
+
+    def reset(self, env_ids: IdsLike = None, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None) -> None:
+        """Reset envs to the model defaults, then to ``qpos`` (n, nq) or the standing pose, and ``qvel``."""
+        ids = self._ids(env_ids)
+        if ids.size == 0:
+            return
+        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        q = self.standing_qpos() if qpos is None else qpos
+        self._qpos[ids] = q
+        self._qvel[ids] = 0.0 if qvel is None else qvel
+        self._xfrc[ids] = 0.0
+        self._ctrl[ids] = self.joint_pos[ids] if qpos is not None else self.default_targets
+        self.action_delay.reset(ids, self._ctrl[ids])
+        self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
+
+    # ------------------------------------------------------------------- step
+    def step(self, joint_targets: np.ndarray, env_ids: IdsLike = None) -> None:
+        """Hold PD targets ``joint_targets`` (N, J) for ``decimation`` physics steps.
+
+        The actuation offset is added and the action delay applied before the targets reach the
+        actuators. With ``env_ids`` only those envs are stepped and ``joint_targets`` is (n, J).
+        """
+        targets = np.asarray(joint_targets, dtype=np.float64)
+        if env_ids is None:
+            if targets.shape != (self.num_envs, self.nj):
+                raise ValueError(f"joint_targets must be ({self.num_envs}, {self.nj}), got {targets.shape}")
+            if self.action_delay.max_delay > 0:
+                self.action_delay.push(targets)
+                targets = self.action_delay.get()
+            self._ctrl[:] = targets + self.actuation_offset
+            self.batch.step(None, nstep=self.decimation, stage=mujoco.mjtStage.mjSTAGE_VEL)
+            return
+        ids = self._ids(env_ids)
+        self._ctrl[ids] = targets + self.actuation_offset[ids]
+        self.batch.step(ids, nstep=self.decimation, stage=mujoco.mjtStage.mjSTAGE_VEL)
+
+    # ------------------------------------------------------------------ state
+    def get_state(self, env_ids: IdsLike = None) -> np.ndarray:
+        """(n, nstate) copies of the envs' full integration state rows (qpos, qvel, ctrl, warmstart, ...)."""
+        return self.batch.state[self._ids(env_ids)].copy()
+
+    def set_state(self, states: np.ndarray, env_ids: IdsLike = None) -> None:
+        ids = self._ids(env_ids)
+        self.batch.state[ids] = states
+        self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
+
+    # ------------------------------------------------------------------ reads
+    @property
+    def qpos(self) -> np.ndarray:
+        return self._qpos
+
+    @property
+    def qvel(self) -> np.ndarray:
+        return self._qvel
+
+    @property
+    def base_pos(self) -> np.ndarray:
+        b = self.scene.base_qpos_adr
+        return self._qpos[:, b : b + 3].copy()
+
+    @property
+    def base_quat(self) -> np.ndarray:
+        b = self.scene.base_qpos_adr
+        return self._qpos[:, b + 3 : b + 7].copy()
+
+    @property
+    def base_rot(self) -> np.ndarray:
+        return quat_to_mat(self.base_quat)
+
+    @property
+    def base_yaw(self) -> np.ndarray:
+        return yaw_of(self.base_quat)
+
+    @property
+    def base_lin_vel_world(self) -> np.ndarray:
+        d = self.scene.base_dof_adr
+        return self._qvel[:, d : d + 3].copy()
+
+    @property
+    def base_lin_vel(self) -> np.ndarray:
+        """Base linear velocity in the base frame (N, 3)."""
+        return np.einsum("nji,nj->ni", self.base_rot, self.base_lin_vel_world)
+
+    @property
+    def base_ang_vel(self) -> np.ndarray:
+        """Base angular velocity in the base frame (N, 3) (MuJoCo's free-joint convention)."""
+        d = self.scene.base_dof_adr
+        return self._qvel[:, d + 3 : d + 6].copy()
+
+    @property
+    def projected_gravity(self) -> np.ndarray:
+        """Unit gravity direction in the base frame (N, 3); (0, 0, -1) when upright."""
+        return -self.base_rot[:, 2, :]
+
+    @property
+    def joint_pos(self) -> np.ndarray:
+        return self._qpos[:, self.scene.qpos_adr]
+
+    @property
+    def joint_vel(self) -> np.ndarray:
+        return self._qvel[:, self.scene.dof_adr]
+
+    @property
+    def com(self) -> np.ndarray:
+        """Whole-robot centre of mass (N, 3), world frame."""
+        return self._subtree_com[:, self.scene.pelvis_id].copy()
+
+    def body_pos(self, body_id: int) -> np.ndarray:
+        return self._xpos[:, body_id].copy()
+
+    @property
+    def torso_pos(self) -> np.ndarray:
+        return self.body_pos(self.scene.torso_id)
+
+    @property
+    def foot_pos(self) -> np.ndarray:
+        return self._xpos[:, self.scene.foot_ids].copy()
+
+    @property
+    def foot_force(self) -> np.ndarray:
+        """Net contact force on each foot (N, 2, 3), world frame, one physics substep behind."""
+        a = self.scene.foot_sensor_adr
+        # the sensor reports the force the foot exerts; negate for the ground reaction on the foot
+        return -np.stack([self._sensordata[:, i + 1 : i + 4] for i in a], axis=1)
+
+    @property
+    def foot_contact(self) -> np.ndarray:
+        """(N, 2) bool: the foot touches anything."""
+        a = self.scene.foot_sensor_adr
+        return np.stack([self._sensordata[:, i] > 0 for i in a], axis=1)
+
+    # ------------------------------------------------------------ disturbance
+    def set_body_wrench(self, body_id: int, force: np.ndarray, torque: np.ndarray | None = None,
+                        env_ids: IdsLike = None) -> None:
+        """Apply a world-frame force (n, 3) and torque (n, 3) at a body's CoM until changed."""
+        ids = self._ids(env_ids)
+        self._xfrc[ids, body_id, 0:3] = force
+        self._xfrc[ids, body_id, 3:6] = 0.0 if torque is None else torque
+
+    def set_torso_wrench(self, force: np.ndarray, torque: np.ndarray | None = None, env_ids: IdsLike = None) -> None:
+        self.set_body_wrench(self.scene.torso_id, force, torque, env_ids)
+
+    def clear_wrenches(self, env_ids: IdsLike = None) -> None:
+        self._xfrc[self._ids(env_ids)] = 0.0
+
+    # ---------------------------------------------------- randomisation hooks
+    def expand(self, field: str) -> np.ndarray:
+        """Per-env (N, ...) view of a model field (see mujoco.batch.Batch.expand)."""
+        return self.batch.expand(field)
+
+    def set_const(self, env_ids: IdsLike = None) -> None:
+        self.batch.set_const(self._ids(env_ids))
+
+    def env_data(self, env: int, data: mujoco.MjData | None = None) -> mujoco.MjData:
+        """A full MjData of one env (for rendering or any mj_ function)."""
+        return self.batch.get_data(int(env), data)
+
+    def env_model(self, env: int) -> mujoco.MjModel:
+        return self.batch.get_model(int(env))
