@@ -49,7 +49,7 @@ def load_file(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def suggest(name: str, choices: typing.Iterable[str]) -> str:
-    close = difflib.get_close_matches(name, list(choices), n=1)
+    close = difflib.get_close_matches(name, list(choices), n=1, cutoff=0.5)
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 

@@ -158,14 +158,20 @@ class Run:
         (path / CHECKPOINTS).mkdir()
         return run
 
-    @classmethod
-    def resume(cls, run_dir: str | os.PathLike[str], stage: str, argv: list[str] | None = None) -> Run:
-        """Reopen an incomplete run of ``stage`` to continue it from its last checkpoint."""
+    @staticmethod
+    def resumable(run_dir: str | os.PathLike[str], stage: str) -> RunInfo:
+        """The run at ``run_dir`` if it is an incomplete run of ``stage``; else a one-line RunError."""
         info = RunInfo.load(run_dir, require_complete=False)
         if info.stage != stage:
             raise RunError(f"cannot resume {info.path}: it is a '{info.stage}' run, not '{stage}'")
         if info.complete:
             raise RunError(f"cannot resume {info.path}: the run is already complete")
+        return info
+
+    @classmethod
+    def resume(cls, run_dir: str | os.PathLike[str], stage: str, argv: list[str] | None = None) -> Run:
+        """Reopen an incomplete run of ``stage`` to continue it from its last checkpoint."""
+        info = cls.resumable(run_dir, stage)
         manifest = dict(info.manifest)
         manifest.setdefault("resumes", []).append({"time": _now(), "argv": list(sys.argv if argv is None else argv)})
         manifest["status"] = "running"

@@ -14,7 +14,14 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from wbvla_cli import config as cfgmod
 from wbvla_cli.errors import ConfigError, RunError
@@ -94,18 +101,18 @@ def start_run(stage: str, cls: type[C], common: Common, overrides: Mapping[str, 
               kind: str | None = None) -> tuple[Run, C, bool]:
     """Create a new run, or reopen ``--resume``'s with its stored config. Returns (run, config, resumed)."""
     if common.resume is not None:
-        run = Run.resume(common.resume, stage)
-        stored = cfgmod.build(cls, run.config)
+        info = Run.resumable(common.resume, stage)
+        stored = cfgmod.build(cls, info.config)
         given = {k: v for k, v in overrides.items() if v is not None}
         if common.config:
             given = {**cfgmod.load_file(common.config), **given}
         stored_d = cfgmod.to_dict(stored)
         for k, v in given.items():
             key = k.replace("-", "_")
-            new = cfgmod.to_dict(cfgmod.build(cls, run.config, {key: v}))[key]
+            new = cfgmod.to_dict(cfgmod.build(cls, info.config, {key: v}))[key]
             if new != stored_d.get(key):
                 raise RunError(f"--resume continues with the run's stored config: {key} is {stored_d.get(key)!r} there, not {v!r}")
-        return run, stored, True
+        return Run.resume(common.resume, stage), stored, True
     cfg = build_config(cls, common, overrides)
     name = validate_name(common.name or default_name)
     run = Run.create(common.runs_root, stage, name, cfgmod.to_dict(cfg), kind=kind)
