@@ -47,7 +47,9 @@ def raw_rate(scene, seconds: float) -> float:
 
 def batched_rate(scene, num_envs: int, threads: int, seconds: float, decimation: int = 4) -> float:
     sim = BatchedSim(scene, num_envs, threads=threads, decimation=decimation)
-    targets = np.broadcast_to(compensated_targets(scene, scene.robot.default_vector()), (num_envs, sim.nj)).copy()
+    targets = np.broadcast_to(
+        compensated_targets(scene, scene.robot.default_vector()), (num_envs, sim.nj)
+    ).copy()
     for _ in range(5):
         sim.step(targets)
     n, t0 = 0, time.perf_counter()

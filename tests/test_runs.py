@@ -27,12 +27,16 @@ def test_layout_manifest_and_hashes(tmp_path):
     run.save_checkpoint(1, {"w": np.arange(4.0)}, {"opt": "sgd"})
     run.finish({"loss": 0.5})
     m = json.loads((run.path / "manifest.json").read_text())
-    assert m["schema_version"] == 1 and m["stage"] == "lam" and m["kind"] == "loco" and m["status"] == "complete"
+    assert (
+        m["schema_version"] == 1 and m["stage"] == "lam" and m["kind"] == "loco" and m["status"] == "complete"
+    )
     assert m["argv"] == ["wbvla", "lam"] and m["start_time"] and m["end_time"]
     outs = {o["path"]: o for o in m["outputs"]}
     assert outs["out/data.bin"]["sha256"] == fsutil.sha256_file(run.path / "out/data.bin")
     assert {"config.json", "metrics.jsonl", "checkpoints/latest"} <= set(outs)
-    assert json.loads((run.path / COMPLETE_MARKER).read_text())["manifest_sha256"] == fsutil.sha256_file(run.path / "manifest.json")
+    assert json.loads((run.path / COMPLETE_MARKER).read_text())["manifest_sha256"] == fsutil.sha256_file(
+        run.path / "manifest.json"
+    )
     assert run.path.parent == tmp_path / "lam" and run.path.name.endswith("-t")
 
 

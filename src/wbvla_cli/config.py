@@ -40,7 +40,9 @@ def load_file(path: str | os.PathLike[str]) -> dict[str, Any]:
             data = yaml.safe_load(text)
     except Exception as e:  # yaml and json raise several types
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise ConfigError(f"config file {p} is not valid {'JSON' if p.suffix.lower() == '.json' else 'YAML'}: {msg}") from None
+        raise ConfigError(
+            f"config file {p} is not valid {'JSON' if p.suffix.lower() == '.json' else 'YAML'}: {msg}"
+        ) from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -72,7 +74,9 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         raise ConfigError(errors[0] if errors else f"{where}: bad value {value!r}")
     if origin is typing.Literal:
         if value not in args:
-            raise ConfigError(f"{where}: {value!r} is not one of {', '.join(map(str, args))}{suggest(str(value), map(str, args))}")
+            raise ConfigError(
+                f"{where}: {value!r} is not one of {', '.join(map(str, args))}{suggest(str(value), map(str, args))}"
+            )
         return value
     if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         if isinstance(value, tp):

@@ -16,8 +16,14 @@ def _plt():
     return plt
 
 
-def com_plot(path: str | Path, t: np.ndarray, com: np.ndarray, pelvis_z: np.ndarray,
-             phases: list[tuple[str, float, float]], title: str) -> None:
+def com_plot(
+    path: str | Path,
+    t: np.ndarray,
+    com: np.ndarray,
+    pelvis_z: np.ndarray,
+    phases: list[tuple[str, float, float]],
+    title: str,
+) -> None:
     """CoM x/y (relative to its start) and pelvis height over time; phases shaded. com (T, 3), pelvis_z (T,)."""
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)

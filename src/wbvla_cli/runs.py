@@ -53,7 +53,10 @@ def git_commit() -> str | None:
     try:
         out = subprocess.run(
             ["git", "-C", str(src), "rev-parse", "HEAD"],
-            capture_output=True, text=True, timeout=5, check=False,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
         )
     except (OSError, subprocess.SubprocessError):
         return None
@@ -62,7 +65,10 @@ def git_commit() -> str | None:
         return None
     dirty = subprocess.run(
         ["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no", "."],
-        capture_output=True, text=True, timeout=5, check=False,
+        capture_output=True,
+        text=True,
+        timeout=5,
+        check=False,
     )
     return commit + ("-dirty" if dirty.stdout.strip() else "")
 
@@ -173,7 +179,9 @@ class Run:
         """Reopen an incomplete run of ``stage`` to continue it from its last checkpoint."""
         info = cls.resumable(run_dir, stage)
         manifest = dict(info.manifest)
-        manifest.setdefault("resumes", []).append({"time": _now(), "argv": list(sys.argv if argv is None else argv)})
+        manifest.setdefault("resumes", []).append(
+            {"time": _now(), "argv": list(sys.argv if argv is None else argv)}
+        )
         manifest["status"] = "running"
         run = cls(info.path, manifest, info.config)
         run._write_manifest()
@@ -221,7 +229,9 @@ class Run:
         fsutil.write_text(self.path / METRICS, "".join(json.dumps(m) + "\n" for m in kept))
 
     # ------------------------------------------------------------ checkpoints
-    def save_checkpoint(self, step: int, tensors: Mapping[str, Any], state: Mapping[str, Any], keep: int = 3) -> Path:
+    def save_checkpoint(
+        self, step: int, tensors: Mapping[str, Any], state: Mapping[str, Any], keep: int = 3
+    ) -> Path:
         """Write weights (safetensors) and JSON training state, then move the ``latest`` pointer."""
         ckdir = self.path / CHECKPOINTS
         stem = f"ckpt-{int(step):08d}"
@@ -253,7 +263,10 @@ class Run:
         self._write_manifest()
         fsutil.write_json(
             self.path / COMPLETE_MARKER,
-            {"end_time": self.manifest["end_time"], "manifest_sha256": fsutil.sha256_file(self.path / MANIFEST)},
+            {
+                "end_time": self.manifest["end_time"],
+                "manifest_sha256": fsutil.sha256_file(self.path / MANIFEST),
+            },
         )
 
 
@@ -320,14 +333,18 @@ class RunInfo:
         }
 
 
-def open_parent(run_dir: str | os.PathLike[str], stage: str, kind: str | tuple[str, ...] | None = None) -> RunInfo:
+def open_parent(
+    run_dir: str | os.PathLike[str], stage: str, kind: str | tuple[str, ...] | None = None
+) -> RunInfo:
     """Open a complete run of ``stage`` (and ``kind``) as an input, or raise a one-line RunError."""
     info = RunInfo.load(run_dir)
     if info.stage != stage:
         raise RunError(f"{info.path} is a '{info.stage}' run; expected a '{stage}' run")
     kinds = (kind,) if isinstance(kind, str) else kind
     if kinds is not None and info.kind not in kinds:
-        raise RunError(f"{info.path} is a '{stage}' run of kind '{info.kind}'; expected kind {' or '.join(kinds)}")
+        raise RunError(
+            f"{info.path} is a '{stage}' run of kind '{info.kind}'; expected kind {' or '.join(kinds)}"
+        )
     return info
 
 
@@ -352,8 +369,13 @@ def save_tensors(path: Path, tensors: Mapping[str, Any]) -> None:
         import torch
         from safetensors.torch import save_file as save_torch
 
-        tt = {k: (v if isinstance(v, torch.Tensor) else torch.as_tensor(np.asarray(v))).detach().cpu().contiguous()
-              for k, v in tensors.items()}
+        tt = {
+            k: (v if isinstance(v, torch.Tensor) else torch.as_tensor(np.asarray(v)))
+            .detach()
+            .cpu()
+            .contiguous()
+            for k, v in tensors.items()
+        }
         with fsutil.atomic_path(path) as tmp:
             save_torch(tt, str(tmp))
         return
@@ -378,4 +400,6 @@ def latest_checkpoint(run_dir: str | os.PathLike[str]) -> Checkpoint | None:
         state = json.loads((ckdir / f"{stem}.json").read_text())
     except (OSError, json.JSONDecodeError, Exception) as e:  # safetensors raises its own error types
         raise RunError(f"checkpoint {ckdir / stem} cannot be read: {e}") from None
-    return Checkpoint(step=int(state.get("step", 0)), tensors=tensors, state=state, path=ckdir / f"{stem}.safetensors")
+    return Checkpoint(
+        step=int(state.get("step", 0)), tensors=tensors, state=state, path=ckdir / f"{stem}.safetensors"
+    )

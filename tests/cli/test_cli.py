@@ -29,7 +29,9 @@ def test_help_lists_stages():
 
 
 def test_python_m_and_version():
-    proc = subprocess.run([sys.executable, "-m", "wbvla_cli", "--version"], capture_output=True, text=True, check=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "wbvla_cli", "--version"], capture_output=True, text=True, check=True
+    )
     assert proc.stdout.startswith("wbvla ")
 
 
@@ -41,13 +43,33 @@ def test_robots_json():
 
 
 def test_sim_end_to_end_writes_a_complete_run(tmp_path):
-    proc = run_cli("sim", "--runs-root", str(tmp_path), "--name", "e2e", "--json", "--video-size", "64", *FAST, check=True)
+    proc = run_cli(
+        "sim",
+        "--runs-root",
+        str(tmp_path),
+        "--name",
+        "e2e",
+        "--json",
+        "--video-size",
+        "64",
+        *FAST,
+        check=True,
+    )
     out = json.loads(proc.stdout)  # exactly one JSON object on stdout
     run = Path(out["run_dir"])
     assert run == _only_run(tmp_path) and run.name.endswith("-e2e")
     assert out["falls"] == 0 and out["squat_depth_m_min"] >= 0.2
-    for f in ("COMPLETE", "manifest.json", "config.json", "metrics.jsonl", "summary.json", "trajectory.npz",
-              "com.png", "head_camera.mp4", "head_camera_sheet.png"):
+    for f in (
+        "COMPLETE",
+        "manifest.json",
+        "config.json",
+        "metrics.jsonl",
+        "summary.json",
+        "trajectory.npz",
+        "com.png",
+        "head_camera.mp4",
+        "head_camera_sheet.png",
+    ):
         assert (run / f).is_file(), f
     assert (run / "head_camera.mp4").read_bytes()[4:8] == b"ftyp"
     assert (run / "com.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -60,8 +82,18 @@ def test_sim_end_to_end_writes_a_complete_run(tmp_path):
 def test_config_file_and_override(tmp_path):
     cfgf = tmp_path / "sim.yaml"
     cfgf.write_text("motion: stand\nstand_s: 2.0\nvideo: false\nnum_envs: 3\n")
-    proc = run_cli("sim", "--runs-root", str(tmp_path / "runs"), "--config", str(cfgf), "--stand-seconds", "0.5",
-                   "--json", "--quiet", check=True)
+    proc = run_cli(
+        "sim",
+        "--runs-root",
+        str(tmp_path / "runs"),
+        "--config",
+        str(cfgf),
+        "--stand-seconds",
+        "0.5",
+        "--json",
+        "--quiet",
+        check=True,
+    )
     out = json.loads(proc.stdout)
     cfg = json.loads((Path(out["run_dir"]) / "config.json").read_text())
     assert cfg["motion"] == "stand" and cfg["stand_s"] == 0.5 and cfg["num_envs"] == 3  # CLI beats file
@@ -84,7 +116,11 @@ def test_config_file_and_override(tmp_path):
     ],
 )
 def test_user_errors_are_one_line(tmp_path, args, fragments):
-    proc = run_cli(*args, "--runs-root", str(tmp_path), cwd=tmp_path) if args[0] == "sim" else run_cli(*args, cwd=tmp_path)
+    proc = (
+        run_cli(*args, "--runs-root", str(tmp_path), cwd=tmp_path)
+        if args[0] == "sim"
+        else run_cli(*args, cwd=tmp_path)
+    )
     assert_one_line_error(proc, *fragments)
     assert not (tmp_path / "sim").exists() or not any((tmp_path / "sim").iterdir())
 
@@ -92,18 +128,33 @@ def test_user_errors_are_one_line(tmp_path, args, fragments):
 def test_bad_config_files(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("stand_s: [1,\n")
-    assert_one_line_error(run_cli("sim", "--config", str(bad), "--runs-root", str(tmp_path)), "not valid YAML")
+    assert_one_line_error(
+        run_cli("sim", "--config", str(bad), "--runs-root", str(tmp_path)), "not valid YAML"
+    )
     unk = tmp_path / "unk.json"
     unk.write_text('{"stand_seconds": 3}')
     assert_one_line_error(run_cli("sim", "--config", str(unk), "--runs-root", str(tmp_path)), "stand_seconds")
     unreadable = tmp_path / "dir.yaml"
     unreadable.mkdir()
-    assert_one_line_error(run_cli("sim", "--config", str(unreadable), "--runs-root", str(tmp_path)), "cannot be read")
+    assert_one_line_error(
+        run_cli("sim", "--config", str(unreadable), "--runs-root", str(tmp_path)), "cannot be read"
+    )
 
 
 def test_resume_refusals(tmp_path):
-    out = json.loads(run_cli("sim", "--runs-root", str(tmp_path), "--motion", "stand", "--no-video", "--json", *FAST,
-                             check=True).stdout)
+    out = json.loads(
+        run_cli(
+            "sim",
+            "--runs-root",
+            str(tmp_path),
+            "--motion",
+            "stand",
+            "--no-video",
+            "--json",
+            *FAST,
+            check=True,
+        ).stdout
+    )
     assert_one_line_error(run_cli("sim", "--resume", out["run_dir"]), "already complete")
     assert_one_line_error(run_cli("sim", "--resume", str(tmp_path / "nope")), "not found")
     assert_one_line_error(run_cli("sim", "--resume", str(tmp_path)), "not a wbvla run")
@@ -124,8 +175,13 @@ def test_killed_run_is_incomplete_and_resume_matches_uninterrupted(tmp_path):
     args = ["sim", "--num-envs", "48", "--stand-seconds", "4", "--no-video", "--quiet", "--seed", "3"]
     env = {**os.environ, "MUJOCO_GL": "egl"}
     killed_root = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "wbvla_cli", *args, "--runs-root", str(killed_root)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "wbvla_cli", *args, "--runs-root", str(killed_root)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     _wait_for(killed_root / "sim", proc)
     run = next((killed_root / "sim").iterdir())
     _wait_for(run / "checkpoints" / "latest", proc)
@@ -133,7 +189,9 @@ def test_killed_run_is_incomplete_and_resume_matches_uninterrupted(tmp_path):
     proc.wait(timeout=30)
     assert not (run / "COMPLETE").exists()
     assert not (run / "summary.json").exists() and not (run / "trajectory.npz").exists()
-    assert all(not p.name.endswith(".safetensors") or p.stat().st_size > 0 for p in (run / "checkpoints").iterdir())
+    assert all(
+        not p.name.endswith(".safetensors") or p.stat().st_size > 0 for p in (run / "checkpoints").iterdir()
+    )
     # a later stage would refuse it
     from wbvla_cli.errors import RunError
     from wbvla_cli.runs import open_parent, read_metrics
@@ -153,4 +211,12 @@ def test_killed_run_is_incomplete_and_resume_matches_uninterrupted(tmp_path):
     b = np.load(Path(fresh["run_dir"]) / "trajectory.npz")
     for k in ("pelvis_z", "com", "qpos_env0"):
         np.testing.assert_array_equal(a[k], b[k])
-    assert {k: v for k, v in resumed.items() if k != "run_dir"} == {k: v for k, v in fresh.items() if k != "run_dir"}
+    assert {k: v for k, v in resumed.items() if k != "run_dir"} == {
+        k: v for k, v in fresh.items() if k != "run_dir"
+    }
+
+
+def test_progress_and_summary_without_quiet(tmp_path):
+    proc = run_cli("sim", "--runs-root", str(tmp_path), "--stand-seconds", "0.5", "--video-size", "32", check=True)
+    assert "render head camera" in proc.stderr and "done" in proc.stderr
+    assert proc.stdout.strip() == ""  # human output goes to stderr; stdout stays for --json

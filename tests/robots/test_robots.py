@@ -69,7 +69,9 @@ def test_stands_ten_seconds_under_pd(name):
     tilt, z = _hold(sim, compensated_targets(scene, scene.robot.default_vector()), int(10 / sim.control_dt))
     assert tilt.max() < 0.1 and abs(z[-1] - z0) < 0.02
     assert sim.foot_contact[0].all()
-    np.testing.assert_allclose(sim.foot_force[0, :, 2].sum(), sim.model.body_subtreemass[scene.pelvis_id] * 9.81, rtol=0.03)
+    np.testing.assert_allclose(
+        sim.foot_force[0, :, 2].sum(), sim.model.body_subtreemass[scene.pelvis_id] * 9.81, rtol=0.03
+    )
 
 
 @pytest.mark.parametrize("name", ROBOTS)
@@ -103,9 +105,18 @@ def _user_spec(tmp_path, **edits):
         "mjcf": str(x2.mjcf_path()),
         "groups": {"legs": list(robots.get("x2").legs), "waist": ["waist_yaw"], "arms": [], "grippers": []},
         "gains": [{"match": ".*", "kp": 250, "kd": 6, "torque_limit": 150}],
-        "default_pose": {"left_knee": 0.5, "right_knee": 0.5, "left_hip_pitch": -0.25, "right_hip_pitch": -0.25,
-                         "left_ankle_pitch": -0.25, "right_ankle_pitch": -0.25},
-        "feet": ["left_foot", "right_foot"], "pelvis": "pelvis", "torso": "torso", "imu_site": "imu",
+        "default_pose": {
+            "left_knee": 0.5,
+            "right_knee": 0.5,
+            "left_hip_pitch": -0.25,
+            "right_hip_pitch": -0.25,
+            "left_ankle_pitch": -0.25,
+            "right_ankle_pitch": -0.25,
+        },
+        "feet": ["left_foot", "right_foot"],
+        "pelvis": "pelvis",
+        "torso": "torso",
+        "imu_site": "imu",
         "head_camera": {"name": "head_camera"},
     }
     data.update(edits)

@@ -89,9 +89,18 @@ def test_torso_push_moves_only_pushed_env(scene):
 
 def test_randomizer_writes_per_env_parameters(scene):
     sim = BatchedSim(scene, 4, max_action_delay=3)
-    rnd = Randomizer(sim, DomainRandomization(link_mass_scale=(0.8, 1.2), friction=(0.4, 1.0), kp_scale=(0.7, 1.3),
-                                             torso_payload_kg=(1, 3), action_delay_steps=(1, 3), actuation_offset_rad=0.05),
-                     np.random.default_rng(0))
+    rnd = Randomizer(
+        sim,
+        DomainRandomization(
+            link_mass_scale=(0.8, 1.2),
+            friction=(0.4, 1.0),
+            kp_scale=(0.7, 1.3),
+            torso_payload_kg=(1, 3),
+            action_delay_steps=(1, 3),
+            actuation_offset_rad=0.05,
+        ),
+        np.random.default_rng(0),
+    )
     p = rnd.apply()
     mass = sim.expand("body_mass")
     assert not np.allclose(mass[0], mass[1])

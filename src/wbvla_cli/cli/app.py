@@ -29,13 +29,17 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
-    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version."
+    ),
 ) -> None:
     """WholeBodyVLA toolkit. Each subcommand is one pipeline stage writing a run directory."""
 
 
 app.command("robots", help="List the registered robots (or describe one).")(robots_cmd.robots)
-app.command("sim", help="Simulate a robot standing and squatting under PD; writes an MP4 and a CoM plot.")(sim_cmd.sim)
+app.command("sim", help="Simulate a robot standing and squatting under PD; writes an MP4 and a CoM plot.")(
+    sim_cmd.sim
+)
 
 
 def main(argv: list[str] | None = None) -> None:

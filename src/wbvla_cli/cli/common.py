@@ -30,12 +30,19 @@ from wbvla_cli.runs import Run, validate_name
 C = TypeVar("C")
 
 # ----------------------------------------------------------------- options
-RunsRoot = Annotated[Path, typer.Option("--runs-root", help="Root of the run directories.", show_default=True)]
+RunsRoot = Annotated[
+    Path, typer.Option("--runs-root", help="Root of the run directories.", show_default=True)
+]
 Name = Annotated[str | None, typer.Option("--name", help="Run name (the directory is <stamp>-<name>).")]
-Resume = Annotated[Path | None, typer.Option("--resume", help="Continue an incomplete run from its last checkpoint.")]
+Resume = Annotated[
+    Path | None, typer.Option("--resume", help="Continue an incomplete run from its last checkpoint.")
+]
 Seed = Annotated[int | None, typer.Option("--seed", help="Random seed.")]
 Device = Annotated[str | None, typer.Option("--device", help="cpu, cuda or auto.")]
-ConfigFile = Annotated[Path | None, typer.Option("--config", help="YAML or JSON file of options; command-line options override it.")]
+ConfigFile = Annotated[
+    Path | None,
+    typer.Option("--config", help="YAML or JSON file of options; command-line options override it."),
+]
 Quiet = Annotated[bool, typer.Option("--quiet", help="No progress bars or summaries.")]
 Json = Annotated[bool, typer.Option("--json", help="Print exactly one JSON object on stdout at the end.")]
 
@@ -64,17 +71,27 @@ class UI:
     @contextmanager
     def progress(self, description: str, total: int) -> Iterator[Callable[[int], None]]:
         if not self.common.show_progress:
-            yield lambda n=1: None
+            yield _noop
             return
-        columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                   TextColumn("eta"), TimeRemainingColumn())
+        columns = (
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TextColumn("eta"),
+            TimeRemainingColumn(),
+        )
         with Progress(*columns, console=self.console, transient=False) as prog:
             task = prog.add_task(description, total=total)
-            yield lambda n=1: prog.advance(task, n)
+            yield lambda n: prog.advance(task, n)
 
     def info(self, message: str) -> None:
         if not self.common.quiet and not self.common.json:
             self.console.print(message)
+
+
+def _noop(n: int = 1) -> None:
+    return None
 
 
 def resolve_device(device: str) -> str:
@@ -97,8 +114,15 @@ def build_config(cls: type[C], common: Common, overrides: Mapping[str, Any]) -> 
     return cfgmod.build(cls, file_values, overrides)
 
 
-def start_run(stage: str, cls: type[C], common: Common, overrides: Mapping[str, Any], *, default_name: str,
-              kind: str | None = None) -> tuple[Run, C, bool]:
+def start_run(
+    stage: str,
+    cls: type[C],
+    common: Common,
+    overrides: Mapping[str, Any],
+    *,
+    default_name: str,
+    kind: str | None = None,
+) -> tuple[Run, C, bool]:
     """Create a new run, or reopen ``--resume``'s with its stored config. Returns (run, config, resumed)."""
     if common.resume is not None:
         info = Run.resumable(common.resume, stage)
@@ -111,7 +135,9 @@ def start_run(stage: str, cls: type[C], common: Common, overrides: Mapping[str, 
             key = k.replace("-", "_")
             new = cfgmod.to_dict(cfgmod.build(cls, info.config, {key: v}))[key]
             if new != stored_d.get(key):
-                raise RunError(f"--resume continues with the run's stored config: {key} is {stored_d.get(key)!r} there, not {v!r}")
+                raise RunError(
+                    f"--resume continues with the run's stored config: {key} is {stored_d.get(key)!r} there, not {v!r}"
+                )
         return Run.resume(common.resume, stage), stored, True
     cfg = build_config(cls, common, overrides)
     name = validate_name(common.name or default_name)

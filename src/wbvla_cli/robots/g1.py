@@ -52,7 +52,13 @@ def spec() -> RobotSpec:
     pose = {}
     for s, sign in (("left", 1.0), ("right", -1.0)):
         pose.update({f"{s}_hip_pitch_joint": -0.2, f"{s}_knee_joint": 0.42, f"{s}_ankle_pitch_joint": -0.23})
-        pose.update({f"{s}_shoulder_pitch_joint": 0.2, f"{s}_shoulder_roll_joint": 0.2 * sign, f"{s}_elbow_joint": 1.1})
+        pose.update(
+            {
+                f"{s}_shoulder_pitch_joint": 0.2,
+                f"{s}_shoulder_roll_joint": 0.2 * sign,
+                f"{s}_elbow_joint": 1.1,
+            }
+        )
     return RobotSpec(
         name="g1",
         mjcf=mjcf_path(),
@@ -67,8 +73,11 @@ def spec() -> RobotSpec:
         torso="torso_link",
         imu_site="imu_in_pelvis",
         head_camera=CameraSpec(
-            name="head_camera", fovy_deg=42.6, body="torso_link",
-            pos=(0.09, 0.0, 0.43), xyaxes=(0.0, -1.0, 0.0, 0.5736, 0.0, 0.8192),
+            name="head_camera",
+            fovy_deg=42.6,
+            body="torso_link",
+            pos=(0.09, 0.0, 0.43),
+            xyaxes=(0.0, -1.0, 0.0, 0.5736, 0.0, 0.8192),
         ),
         locked_joints=("waist_roll_joint", "waist_pitch_joint"),
         collisions="feet-only",

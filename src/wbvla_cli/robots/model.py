@@ -39,7 +39,12 @@ def robot_mjspec(spec: RobotSpec) -> mujoco.MjSpec:
         if j not in names:
             raise RobotError(f"robot '{spec.name}': joint '{j}' is not in {spec.mjcf.name}")
     bodies = {b.name for b in ms.bodies}
-    for role, b in (("pelvis", spec.pelvis), ("torso", spec.torso), ("left foot", spec.feet[0]), ("right foot", spec.feet[1])):
+    for role, b in (
+        ("pelvis", spec.pelvis),
+        ("torso", spec.torso),
+        ("left foot", spec.feet[0]),
+        ("right foot", spec.feet[1]),
+    ):
         if b not in bodies:
             raise RobotError(f"robot '{spec.name}': {role} body '{b}' is not in {spec.mjcf.name}")
     if spec.imu_site not in {s.name for s in ms.sites}:

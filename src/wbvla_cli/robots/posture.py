@@ -31,8 +31,11 @@ def _geom_lowest_z(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> float:
 def sole_height(scene, d: mujoco.MjData) -> float:
     """Lowest point of the feet's collision geoms (z, world), after kinematics in ``d``."""
     m = scene.model
-    zs = [_geom_lowest_z(m, d, g) for g in range(m.ngeom)
-          if m.geom_bodyid[g] in set(scene.foot_ids.tolist()) and (m.geom_contype[g] or m.geom_conaffinity[g])]
+    zs = [
+        _geom_lowest_z(m, d, g)
+        for g in range(m.ngeom)
+        if m.geom_bodyid[g] in set(scene.foot_ids.tolist()) and (m.geom_contype[g] or m.geom_conaffinity[g])
+    ]
     if not zs:
         raise RobotError(f"robot '{scene.robot.name}': the feet have no collision geoms")
     return min(zs)
@@ -112,7 +115,9 @@ def squat_pose(scene, drop: float, iters: int = 200, tol: float = 1e-6) -> np.nd
         ql = q[scene.qpos_adr[legs]]
         q[scene.qpos_adr[legs]] = np.clip(ql, lo, hi)
     if err_norm > 1e-3:
-        raise RobotError(f"robot '{robot.name}': no squat posture lowers the pelvis by {drop:.3f} m (residual {err_norm:.3g})")
+        raise RobotError(
+            f"robot '{robot.name}': no squat posture lowers the pelvis by {drop:.3f} m (residual {err_norm:.3g})"
+        )
     out = robot.default_vector()
     out[legs] = q[scene.qpos_adr[legs]]
     return out

@@ -32,5 +32,7 @@ def get(name_or_path: str) -> RobotSpec:
         return user.load(p)
     from wbvla_cli.config import suggest
 
-    raise RobotError(f"unknown robot '{name_or_path}'{suggest(name_or_path, BUILTIN)}; built-in: {', '.join(BUILTIN)},"
-                     " or pass a robot spec YAML")
+    raise RobotError(
+        f"unknown robot '{name_or_path}'{suggest(name_or_path, BUILTIN)}; built-in: {', '.join(BUILTIN)},"
+        " or pass a robot spec YAML"
+    )

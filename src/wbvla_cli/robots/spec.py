@@ -113,7 +113,9 @@ class RobotSpec:
                 raise RobotError(f"robot '{self.name}': joint {j} needs kp > 0, kd >= 0, torque_limit > 0")
         unknown = [j for j in self.default_pose if j not in joints]
         if unknown:
-            raise RobotError(f"robot '{self.name}': default pose names joint {unknown[0]}, which is not in a group")
+            raise RobotError(
+                f"robot '{self.name}': default pose names joint {unknown[0]}, which is not in a group"
+            )
         if set(self.locked_joints) & set(joints):
             raise RobotError(f"robot '{self.name}': a locked joint is also in a group")
         if not self.mjcf.is_file():

@@ -31,8 +31,22 @@ from typing import Any
 from wbvla_cli.errors import RobotError
 from wbvla_cli.robots.spec import GROUPS, CameraSpec, RobotSpec, resolve_gains
 
-_KEYS = {"name", "mjcf", "groups", "gains", "default_pose", "feet", "pelvis", "torso", "imu_site",
-         "head_camera", "locked_joints", "collisions", "timestep", "description"}
+_KEYS = {
+    "name",
+    "mjcf",
+    "groups",
+    "gains",
+    "default_pose",
+    "feet",
+    "pelvis",
+    "torso",
+    "imu_site",
+    "head_camera",
+    "locked_joints",
+    "collisions",
+    "timestep",
+    "description",
+}
 
 
 def _str_list(value: Any, where: str) -> tuple[str, ...]:
@@ -100,11 +114,16 @@ def load(path: str | Path) -> RobotSpec:
     spec = RobotSpec(
         name=name,
         mjcf=(p.parent / str(data["mjcf"])).resolve(),
-        legs=g["legs"], waist=g["waist"], arms=g["arms"], grippers=g["grippers"],
+        legs=g["legs"],
+        waist=g["waist"],
+        arms=g["arms"],
+        grippers=g["grippers"],
         gains=resolve_gains(joints, rules, name),
         default_pose=pose,
         feet=(feet[0], feet[1]),
-        pelvis=str(data["pelvis"]), torso=str(data["torso"]), imu_site=str(data["imu_site"]),
+        pelvis=str(data["pelvis"]),
+        torso=str(data["torso"]),
+        imu_site=str(data["imu_site"]),
         head_camera=camera,
         locked_joints=_str_list(data.get("locked_joints"), f"{where}: locked_joints"),
         collisions=collisions,

@@ -46,7 +46,9 @@ def yaw_of(q: np.ndarray) -> np.ndarray:
 class BatchedSim:
     """N environments of ``scene``; control at ``1 / (timestep * decimation)`` Hz."""
 
-    def __init__(self, scene: Scene, num_envs: int, threads: int = 1, decimation: int = 4, max_action_delay: int = 0):
+    def __init__(
+        self, scene: Scene, num_envs: int, threads: int = 1, decimation: int = 4, max_action_delay: int = 0
+    ):
         if int(num_envs) < 1:
             raise ConfigError(f"num_envs must be >= 1 (got {num_envs})")
         if int(threads) < 1:
@@ -75,7 +77,7 @@ class BatchedSim:
         self.actuation_offset = np.zeros((self.num_envs, self.nj))
         self.action_delay = DelayLine(self.num_envs, self.nj, max_action_delay)
         self.default_targets = scene.robot.default_vector()
-        self._stand = None
+        self._stand: np.ndarray | None = None
         self.reset()
 
     # ----------------------------------------------------------------- timing
@@ -107,7 +109,9 @@ class BatchedSim:
             self._stand = standing_qpos(self.scene)
         return self._stand
 
-    def reset(self, env_ids: IdsLike = None, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None) -> None:
+    def reset(
+        self, env_ids: IdsLike = None, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None
+    ) -> None:
         """Reset envs to the model defaults, then to ``qpos`` (n, nq) or the standing pose, and ``qvel``."""
         ids = self._ids(env_ids)
         if ids.size == 0:
@@ -238,14 +242,17 @@ class BatchedSim:
         return np.stack([self._sensordata[:, i] > 0 for i in a], axis=1)
 
     # ------------------------------------------------------------ disturbance
-    def set_body_wrench(self, body_id: int, force: np.ndarray, torque: np.ndarray | None = None,
-                        env_ids: IdsLike = None) -> None:
+    def set_body_wrench(
+        self, body_id: int, force: np.ndarray, torque: np.ndarray | None = None, env_ids: IdsLike = None
+    ) -> None:
         """Apply a world-frame force (n, 3) and torque (n, 3) at a body's CoM until changed."""
         ids = self._ids(env_ids)
         self._xfrc[ids, body_id, 0:3] = force
         self._xfrc[ids, body_id, 3:6] = 0.0 if torque is None else torque
 
-    def set_torso_wrench(self, force: np.ndarray, torque: np.ndarray | None = None, env_ids: IdsLike = None) -> None:
+    def set_torso_wrench(
+        self, force: np.ndarray, torque: np.ndarray | None = None, env_ids: IdsLike = None
+    ) -> None:
         self.set_body_wrench(self.scene.torso_id, force, torque, env_ids)
 
     def clear_wrenches(self, env_ids: IdsLike = None) -> None:

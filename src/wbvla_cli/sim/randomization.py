@@ -32,7 +32,14 @@ class DomainRandomization:
     action_delay_steps: tuple[int, int] = (0, 0)
 
     def validate(self) -> None:
-        for name in ("link_mass_scale", "friction", "kp_scale", "kd_scale", "restitution", "torso_payload_kg"):
+        for name in (
+            "link_mass_scale",
+            "friction",
+            "kp_scale",
+            "kd_scale",
+            "restitution",
+            "torso_payload_kg",
+        ):
             lo, hi = getattr(self, name)
             require(lo <= hi, f"{name}: low {lo} is above high {hi}")
         require(self.link_mass_scale[0] > 0 and self.kp_scale[0] > 0, "mass and kp scales must be positive")
@@ -49,7 +56,9 @@ class Randomizer:
         m = sim.model
         robot_bodies = np.array([b for b in range(m.nbody) if m.body_rootid[b] == sim.scene.pelvis_id])
         self.robot_bodies = robot_bodies
-        self.robot_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in set(robot_bodies.tolist())])
+        self.robot_geoms = np.array(
+            [g for g in range(m.ngeom) if m.geom_bodyid[g] in set(robot_bodies.tolist())]
+        )
         self.nominal = {
             "body_mass": m.body_mass.copy(),
             "body_inertia": m.body_inertia.copy(),
@@ -76,20 +85,26 @@ class Randomizer:
         ipos = sim.expand("body_ipos")
         scale = self._u(cfg.link_mass_scale, (n, nb))
         mass[np.ix_(ids, self.robot_bodies)] = self.nominal["body_mass"][self.robot_bodies] * scale
-        inertia[np.ix_(ids, self.robot_bodies)] = self.nominal["body_inertia"][self.robot_bodies] * scale[..., None]
+        inertia[np.ix_(ids, self.robot_bodies)] = (
+            self.nominal["body_inertia"][self.robot_bodies] * scale[..., None]
+        )
         torso = sim.scene.torso_id
         payload = self._u(cfg.torso_payload_kg, n)
         mass[ids, torso] += payload
-        offs = self.rng.uniform(-cfg.com_offset_m, cfg.com_offset_m, size=(n, 3)) if cfg.com_offset_m > 0 else np.zeros((n, 3))
+        offs = (
+            self.rng.uniform(-cfg.com_offset_m, cfg.com_offset_m, size=(n, 3))
+            if cfg.com_offset_m > 0
+            else np.zeros((n, 3))
+        )
         ipos[ids, torso] = self.nominal["body_ipos"][torso] + offs
         out.update(mass_scale=scale, torso_payload=payload, com_offset=offs)
 
         fr = sim.expand("geom_friction")
         mu = self._u(cfg.friction, (n, 1))
-        fr[np.ix_(ids, self.robot_geoms, [0])] = mu[:, None, :]
+        fr[np.ix_(ids, self.robot_geoms, np.array([0]))] = mu[:, None, :]
         solref = sim.expand("geom_solref")
         e = self._u(cfg.restitution, (n, 1))
-        solref[np.ix_(ids, self.robot_geoms, [1])] = (1.0 - e)[:, None, :]
+        solref[np.ix_(ids, self.robot_geoms, np.array([1]))] = (1.0 - e)[:, None, :]
         out.update(friction=mu[:, 0], restitution=e[:, 0])
 
         gain = sim.expand("actuator_gainprm")

@@ -19,11 +19,15 @@ from wbvla_cli.errors import WbvlaError  # noqa: E402
 class CameraRenderer:
     """Renders ``camera`` (a name, an id, or -1 for a free tracking view) into (H, W, 3) uint8 arrays."""
 
-    def __init__(self, model: mujoco.MjModel, width: int = 128, height: int = 128, camera: str | int = "head_camera"):
+    def __init__(
+        self, model: mujoco.MjModel, width: int = 128, height: int = 128, camera: str | int = "head_camera"
+    ):
         try:
             self.renderer = mujoco.Renderer(model, height=height, width=width)
         except Exception as e:
-            raise WbvlaError(f"offscreen rendering is unavailable (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}") from None
+            raise WbvlaError(
+                f"offscreen rendering is unavailable (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}"
+            ) from None
         self.model = model
         self.camera = camera
         self.width, self.height = width, height
@@ -51,8 +55,9 @@ class CameraRenderer:
         self.close()
 
 
-def render_trajectory(model: mujoco.MjModel, qpos: np.ndarray, width: int, height: int, camera: str | int,
-                      progress=None) -> np.ndarray:
+def render_trajectory(
+    model: mujoco.MjModel, qpos: np.ndarray, width: int, height: int, camera: str | int, progress=None
+) -> np.ndarray:
     """Render frames (T, H, W, 3) of a recorded qpos trajectory (T, nq) by kinematics alone."""
     data = mujoco.MjData(model)
     frames = np.empty((len(qpos), height, width, 3), dtype=np.uint8)
@@ -63,5 +68,5 @@ def render_trajectory(model: mujoco.MjModel, qpos: np.ndarray, width: int, heigh
             mujoco.mj_camlight(model, data)
             frames[t] = r.render(data)
             if progress is not None:
-                progress()
+                progress(1)
     return frames

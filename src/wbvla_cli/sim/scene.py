@@ -39,7 +39,9 @@ class Prop:
     rgba: tuple[float, float, float, float] | None = None
 
 
-_DEFAULTS = {  # half extents (m), mass (kg), rgba
+_DEFAULTS: dict[
+    str, tuple[tuple[float, float, float], float, tuple[float, ...]]
+] = {  # half extents (m), mass (kg), rgba
     "table": ((0.35, 0.6, 0.375), 30.0, (0.55, 0.38, 0.22, 1)),
     "box": ((0.15, 0.2, 0.12), 2.0, (0.75, 0.6, 0.4, 1)),
     "paper_bag": ((0.08, 0.16, 0.14), 0.5, (0.82, 0.7, 0.5, 1)),
@@ -62,15 +64,25 @@ def _quat_yaw(yaw: float) -> list[float]:
 
 
 def _box(body: mujoco.MjsBody, name: str, half: Sequence[float], pos: Sequence[float], rgba, **kw) -> None:
-    body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos), rgba=list(rgba),
-                  contype=1, conaffinity=3, **kw)
+    body.add_geom(
+        name=name,
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=list(half),
+        pos=list(pos),
+        rgba=list(rgba),
+        contype=1,
+        conaffinity=3,
+        **kw,
+    )
 
 
 def add_prop(world: mujoco.MjsBody, prop: Prop, index: int) -> str:
     if prop.kind not in _DEFAULTS:
         from wbvla_cli.config import suggest
 
-        raise ConfigError(f"unknown prop '{prop.kind}'{suggest(prop.kind, PROP_KINDS)}; props: {', '.join(PROP_KINDS)}")
+        raise ConfigError(
+            f"unknown prop '{prop.kind}'{suggest(prop.kind, PROP_KINDS)}; props: {', '.join(PROP_KINDS)}"
+        )
     half, mass, rgba = _DEFAULTS[prop.kind]
     hx, hy, hz = prop.size or half
     mass = prop.mass if prop.mass is not None else mass
@@ -82,7 +94,13 @@ def add_prop(world: mujoco.MjsBody, prop: Prop, index: int) -> str:
         top = 0.025
         _box(b, f"{name}_top", (hx, hy, top), (0, 0, 2 * hz - top), rgba)
         for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
-            _box(b, f"{name}_leg{i}", (0.025, 0.025, hz - top), (sx * (hx - 0.04), sy * (hy - 0.04), hz - top), rgba)
+            _box(
+                b,
+                f"{name}_leg{i}",
+                (0.025, 0.025, hz - top),
+                (sx * (hx - 0.04), sy * (hy - 0.04), hz - top),
+                rgba,
+            )
         return name
     if prop.kind == "cart":  # free: platform, handle, low-friction wheels
         wheel = 0.05
@@ -92,15 +110,36 @@ def add_prop(world: mujoco.MjsBody, prop: Prop, index: int) -> str:
         _box(b, f"{name}_deck", (hx, hy, deck), (0, 0, wheel + deck), rgba, mass=mass * 0.9)
         handle_h = 2 * hz + 0.6
         for sy in (1, -1):
-            _box(b, f"{name}_post{sy}", (0.015, 0.015, handle_h / 2), (-hx, sy * (hy - 0.05), wheel + handle_h / 2), rgba,
-                 mass=mass * 0.02)
-        b.add_geom(name=f"{name}_handle", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.018, 0, 0],
-                   fromto=[-hx, -(hy - 0.05), wheel + handle_h, -hx, hy - 0.05, wheel + handle_h],
-                   rgba=[0.1, 0.1, 0.1, 1], contype=1, conaffinity=3, mass=mass * 0.02)
+            _box(
+                b,
+                f"{name}_post{sy}",
+                (0.015, 0.015, handle_h / 2),
+                (-hx, sy * (hy - 0.05), wheel + handle_h / 2),
+                rgba,
+                mass=mass * 0.02,
+            )
+        b.add_geom(
+            name=f"{name}_handle",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            size=[0.018, 0, 0],
+            fromto=[-hx, -(hy - 0.05), wheel + handle_h, -hx, hy - 0.05, wheel + handle_h],
+            rgba=[0.1, 0.1, 0.1, 1],
+            contype=1,
+            conaffinity=3,
+            mass=mass * 0.02,
+        )
         for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
-            b.add_geom(name=f"{name}_wheel{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[wheel, 0, 0],
-                       pos=[sx * (hx - 0.05), sy * (hy - 0.05), 0], friction=[0.02, 0.001, 0.001], rgba=[0.05, 0.05, 0.05, 1],
-                       contype=1, conaffinity=3, mass=mass * 0.015)
+            b.add_geom(
+                name=f"{name}_wheel{i}",
+                type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                size=[wheel, 0, 0],
+                pos=[sx * (hx - 0.05), sy * (hy - 0.05), 0],
+                friction=[0.02, 0.001, 0.001],
+                rgba=[0.05, 0.05, 0.05, 1],
+                contype=1,
+                conaffinity=3,
+                mass=mass * 0.015,
+            )
         b.add_site(name=f"{name}_grasp", pos=[-hx, 0, wheel + handle_h], size=[0.02, 0, 0], group=5)
         return name
     # free boxes: box, paper_bag (with handles), carton and basket (open tops)
@@ -109,13 +148,22 @@ def add_prop(world: mujoco.MjsBody, prop: Prop, index: int) -> str:
     if prop.kind in ("box", "paper_bag"):
         _box(b, f"{name}_body", (hx, hy, hz), (0, 0, 0), rgba, mass=mass)
         if prop.kind == "paper_bag":
-            b.add_geom(name=f"{name}_handle", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.006, 0, 0],
-                       fromto=[0, -hy * 0.5, hz + 0.04, 0, hy * 0.5, hz + 0.04], rgba=[0.6, 0.45, 0.3, 1],
-                       contype=1, conaffinity=3, mass=0.01)
+            b.add_geom(
+                name=f"{name}_handle",
+                type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                size=[0.006, 0, 0],
+                fromto=[0, -hy * 0.5, hz + 0.04, 0, hy * 0.5, hz + 0.04],
+                rgba=[0.6, 0.45, 0.3, 1],
+                contype=1,
+                conaffinity=3,
+                mass=0.01,
+            )
     else:  # open container: floor and four walls
         t = 0.01
         _box(b, f"{name}_floor", (hx, hy, t), (0, 0, -hz + t), rgba, mass=mass * 0.4)
-        for i, (wx, wy, px, py) in enumerate(((t, hy, hx - t, 0), (t, hy, -hx + t, 0), (hx, t, 0, hy - t), (hx, t, 0, -hy + t))):
+        for i, (wx, wy, px, py) in enumerate(
+            ((t, hy, hx - t, 0), (t, hy, -hx + t, 0), (hx, t, 0, hy - t), (hx, t, 0, -hy + t))
+        ):
             _box(b, f"{name}_wall{i}", (wx, wy, hz), (px, py, 0), rgba, mass=mass * 0.15)
     b.add_site(name=f"{name}_grasp", pos=[0, 0, hz], size=[0.02, 0, 0], group=5)
     return name
@@ -130,21 +178,46 @@ def scene_mjspec(robot: RobotSpec, scene: SceneSpec | None = None) -> mujoco.MjS
     vis.headlight.diffuse = [0.5, 0.5, 0.5]
     vis.global_.offwidth = max(vis.global_.offwidth, 640)
     vis.global_.offheight = max(vis.global_.offheight, 480)
-    tex = ms.add_texture(name="wbvla_floor_tex", type=mujoco.mjtTexture.mjTEXTURE_2D,
-                         builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=256, height=256,
-                         rgb1=list(scene.floor_rgba[:3]), rgb2=[c * 0.8 for c in scene.floor_rgba[:3]])
+    tex = ms.add_texture(
+        name="wbvla_floor_tex",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        width=256,
+        height=256,
+        rgb1=list(scene.floor_rgba[:3]),
+        rgb2=[c * 0.8 for c in scene.floor_rgba[:3]],
+    )
     mat = ms.add_material(name="wbvla_floor_mat", texrepeat=[8, 8], texuniform=True)
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
-    ms.add_texture(name="wbvla_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
-                   builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, width=64, height=64,
-                   rgb1=[0.75, 0.8, 0.88], rgb2=[0.35, 0.4, 0.5])
+    ms.add_texture(
+        name="wbvla_sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        width=64,
+        height=64,
+        rgb1=[0.75, 0.8, 0.88],
+        rgb2=[0.35, 0.4, 0.5],
+    )
     world = ms.worldbody
-    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], material="wbvla_floor_mat",
-                   contype=1, conaffinity=3, condim=3, friction=[1.0, 0.005, 0.0001])
+    world.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0, 0, 0.05],
+        material="wbvla_floor_mat",
+        contype=1,
+        conaffinity=3,
+        condim=3,
+        friction=[1.0, 0.005, 0.0001],
+    )
     for i in range(scene.lights):
         ang = 2 * math.pi * i / max(scene.lights, 1)
-        world.add_light(name=f"wbvla_light{i}", pos=[3 * math.cos(ang), 3 * math.sin(ang), 4.0], dir=[-math.cos(ang), -math.sin(ang), -1.3],
-                        castshadow=scene.shadows, diffuse=[0.45, 0.45, 0.45])
+        world.add_light(
+            name=f"wbvla_light{i}",
+            pos=[3 * math.cos(ang), 3 * math.sin(ang), 4.0],
+            dir=[-math.cos(ang), -math.sin(ang), -1.3],
+            castshadow=scene.shadows,
+            diffuse=[0.45, 0.45, 0.45],
+        )
     for i, prop in enumerate(scene.props):
         add_prop(world, prop, i)
     return ms
@@ -174,17 +247,27 @@ class Scene:
 
     def __post_init__(self) -> None:
         m = self.model
-        self.qpos_adr = np.array([m.jnt_qposadr[m.joint(j).id] for j in self.robot.actuated_joints], dtype=np.int64)
-        self.dof_adr = np.array([m.jnt_dofadr[m.joint(j).id] for j in self.robot.actuated_joints], dtype=np.int64)
+        self.qpos_adr = np.array(
+            [m.jnt_qposadr[m.joint(j).id] for j in self.robot.actuated_joints], dtype=np.int64
+        )
+        self.dof_adr = np.array(
+            [m.jnt_dofadr[m.joint(j).id] for j in self.robot.actuated_joints], dtype=np.int64
+        )
         self.pelvis_id = m.body(self.robot.pelvis).id
-        free = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE and m.jnt_bodyid[j] == self.pelvis_id]
+        free = [
+            j
+            for j in range(m.njnt)
+            if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE and m.jnt_bodyid[j] == self.pelvis_id
+        ]
         if not free:
             raise ConfigError(f"robot '{self.robot.name}': the pelvis body has no free joint")
         self.base_qpos_adr = int(m.jnt_qposadr[free[0]])
         self.base_dof_adr = int(m.jnt_dofadr[free[0]])
         self.torso_id = m.body(self.robot.torso).id
         self.foot_ids = np.array([m.body(f).id for f in self.robot.feet])
-        self.foot_sensor_adr = np.array([m.sensor_adr[m.sensor(f"wbvla_{s}_foot_contact").id] for s in ("left", "right")])
+        self.foot_sensor_adr = np.array(
+            [m.sensor_adr[m.sensor(f"wbvla_{s}_foot_contact").id] for s in ("left", "right")]
+        )
         self.imu_site_id = m.site(self.robot.imu_site).id
         self.camera_id = m.camera(self.robot.head_camera.name).id
 

@@ -48,7 +48,9 @@ class SimDemoConfig:
         require(self.decimation >= 1, f"decimation must be >= 1 (got {self.decimation})")
         for k in ("stand_s", "down_s", "hold_s", "up_s", "settle_s"):
             require(getattr(self, k) >= 0, f"{k} must be >= 0")
-        require(0.0 < self.squat_drop_m < 0.6, f"squat_drop_m must lie in (0, 0.6) m (got {self.squat_drop_m})")
+        require(
+            0.0 < self.squat_drop_m < 0.6, f"squat_drop_m must lie in (0, 0.6) m (got {self.squat_drop_m})"
+        )
         require(16 <= self.video_size <= 1024, "video_size must lie in [16, 1024]")
         require(1 <= self.video_fps <= 100, "video_fps must lie in [1, 100]")
         require(self.checkpoint_every_s > 0, "checkpoint_every_s must be > 0")
@@ -59,7 +61,12 @@ def phases(cfg: SimDemoConfig) -> list[tuple[str, float, float]]:
     if cfg.motion in ("stand", "stand-squat"):
         seq.append(("stand", cfg.stand_s))
     if cfg.motion in ("squat", "stand-squat"):
-        seq += [("squat down", cfg.down_s), ("hold", cfg.hold_s), ("rise", cfg.up_s), ("settle", cfg.settle_s)]
+        seq += [
+            ("squat down", cfg.down_s),
+            ("hold", cfg.hold_s),
+            ("rise", cfg.up_s),
+            ("settle", cfg.settle_s),
+        ]
     out, t = [], 0.0
     for name, dur in seq:
         out.append((name, t, t + dur))
@@ -89,8 +96,12 @@ def squat_fraction(cfg: SimDemoConfig, t: float) -> float:
 def default_props():
     from wbvla_cli.sim.scene import Prop
 
-    return (Prop("table", pos=(1.1, 0.0)), Prop("box", pos=(0.95, 0.15), z=0.75, size=(0.1, 0.12, 0.08)),
-            Prop("carton", pos=(0.9, -0.85)), Prop("cart", pos=(2.2, 0.9), yaw=0.6))
+    return (
+        Prop("table", pos=(1.1, 0.0)),
+        Prop("box", pos=(0.95, 0.15), z=0.75, size=(0.1, 0.12, 0.08)),
+        Prop("carton", pos=(0.9, -0.85)),
+        Prop("cart", pos=(2.2, 0.9), yaw=0.6),
+    )
 
 
 def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str, Any]:
@@ -106,8 +117,17 @@ def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str
     if cfg.randomize:
         from wbvla_cli.sim.randomization import DomainRandomization, Randomizer
 
-        Randomizer(sim, DomainRandomization(link_mass_scale=(0.9, 1.1), friction=(0.6, 1.2), kp_scale=(0.9, 1.1),
-                                            actuation_offset_rad=0.01, action_delay_steps=(0, 2)), rng).apply()
+        Randomizer(
+            sim,
+            DomainRandomization(
+                link_mass_scale=(0.9, 1.1),
+                friction=(0.6, 1.2),
+                kp_scale=(0.9, 1.1),
+                actuation_offset_rad=0.01,
+                action_delay_steps=(0, 2),
+            ),
+            rng,
+        ).apply()
     stand_t = compensated_targets(scene, spec.default_vector())
     squat_q = squat_pose(scene, cfg.squat_drop_m) if cfg.motion != "stand" else spec.default_vector()
     squat_t = compensated_targets(scene, squat_q)
@@ -125,8 +145,8 @@ def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str
     if ck is not None:
         start = int(ck.state["step"])
         sim.set_state(ck.tensors["sim_state"])
-        for k in traces:
-            traces[k][:start] = ck.tensors[k][:start]
+        for key in traces:
+            traces[key][:start] = ck.tensors[key][:start]
         run.truncate_metrics(start)
         ui.info(f"resumed at step {start} of {n_steps}")
     ck_every = max(1, int(round(cfg.checkpoint_every_s / sim.control_dt)))
@@ -141,8 +161,13 @@ def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str
             traces["tilt"][k] = np.arccos(np.clip(-sim.projected_gravity[:, 2], -1, 1))
             traces["qpos_env0"][k] = sim.qpos[0]
             if (k + 1) % log_every == 0:
-                run.log_metrics(k + 1, time_s=(k + 1) * sim.control_dt, pelvis_z_mean=float(traces["pelvis_z"][k].mean()),
-                                tilt_max_rad=float(traces["tilt"][k].max()), squat_fraction=a)
+                run.log_metrics(
+                    k + 1,
+                    time_s=(k + 1) * sim.control_dt,
+                    pelvis_z_mean=float(traces["pelvis_z"][k].mean()),
+                    tilt_max_rad=float(traces["tilt"][k].max()),
+                    squat_fraction=a,
+                )
             if (k + 1) % ck_every == 0 and k + 1 < n_steps:
                 run.save_checkpoint(k + 1, {"sim_state": sim.get_state(), **traces}, {"n_steps": n_steps})
             advance(1)
@@ -165,10 +190,9 @@ def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str
         summary_envs["squat_depth_m"] = depth.tolist()
         summary_envs["final_height_error_m"] = (z[-1] - z_stand_ref).tolist()
 
-    np_traces = {k: v for k, v in traces.items()}
     with run.artifact("trajectory.npz") as tmp:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, time=t, **np_traces)
+            np.savez_compressed(fh, time=t, **traces)  # type: ignore[arg-type]
     title = f"{spec.name}: {cfg.motion} (env 0 of {N})"
     with run.artifact("com.png") as tmp:
         plotting.com_plot(tmp, t, traces["com"][:, 0], z[:, 0], ph, title)
@@ -180,7 +204,9 @@ def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str
         q = traces["qpos_env0"][::stride]
         fps = 1.0 / (stride * sim.control_dt)
         with ui.progress("render head camera", len(q)) as advance:
-            frames = render_trajectory(scene.model, q, cfg.video_size, cfg.video_size, spec.head_camera.name, advance)
+            frames = render_trajectory(
+                scene.model, q, cfg.video_size, cfg.video_size, spec.head_camera.name, advance
+            )
         with run.artifact("head_camera.mp4") as tmp:
             write_mp4(tmp, frames, fps)
         with run.artifact("head_camera_sheet.png") as tmp:

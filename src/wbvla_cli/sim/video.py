@@ -20,8 +20,15 @@ def write_mp4(path: str | Path, frames: np.ndarray, fps: float) -> None:
         frames = np.pad(frames, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), mode="edge")
         h, w = h + pad_h, w + pad_w
     writer = imageio_ffmpeg.write_frames(
-        str(path), (w, h), fps=float(fps), codec="libx264", pix_fmt_out="yuv420p", quality=7,
-        macro_block_size=1, ffmpeg_log_level="error", output_params=["-movflags", "+faststart", "-f", "mp4"],
+        str(path),
+        (w, h),
+        fps=float(fps),
+        codec="libx264",
+        pix_fmt_out="yuv420p",
+        quality=7,
+        macro_block_size=1,
+        ffmpeg_log_level="error",
+        output_params=["-movflags", "+faststart", "-f", "mp4"],
     )
     writer.send(None)
     for f in frames:
