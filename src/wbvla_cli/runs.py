@@ -398,7 +398,7 @@ def latest_checkpoint(run_dir: str | os.PathLike[str]) -> Checkpoint | None:
     try:
         tensors = load_file(str(ckdir / f"{stem}.safetensors"))
         state = json.loads((ckdir / f"{stem}.json").read_text())
-    except (OSError, json.JSONDecodeError, Exception) as e:  # safetensors raises its own error types
+    except Exception as e:  # OSError, JSONDecodeError, or safetensors' own error types
         raise RunError(f"checkpoint {ckdir / stem} cannot be read: {e}") from None
     return Checkpoint(
         step=int(state.get("step", 0)), tensors=tensors, state=state, path=ckdir / f"{stem}.safetensors"

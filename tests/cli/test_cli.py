@@ -217,6 +217,8 @@ def test_killed_run_is_incomplete_and_resume_matches_uninterrupted(tmp_path):
 
 
 def test_progress_and_summary_without_quiet(tmp_path):
-    proc = run_cli("sim", "--runs-root", str(tmp_path), "--stand-seconds", "0.5", "--video-size", "32", check=True)
+    proc = run_cli(
+        "sim", "--runs-root", str(tmp_path), "--stand-seconds", "0.5", "--video-size", "32", check=True
+    )
     assert "render head camera" in proc.stderr and "done" in proc.stderr
     assert proc.stdout.strip() == ""  # human output goes to stderr; stdout stays for --json

@@ -122,8 +122,13 @@ def start_run(
     *,
     default_name: str,
     kind: str | None = None,
+    check: Callable[[C], None] | None = None,
 ) -> tuple[Run, C, bool]:
-    """Create a new run, or reopen ``--resume``'s with its stored config. Returns (run, config, resumed)."""
+    """Create a new run, or reopen ``--resume``'s with its stored config. Returns (run, config, resumed).
+
+    ``check(config)`` runs before a new run directory is created (to load the robot, say), so that bad
+    input leaves no run directory behind.
+    """
     if common.resume is not None:
         info = Run.resumable(common.resume, stage)
         stored = cfgmod.build(cls, info.config)
@@ -141,6 +146,8 @@ def start_run(
         return Run.resume(common.resume, stage), stored, True
     cfg = build_config(cls, common, overrides)
     name = validate_name(common.name or default_name)
+    if check is not None:
+        check(cfg)
     run = Run.create(common.runs_root, stage, name, cfgmod.to_dict(cfg), kind=kind)
     return run, cfg, False
 

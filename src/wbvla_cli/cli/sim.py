@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from wbvla_cli.cli import common as c
+
+
+def _check_robot(name: str) -> None:
+    from wbvla_cli import robots
+
+    robots.get(name)
 
 
 def sim(
@@ -57,18 +64,15 @@ def sim(
     }
     if device is not None:
         c.resolve_device(device)
-    # validate the robot before a run directory exists
-    from wbvla_cli import robots
-
-    cfg_preview = c.build_config(SimDemoConfig, common, overrides) if resume is None else None
-    if cfg_preview is not None:
-        robots.get(cfg_preview.robot)
+    # check= loads the robot before a run directory exists, so a bad robot leaves nothing behind
+    default_name = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(robot).stem if robot else "x2")[:32] or "run"
     run, cfg, resumed = c.start_run(
         "sim",
         SimDemoConfig,
         common,
         overrides,
-        default_name=(robot or "x2").replace("/", "_").split(".")[0][-32:] or "run",
+        default_name=default_name,
+        check=lambda cfg: _check_robot(cfg.robot),
     )
     ui = c.UI(common)
     summary = run_stand_squat(run, cfg, ui, resumed)
