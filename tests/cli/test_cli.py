@@ -105,6 +105,7 @@ def test_config_file_and_override(tmp_path):
     [
         (["sim", "--robot", "x3"], ["unknown robot", "x2"]),
         (["sim", "--num-envs", "-4"], ["num_envs"]),
+        (["sim", "--squat-drop", "0.5"], ["no squat posture"]),
         (["sim", "--num-envs", "many"], ["--num-envs"]),
         (["sim", "--motion", "jump"], ["jump"]),
         (["sim", "--config", "missing.yaml"], ["not found"]),

@@ -11,12 +11,6 @@ import typer
 from wbvla_cli.cli import common as c
 
 
-def _check_robot(name: str) -> None:
-    from wbvla_cli import robots
-
-    robots.get(name)
-
-
 def sim(
     robot: Annotated[
         str | None, typer.Option("--robot", help="x2 (default), g1, or a robot spec YAML.")
@@ -46,7 +40,7 @@ def sim(
     quiet: c.Quiet = False,
     json: c.Json = False,
 ) -> None:
-    from wbvla_cli.sim.standsquat import SimDemoConfig, run_stand_squat
+    from wbvla_cli.sim.standsquat import SimDemoConfig, check, run_stand_squat
 
     common = c.Common(runs_root=runs_root, name=name, resume=resume, config=config, quiet=quiet, json=json)
     overrides = {
@@ -64,7 +58,7 @@ def sim(
     }
     if device is not None:
         c.resolve_device(device)
-    # check= loads the robot before a run directory exists, so a bad robot leaves nothing behind
+    # check= loads the robot and solves the squat before a run directory exists: bad input leaves nothing behind
     default_name = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(robot).stem if robot else "x2")[:32] or "run"
     run, cfg, resumed = c.start_run(
         "sim",
@@ -72,7 +66,7 @@ def sim(
         common,
         overrides,
         default_name=default_name,
-        check=lambda cfg: _check_robot(cfg.robot),
+        check=check,
     )
     ui = c.UI(common)
     summary = run_stand_squat(run, cfg, ui, resumed)

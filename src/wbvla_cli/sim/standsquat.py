@@ -104,6 +104,17 @@ def default_props():
     )
 
 
+def check(cfg: SimDemoConfig) -> None:
+    """Fail fast, before a run directory exists: the robot loads and the squat posture is reachable."""
+    from wbvla_cli import robots
+    from wbvla_cli.robots.posture import squat_pose
+    from wbvla_cli.sim.scene import build_scene
+
+    scene = build_scene(robots.get(cfg.robot))
+    if cfg.motion != "stand":
+        squat_pose(scene, cfg.squat_drop_m)
+
+
 def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str, Any]:
     from wbvla_cli import plotting, robots
     from wbvla_cli.robots.posture import compensated_targets, squat_pose
