@@ -363,7 +363,6 @@ def read_metrics(run_dir: str | os.PathLike[str]) -> list[dict[str, Any]]:
 
 def save_tensors(path: Path, tensors: Mapping[str, Any]) -> None:
     """Write a dict of numpy arrays or torch tensors as safetensors, atomically."""
-    arrays = {}
     torch_mode = any(type(v).__module__.startswith("torch") for v in tensors.values())
     if torch_mode:
         import torch
@@ -381,8 +380,7 @@ def save_tensors(path: Path, tensors: Mapping[str, Any]) -> None:
         return
     from safetensors.numpy import save_file
 
-    for k, v in tensors.items():
-        arrays[k] = np.ascontiguousarray(np.asarray(v))
+    arrays = {k: np.ascontiguousarray(np.asarray(v)) for k, v in tensors.items()}
     with fsutil.atomic_path(path) as tmp:
         save_file(arrays, str(tmp))
 

@@ -31,10 +31,11 @@ def _geom_lowest_z(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> float:
 def sole_height(scene, d: mujoco.MjData) -> float:
     """Lowest point of the feet's collision geoms (z, world), after kinematics in ``d``."""
     m = scene.model
+    feet = set(scene.foot_ids.tolist())
     zs = [
         _geom_lowest_z(m, d, g)
         for g in range(m.ngeom)
-        if m.geom_bodyid[g] in set(scene.foot_ids.tolist()) and (m.geom_contype[g] or m.geom_conaffinity[g])
+        if m.geom_bodyid[g] in feet and (m.geom_contype[g] or m.geom_conaffinity[g])
     ]
     if not zs:
         raise RobotError(f"robot '{scene.robot.name}': the feet have no collision geoms")
@@ -155,9 +156,7 @@ def static_joint_torques(scene, qpos: np.ndarray) -> np.ndarray:
 
 def compensated_targets(scene, joint_pos: np.ndarray) -> np.ndarray:
     """PD targets whose steady state is ``joint_pos`` (J,) under gravity: q* + tau_static / kp."""
-    from wbvla_cli.robots.posture import standing_qpos as _sq
-
-    q = _sq(scene, joint_pos)
+    q = standing_qpos(scene, joint_pos)
     kp, _, tl = scene.robot.gain_vectors()
     tau = np.clip(static_joint_torques(scene, q), -tl, tl)
     return joint_pos + tau / kp
