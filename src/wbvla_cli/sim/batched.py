@@ -71,6 +71,9 @@ class BatchedSim:
         self._xpos = b.bind("xpos")
         self._xquat = b.bind("xquat")
         self._sensordata = b.bind("sensordata")
+        self._qfrc_applied = b.bind("qfrc_applied")
+        self._actuator_force = b.bind("actuator_force")
+        self._xmat = b.bind("xmat")
         self.nj = scene.num_joints
         self.all_ids = np.arange(self.num_envs)
         # randomisation hooks used by step(): joint-target offset (N, J), action delay (control steps)
@@ -78,6 +81,9 @@ class BatchedSim:
         self.action_delay = DelayLine(self.num_envs, self.nj, max_action_delay)
         self.default_targets = scene.robot.default_vector()
         self._stand: np.ndarray | None = None
+        self._delay: np.ndarray | None = None
+        self._history = b.bind("history") if self.model.nhistory else None
+        self.failed = np.zeros(self.num_envs, dtype=bool)  # envs MuJoCo raised in since the last clear
         self.reset()
 
     # ----------------------------------------------------------------- timing
@@ -121,8 +127,10 @@ class BatchedSim:
         self._qpos[ids] = q
         self._qvel[ids] = 0.0 if qvel is None else qvel
         self._xfrc[ids] = 0.0
+        self._qfrc_applied[ids] = 0.0
         self._ctrl[ids] = self.joint_pos[ids] if qpos is not None else self.default_targets
         self.action_delay.reset(ids, self._ctrl[ids])
+        self._fill_action_history(ids)
         self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
 
     # ------------------------------------------------------------------- step
@@ -140,11 +148,48 @@ class BatchedSim:
                 self.action_delay.push(targets)
                 targets = self.action_delay.get()
             self._ctrl[:] = targets + self.actuation_offset
-            self.batch.step(None, nstep=self.decimation, stage=mujoco.mjtStage.mjSTAGE_VEL)
+            try:
+                self.batch.step(None, nstep=self.decimation, stage=mujoco.mjtStage.mjSTAGE_VEL)
+            except mujoco.batch.SimulationError as e:  # those envs kept their state; the caller resets them
+                self.failed[e.ids] = True
             return
         ids = self._ids(env_ids)
         self._ctrl[ids] = targets + self.actuation_offset[ids]
         self.batch.step(ids, nstep=self.decimation, stage=mujoco.mjtStage.mjSTAGE_VEL)
+
+    @property
+    def max_action_lag(self) -> int:
+        """Largest per-env action lag (physics steps) the model's actuator history supports."""
+        n = int(self.model.actuator_history[0, 0]) if self.model.nu else 0
+        return max(n - 2, 0)
+
+    def set_action_lag(self, lag_steps: np.ndarray, env_ids: IdsLike = None) -> None:
+        """Delay every actuator command of the envs by ``lag_steps`` (n,) physics steps, in C.
+
+        Uses MuJoCo's native actuator delay (the scene must be built with ``SceneSpec.action_history``):
+        the command applied at physics time t is the one set at t - lag * timestep (zero-order hold).
+        """
+        ids = self._ids(env_ids)
+        lag = np.asarray(lag_steps, dtype=np.int64).reshape(-1)
+        if lag.size and (lag.min() < 0 or lag.max() > self.max_action_lag):
+            raise ValueError(f"action lag must lie in [0, {self.max_action_lag}] physics steps")
+        if self._delay is None:
+            self._delay = self.batch.expand("actuator_delay")
+        self._delay[ids] = (lag * self.physics_dt)[:, None]
+
+    def _fill_action_history(self, ids: np.ndarray) -> None:
+        """After a reset: the actuators' command history holds the current targets, not zeros."""
+        if self._history is None or self.model.nu == 0:
+            return
+        n = int(self.model.actuator_history[0, 0])
+        for a in range(self.nj):
+            adr = int(self.model.actuator_historyadr[a])
+            self._history[ids, adr + 2 + n : adr + 2 + 2 * n] = self._ctrl[ids, a : a + 1]
+
+    def set_joint_torque(self, tau: np.ndarray, env_ids: IdsLike = None) -> None:
+        """Add generalized forces (n, J) on the actuated joints (held until changed; cleared by reset)."""
+        ids = self._ids(env_ids)
+        self._qfrc_applied[np.ix_(ids, self.scene.dof_adr)] = tau
 
     # ------------------------------------------------------------------ state
     def get_state(self, env_ids: IdsLike = None) -> np.ndarray:
@@ -211,6 +256,15 @@ class BatchedSim:
     @property
     def joint_vel(self) -> np.ndarray:
         return self._qvel[:, self.scene.dof_adr]
+
+    @property
+    def actuator_force(self) -> np.ndarray:
+        """Actuator torques (N, J) of the last substep, in actuated-joint order."""
+        return self._actuator_force[:, : self.nj].copy()
+
+    def body_rot(self, body_ids: np.ndarray) -> np.ndarray:
+        """World rotation matrices (N, len(body_ids), 3, 3)."""
+        return self._xmat[:, body_ids].reshape(self.num_envs, len(body_ids), 3, 3)
 
     @property
     def com(self) -> np.ndarray:

@@ -41,3 +41,36 @@ class DelayLine:
 
     def reset(self, ids: np.ndarray, x: np.ndarray) -> None:
         self.buf[:, ids] = x
+
+
+class FractionalDelay:
+    """Observation lag at a finer resolution than the control period, by linear interpolation.
+
+    Values are pushed once per control period; a lag of ``d`` physics substeps with ``decimation``
+    substeps per period reads ``d / decimation`` periods back, interpolating between the two stored
+    periods around it (the signal is assumed to move linearly within a period).
+    """
+
+    def __init__(self, num_envs: int, dim: int, max_lag_substeps: int, decimation: int):
+        self.dec = int(decimation)
+        self.line = DelayLine(num_envs, dim, max_lag_substeps // self.dec + 1)
+        self.lag = np.zeros(num_envs, dtype=np.int64)
+
+    def set_lags(self, lags: np.ndarray, ids: np.ndarray) -> None:
+        self.lag[ids] = lags
+
+    def push(self, x: np.ndarray) -> None:
+        self.line.push(x)
+
+    def reset(self, ids: np.ndarray, x: np.ndarray) -> None:
+        self.line.reset(ids, x)
+
+    def get(self) -> np.ndarray:
+        k = self.lag // self.dec
+        frac = ((self.lag % self.dec) / self.dec)[:, None]
+        buf, head = self.line.buf, self.line.head
+        size = buf.shape[0]
+        env = self.line._env
+        a = buf[(head - k) % size, env]
+        b = buf[(head - k - 1) % size, env]
+        return a + (b - a) * frac

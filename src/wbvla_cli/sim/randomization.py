@@ -5,7 +5,7 @@ friction, restitution, PD gains) or the simulator's own hooks (actuation offset,
 are relative to the nominal model, sampled per env on reset with a numpy Generator.
 
 Restitution: MuJoCo contacts are soft; bounce is governed by the contact damping ratio
-(``geom_solref[:, 1]``). We map restitution e in [0, 1) to a damping ratio of 1 - e (1: critically
+(``geom_solref[:, 1]``). We map restitution e in [0, 1] to a damping ratio of max(1 - e, 0.05) (1: critically
 damped, no bounce; smaller: bouncier), an approximation documented in docs/simulation.md.
 """
 
@@ -23,6 +23,7 @@ from wbvla_cli.sim.batched import BatchedSim
 class DomainRandomization:
     link_mass_scale: tuple[float, float] = (1.0, 1.0)
     torso_payload_kg: tuple[float, float] = (0.0, 0.0)
+    hand_payload_kg: tuple[float, float] = (0.0, 0.0)  # added to the last link of each arm
     com_offset_m: float = 0.0  # uniform in [-c, c] per axis, torso COM
     friction: tuple[float, float] = (1.0, 1.0)  # absolute sliding friction of the robot's geoms
     restitution: tuple[float, float] = (0.0, 0.0)
@@ -39,11 +40,12 @@ class DomainRandomization:
             "kd_scale",
             "restitution",
             "torso_payload_kg",
+            "hand_payload_kg",
         ):
             lo, hi = getattr(self, name)
             require(lo <= hi, f"{name}: low {lo} is above high {hi}")
         require(self.link_mass_scale[0] > 0 and self.kp_scale[0] > 0, "mass and kp scales must be positive")
-        require(0.0 <= self.restitution[0] and self.restitution[1] < 1.0, "restitution must lie in [0, 1)")
+        require(0.0 <= self.restitution[0] and self.restitution[1] <= 1.0, "restitution must lie in [0, 1]")
         require(self.action_delay_steps[0] >= 0, "action delay must be >= 0")
 
 
@@ -66,6 +68,14 @@ class Randomizer:
             "actuator_gainprm": m.actuator_gainprm.copy(),
             "actuator_biasprm": m.actuator_biasprm.copy(),
         }
+        robot = sim.scene.robot
+        arms = robot.arms
+        half = len(arms) // 2
+        self.hand_bodies = (
+            np.array([m.jnt_bodyid[m.joint(arms[half - 1]).id], m.jnt_bodyid[m.joint(arms[-1]).id]])
+            if half
+            else np.zeros(0, dtype=np.int64)
+        )
         self.params: dict[str, np.ndarray] = {}
         if sim.action_delay.max_delay < cfg.action_delay_steps[1]:
             raise ValueError("the simulator's max_action_delay is below the configured action delay range")
@@ -90,7 +100,14 @@ class Randomizer:
         )
         torso = sim.scene.torso_id
         payload = self._u(cfg.torso_payload_kg, n)
-        mass[ids, torso] += payload
+        mass[ids, torso] = np.maximum(mass[ids, torso] + payload, 0.1 * self.nominal["body_mass"][torso])
+        if len(self.hand_bodies):
+            hp = self._u(cfg.hand_payload_kg, (n, len(self.hand_bodies)))
+            cur = mass[np.ix_(ids, self.hand_bodies)]
+            mass[np.ix_(ids, self.hand_bodies)] = np.maximum(
+                cur + hp, 0.1 * self.nominal["body_mass"][self.hand_bodies]
+            )
+            out["hand_payload"] = hp
         offs = (
             self.rng.uniform(-cfg.com_offset_m, cfg.com_offset_m, size=(n, 3))
             if cfg.com_offset_m > 0
@@ -104,7 +121,7 @@ class Randomizer:
         fr[np.ix_(ids, self.robot_geoms, np.array([0]))] = mu[:, None, :]
         solref = sim.expand("geom_solref")
         e = self._u(cfg.restitution, (n, 1))
-        solref[np.ix_(ids, self.robot_geoms, np.array([1]))] = (1.0 - e)[:, None, :]
+        solref[np.ix_(ids, self.robot_geoms, np.array([1]))] = np.maximum(1.0 - e, 0.05)[:, None, :]
         out.update(friction=mu[:, 0], restitution=e[:, 0])
 
         gain = sim.expand("actuator_gainprm")

@@ -57,6 +57,9 @@ class SceneSpec:
     floor_rgba: tuple[float, float, float, float] = (0.42, 0.44, 0.47, 1.0)
     shadows: bool = False  # software EGL renders about 10x slower with shadow maps
     lights: int = 2
+    # actuator command history (MuJoCo's native actuator delay): samples kept per actuator, 0 for none.
+    # With n samples an env's action lag can be set up to n - 2 physics steps (BatchedSim.set_action_lag).
+    action_history: int = 0
 
 
 def _quat_yaw(yaw: float) -> list[float]:
@@ -220,6 +223,11 @@ def scene_mjspec(robot: RobotSpec, scene: SceneSpec | None = None) -> mujoco.MjS
         )
     for i, prop in enumerate(scene.props):
         add_prop(world, prop, i)
+    if scene.action_history > 0:
+        for act in ms.actuators:
+            act.nsample = int(scene.action_history)
+            act.interp = 0  # zero-order hold: a lag of k steps replays the command of k steps ago
+            act.delay = 0.0
     return ms
 
 
