@@ -64,3 +64,34 @@ def contact_sheet(path: str | Path, frames: np.ndarray, cols: int = 8, title: st
     fig.tight_layout()
     fig.savefig(path, dpi=100, format="png")
     plt.close(fig)
+
+
+def training_curves(path: str | Path, rows: list[dict]) -> None:
+    """RL training curves from metrics.jsonl rows (one per PPO iteration), stage boundaries marked."""
+    plt = _plt()
+    panels = (
+        ("mean_reward", "mean episode return"),
+        ("mean_episode_s", "mean episode length (s)"),
+        ("fall_rate", "fall rate of ended episodes"),
+        (("progress_x", "progress_y", "progress_yaw"), "speed along the command / reference"),
+        ("still_speed", "base speed when told to stand (m/s)"),
+        ("action_std", "policy action std"),
+    )
+    fig, axes = plt.subplots(2, 3, figsize=(13, 6.5))
+    x = np.array([r["step"] for r in rows])
+    stages = np.array([r.get("stage", 1) for r in rows])
+    for ax, (keys, title) in zip(axes.ravel(), panels, strict=True):
+        for k in (keys,) if isinstance(keys, str) else keys:
+            ys = np.array([r.get(k) if r.get(k) is not None else np.nan for r in rows], dtype=float)
+            if np.isfinite(ys).any():
+                ax.plot(x, ys, label=k if not isinstance(keys, str) else None, lw=1.2)
+        for i in np.flatnonzero(np.diff(stages) != 0):
+            ax.axvline(x[i + 1], color="k", ls="--", lw=0.8)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("PPO iteration")
+        ax.grid(alpha=0.3)
+        if not isinstance(keys, str) and ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90, format="png")
+    plt.close(fig)

@@ -1,0 +1,618 @@
+"""The LMO training environment: rsl-rl-lib 5.x ``VecEnv`` over the batched MuJoCo simulator.
+
+Per control step (50 Hz at the default timestep and decimation): the policy's leg actions become PD targets
+``q_default + action_scale * a``; the arms follow the disturbance generator (random pose targets in Stage I,
+time-warped clips in Stage II), the waist and grippers hold their default pose; targets reach the actuators
+after a per-env action lag of 2-8 physics substeps; torque noise is injected on the legs. The waist is not the
+policy's: on the X2 layout it is a single yaw joint the upper-body controller owns.
+
+Observations (TensorDict): ``policy`` stacks ``history`` frames (newest first) of
+``[u_t (4), w * ang_vel_scale (3), g (3), q - q_default (Jo), qd * joint_vel_scale (Jo), a_{t-1} (L)]`` with
+lagged IMU (w, g) and joint readings; Jo = legs + waist + arms. ``privileged`` (critic only) adds base linear
+velocity, pelvis height, foot contacts, the shaped references, unlagged IMU and the randomisation parameters.
+
+Episodes end on a fall (tilt beyond 60 degrees or the pelvis below half its standing height), a MuJoCo
+failure or NaN (counted in ``extras["log"]["Metrics/nan_resets"]``), or the time limit (``time_outs``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import mujoco
+import numpy as np
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from wbvla_cli.errors import ConfigError
+from wbvla_cli.lmo import rewards as R
+from wbvla_cli.lmo.arm_motion import (
+    ClipLibrary,
+    ClipPlayer,
+    RandomArmTargets,
+    generate_library,
+    read_clip_file,
+)
+from wbvla_cli.lmo.commands import CommandSampler, ReferenceShaper, SegmentTracker
+from wbvla_cli.lmo.config import LmoEnvConfig
+from wbvla_cli.lmo.symmetry import Mirror, joint_mirror
+from wbvla_cli.robots import registry
+from wbvla_cli.robots.posture import squat_pose
+from wbvla_cli.sim.batched import BatchedSim, quat_to_mat
+from wbvla_cli.sim.delay import FractionalDelay
+from wbvla_cli.sim.randomization import DomainRandomization, Randomizer
+from wbvla_cli.sim.scene import SceneSpec, build_scene
+
+
+def default_clip_library(robot, model, seed: int = 0) -> ClipLibrary:
+    from wbvla_cli.robots.spec import RobotSpec
+
+    assert isinstance(robot, RobotSpec)
+    arms = robot.group_slice("arms")
+    default = robot.default_vector()[arms]
+    rng = np.array([model.jnt_range[model.joint(j).id] for j in robot.arms])
+    return generate_library(default, rng[:, 0], rng[:, 1], seed=seed)
+
+
+class LmoEnv(VecEnv):
+    """N envs of the LMO task. Shapes: N = num_envs, L = leg joints = num_actions."""
+
+    def __init__(self, cfg: LmoEnvConfig, clip_library: ClipLibrary | None = None):
+        self.cfg = cfg
+        self.device = "cpu"
+        self.robot = registry.get(cfg.robot)
+        dr0 = cfg.dr
+        lag_max = (
+            max(dr0.action_lag_steps[1], dr0.joint_lag_steps[1], dr0.imu_lag_steps[1]) if dr0.enabled else 0
+        )
+        self.scene = build_scene(
+            self.robot, SceneSpec(action_history=dr0.action_lag_steps[1] + 2 if dr0.enabled else 0)
+        )
+        self.sim = BatchedSim(self.scene, cfg.num_envs, threads=cfg.threads, decimation=cfg.decimation)
+        sim, robot, m = self.sim, self.robot, self.scene.model
+        self.num_envs = cfg.num_envs
+        self.dt = sim.control_dt
+        self.max_episode_length = int(round(cfg.episode_s / self.dt))
+        self.rng = np.random.default_rng(cfg.seed)
+        self._ep = torch.zeros(self.num_envs, dtype=torch.long)
+
+        # ---- joint groups
+        self.legs = robot.group_slice("legs")
+        self.arms = robot.group_slice("arms")
+        n_obs_j = robot.group_slice("arms").stop  # legs + waist + arms
+        self.obs_joints = np.arange(n_obs_j)
+        self.num_actions = self.legs.stop - self.legs.start
+        self.default = robot.default_vector()
+        self.default_leg = self.default[self.legs]
+        kp, kd, tl = robot.gain_vectors()
+        self.kp_leg, self.tl_leg = kp[self.legs], tl[self.legs]
+        jr = np.array([m.jnt_range[m.joint(j).id] for j in robot.actuated_joints])
+        self.q_lower, self.q_upper = jr[:, 0], jr[:, 1]
+        leg_names = robot.legs
+        self.knee_idx = np.array([i for i, j in enumerate(leg_names) if "knee" in j])
+        self.hip_idx = np.array([i for i, j in enumerate(leg_names) if "hip_roll" in j or "hip_yaw" in j])
+        self.ankle_idx = np.array([i for i, j in enumerate(leg_names) if "ankle_roll" in j])
+        self.roll_idx = np.array([i for i, j in enumerate(leg_names) if "roll" in j])
+        if len(self.knee_idx) != 2:
+            raise ConfigError(
+                f"robot '{robot.name}': the LMO environment needs exactly two leg joints named '*knee*'"
+            )
+        self.knee_body = np.array([m.jnt_bodyid[m.joint(leg_names[i]).id] for i in self.knee_idx])
+
+        # ---- nominal heights and the squat knee reference
+        stand = sim.standing_qpos()
+        b = self.scene.base_qpos_adr
+        self.h_nom = float(stand[b + 2])
+        self.max_drop = float(cfg.commands.squat_drop_m[1])
+        if self.max_drop > 0:
+            sq = squat_pose(self.scene, self.max_drop)
+            self.knee_squat = sq[self.legs][self.knee_idx]
+        else:
+            self.knee_squat = self.default_leg[self.knee_idx]
+        self.foot_corners = self._sole_corners()
+
+        # ---- commands, shaping, segments
+        self.commands = CommandSampler(self.num_envs, cfg.commands, self.dt, self.h_nom, self.rng)
+        self.shaper = ReferenceShaper(self.num_envs, cfg.shaping, self.dt)
+        self.segments = SegmentTracker(self.num_envs)
+        self.weights = {k: v for k, v in cfg.weights().items() if v != 0.0}
+
+        # ---- arms
+        arm_default = self.default[self.arms]
+        if cfg.arms.mode == "clips":
+            lib = clip_library
+            if lib is None:
+                lib = (
+                    read_clip_file(cfg.arms.clip_file, width=len(robot.arms))
+                    if cfg.arms.clip_file
+                    else default_clip_library(robot, m, cfg.seed)
+                )
+            if lib.width != len(robot.arms):
+                raise ConfigError(
+                    f"arm-motion clips have {lib.width} joints, robot '{robot.name}' has {len(robot.arms)} arm joints"
+                )
+            self.clip_library = lib
+            a = cfg.arms
+            self.arm_gen: Any = ClipPlayer(lib, self.num_envs, self.dt, self.rng, arm_default, segment_s=a.segment_s,
+                                           rate=a.rate, rate_jitter=a.rate_jitter, noise_std=a.noise_std)  # fmt: skip
+        elif cfg.arms.mode == "random":
+            self.arm_gen = RandomArmTargets(self.num_envs, self.dt, self.rng, arm_default, self.q_lower[self.arms],
+                                            self.q_upper[self.arms], cfg.arms.interval_s)  # fmt: skip
+            self.arm_gen.factor = cfg.arms.curriculum_start
+        else:
+            self.arm_gen = None
+        self.curriculum = {"falls": 0, "env_steps": 0}
+
+        # ---- randomisation
+        dr = cfg.dr
+        on = dr.enabled
+        self.dr_cfg = dr
+        self.dr_full = dr
+        self.dr_level = dr.curriculum_start if on else 0.0
+        self.randomizer = Randomizer(sim, self._sim_randomization(dr.at_level(self.dr_level)), self.rng)
+        self.max_lag = lag_max
+        self.action_lag = np.zeros(self.num_envs, dtype=np.int64)
+        self.imu_delay = FractionalDelay(self.num_envs, 6, self.max_lag, cfg.decimation)
+        self.joint_delay = FractionalDelay(self.num_envs, 2 * n_obs_j, self.max_lag, cfg.decimation)
+        self.dr_cfg = dr.at_level(self.dr_level)
+        self.push_steps = max(1, int(round(dr.push_interval_s / self.dt)))
+        self.push_phase = np.zeros(self.num_envs, dtype=np.int64)
+
+        # ---- buffers
+        L = self.num_actions
+        self.actions = np.zeros((self.num_envs, L))
+        self.actions_prev = np.zeros((self.num_envs, L))
+        self.actions_prev2 = np.zeros((self.num_envs, L))
+        self.qd_prev = np.zeros((self.num_envs, L))
+        self.foot_pos_prev = np.zeros((self.num_envs, 2, 3))
+        self.contact_prev = np.ones((self.num_envs, 2), dtype=bool)
+        self.air_time = np.zeros((self.num_envs, 2))
+        self.v_ref = np.zeros((self.num_envs, 3))
+        self.h_ref = np.full(self.num_envs, self.h_nom)
+        self.frame_dim = 4 + 6 + 2 * n_obs_j + L
+        self.obs_hist = np.zeros((self.num_envs, cfg.history, self.frame_dim), dtype=np.float32)
+        self.ep_sums: dict[str, np.ndarray] = {k: np.zeros(self.num_envs) for k in self.weights}
+        self.nan_resets = 0
+        self.total_falls = 0
+        self.physics_s = 0.0  # wall time inside the simulator's step (for the overhead benchmark)
+        self.mirror = self._build_mirror(m)
+
+        self._reset_envs(np.arange(self.num_envs))
+        self._obs = self._observe(np.arange(self.num_envs), fresh=True)
+
+    # ------------------------------------------------------------------ VecEnv
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        return self._ep
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        self._ep = value.to(torch.long).cpu().clone()
+
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """actions (N, L) -> (obs, rewards (N,), dones (N,), extras)."""
+        cfg, sim = self.cfg, self.sim
+        a = actions.detach().cpu().numpy().astype(np.float64)
+        bad_action = ~np.isfinite(a).all(axis=1)
+        a = np.clip(np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0), -100.0, 100.0)
+        self.actions_prev2[:] = self.actions_prev
+        self.actions_prev[:] = self.actions
+        self.actions[:] = a
+        targets = np.tile(self.default, (self.num_envs, 1))
+        targets[:, self.legs] = self.default_leg + cfg.action_scale * a
+        if self.arm_gen is not None:
+            targets[:, self.arms] = self.arm_gen.step()
+        if self.dr_cfg.enabled and self.dr_cfg.torque_injection > 0:
+            tau = np.zeros((self.num_envs, sim.nj))
+            tau[:, self.legs] = (
+                self.rng.uniform(-1, 1, (self.num_envs, self.num_actions))
+                * self.dr_cfg.torque_injection
+                * self.tl_leg
+            )
+            sim.set_joint_torque(tau)
+        sim.failed[:] = False
+        t_phys = time.perf_counter()
+        sim.step(targets)
+        self.physics_s += time.perf_counter() - t_phys
+
+        # ---- read the state
+        qpos, qvel = sim.qpos, sim.qvel
+        broken = (
+            sim.failed
+            | ~np.isfinite(qpos).all(axis=1)
+            | ~np.isfinite(qvel).all(axis=1)
+            | (np.abs(qvel).max(axis=1) > 1e3)
+            | bad_action
+        )
+        if broken.any():  # sanitise before anything reads it; these envs are reset below
+            bi = np.flatnonzero(broken)
+            sim.reset(bi)
+        st = self._state(targets)
+
+        # ---- commands and references
+        self.commands.step()
+        flags = self.commands.flags
+        if cfg.commands.mode == "velocity":
+            v_ref = flags * self.commands.v_goal
+            dh = np.clip(
+                self.commands.h_star - self.shaper.h_ref,
+                -cfg.shaping.height_rate_mps * self.dt,
+                cfg.shaping.height_rate_mps * self.dt,
+            )
+            self.shaper.h_ref += dh
+            h_ref = self.shaper.h_ref.copy()
+        else:
+            v_ref, h_ref = self.shaper.step(flags, self.commands.v_goal, self.commands.h_star)
+        self.v_ref, self.h_ref = v_ref, h_ref
+        speed = np.linalg.norm(st["lin_vel"][:, :2], axis=1) + np.abs(st["ang_vel"][:, 2])
+        _, j_dir = self.segments.step(flags, st["yaw"], speed)
+        moving = np.any(flags != 0, axis=1)
+
+        # ---- feet
+        contact = st["contact"]
+        first = contact & ~self.contact_prev
+        self.air_time += self.dt
+        air_at_touchdown = self.air_time * first
+        self.air_time[contact] = 0.0
+        self.contact_prev = contact
+        foot_vel = (st["foot_pos"] - self.foot_pos_prev) / self.dt
+        self.foot_pos_prev = st["foot_pos"]
+
+        knee_ref = self.default_leg[self.knee_idx] + ((self.h_nom - h_ref) / max(self.max_drop, 1e-6))[
+            :, None
+        ] * (self.knee_squat - self.default_leg[self.knee_idx])
+        rs = R.RewardState(
+            dt=self.dt, lin_vel=st["lin_vel"], ang_vel=st["ang_vel"], gravity=st["gravity"], v_ref=v_ref,
+            base_height=st["height"], h_ref=h_ref, moving=moving, q=st["q_leg"], qd=st["qd_leg"], qd_prev=self.qd_prev,
+            q_default=self.default_leg, q_target=targets[:, self.legs], q_lower=self.q_lower[self.legs],
+            q_upper=self.q_upper[self.legs], qd_limit=np.full(self.num_actions, cfg.qd_limit), tau=st["tau_leg"],
+            tau_limit=self.tl_leg, kp=self.kp_leg, knee_ref=knee_ref, knee_idx=self.knee_idx, hip_idx=self.hip_idx,
+            ankle_idx=self.ankle_idx, roll_idx=self.roll_idx, action=self.actions, action_prev=self.actions_prev,
+            action_prev2=self.actions_prev2, foot_contact=contact, first_contact=first, air_time=air_at_touchdown,
+            foot_z=st["foot_z"], foot_vel=foot_vel, foot_force=st["foot_force"], foot_corner_z=st["corner_z"],
+            foot_y=st["foot_y"], foot_toe_heel_y=st["toe_heel_y"], knee_y=st["knee_y"], j_dir=j_dir,
+        )  # fmt: skip
+        reward, terms = R.compute(rs, cfg.reward_params, self.weights)
+        self.qd_prev = st["qd_leg"]
+
+        # ---- terminations
+        fell = (st["up"] < cfg.terminate_tilt_cos) | (st["height"] < cfg.terminate_height_frac * self.h_nom)
+        terminated = fell | broken
+        reward = np.where(broken, 0.0, np.nan_to_num(reward, nan=0.0, posinf=0.0, neginf=0.0))
+        for k, v in terms.items():
+            self.ep_sums[k] += np.where(broken, 0.0, v)
+        self._ep += 1
+        ep = self._ep.numpy()
+        time_out = (ep >= self.max_episode_length) & ~terminated
+        done = terminated | time_out
+
+        # ---- pushes
+        if self.dr_cfg.enabled and self.dr_cfg.push_velocity_mps > 0:
+            push = np.flatnonzero(((ep + self.push_phase) % self.push_steps == 0) & ~done)
+            if push.size:
+                ang = self.rng.uniform(0, 2 * math.pi, push.size)
+                mag = self.rng.uniform(0, self.dr_cfg.push_velocity_mps, push.size)
+                d0 = self.scene.base_dof_adr
+                sim.qvel[push, d0] += mag * np.cos(ang)
+                sim.qvel[push, d0 + 1] += mag * np.sin(ang)
+                sim.batch.forward(push, stage=3)  # mjSTAGE_VEL: velocity-dependent quantities follow the push
+
+        # ---- logging and resets
+        log = self._log(st, flags, v_ref, done, time_out, fell & ~broken, broken)
+        self._update_curriculum(int((fell & ~broken).sum()))
+        ids = np.flatnonzero(done)
+        if ids.size:
+            self._reset_envs(ids)
+        self._obs = self._observe(ids, fresh=False, st=st)
+        extras = {"time_outs": torch.from_numpy(time_out), "log": log}
+        return self._obs, torch.from_numpy(reward.astype(np.float32)), torch.from_numpy(done), extras
+
+    # ------------------------------------------------------------------ pieces
+    @staticmethod
+    def _sim_randomization(dr) -> DomainRandomization:
+        on = dr.enabled
+        return DomainRandomization(
+            link_mass_scale=dr.link_mass_scale if on else (1.0, 1.0),
+            torso_payload_kg=dr.torso_payload_kg if on else (0.0, 0.0),
+            hand_payload_kg=dr.hand_payload_kg if on else (0.0, 0.0),
+            com_offset_m=dr.com_offset_m if on else 0.0,
+            friction=dr.friction if on else (1.0, 1.0),
+            restitution=dr.restitution if on else (0.0, 0.0),
+            kp_scale=dr.kp_scale if on else (1.0, 1.0),
+            kd_scale=dr.kd_scale if on else (1.0, 1.0),
+            actuation_offset_rad=dr.actuation_offset_rad if on else 0.0,
+        )
+
+    def set_dr_level(self, level: float) -> None:
+        """Scale every randomisation range (0: nominal, 1: the table); applies to envs as they reset."""
+        self.dr_level = float(min(max(level, 0.0), 1.0))
+        self.dr_cfg = self.dr_full.at_level(self.dr_level)
+        cfg = self._sim_randomization(self.dr_cfg)
+        cfg.validate()
+        self.randomizer.cfg = cfg
+
+    def curriculum_state(self) -> dict[str, float]:
+        out = {"dr_level": self.dr_level}
+        if isinstance(self.arm_gen, RandomArmTargets):
+            out["arm_range"] = self.arm_gen.factor
+        return out
+
+    def load_curriculum_state(self, state: dict[str, float]) -> None:
+        if "dr_level" in state and self.dr_full.enabled:
+            self.set_dr_level(state["dr_level"])
+        if "arm_range" in state and isinstance(self.arm_gen, RandomArmTargets):
+            self.arm_gen.factor = float(state["arm_range"])
+
+    def _sole_corners(self) -> np.ndarray:
+        """(2, 4, 3) sole corner points of each foot in its body frame, from its collision geoms' boxes."""
+        m = self.scene.model
+        out = []
+        for f in self.scene.foot_ids:
+            pts = []
+            for g in range(m.ngeom):
+                if m.geom_bodyid[g] != f or not (m.geom_contype[g] or m.geom_conaffinity[g]):
+                    continue
+                c, h = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
+                rot9 = np.zeros(9)
+                mujoco.mju_quat2Mat(rot9, m.geom_quat[g])
+                R_ = rot9.reshape(3, 3)
+                for sx in (-1, 1):
+                    for sy in (-1, 1):
+                        for sz in (-1, 1):
+                            pts.append(m.geom_pos[g] + R_ @ (c + h * np.array([sx, sy, sz])))
+            if not pts:
+                raise ConfigError(
+                    f"robot '{self.robot.name}': foot body {m.body(f).name} has no collision geoms"
+                )
+            p = np.array(pts)
+            lo, hi = p.min(0), p.max(0)
+            out.append(
+                [[lo[0], lo[1], lo[2]], [lo[0], hi[1], lo[2]], [hi[0], lo[1], lo[2]], [hi[0], hi[1], lo[2]]]
+            )
+        return np.array(out)
+
+    def _state(self, targets: np.ndarray) -> dict[str, np.ndarray]:
+        sim = self.sim
+        qpos, qvel = sim.qpos, sim.qvel
+        b, d = self.scene.base_qpos_adr, self.scene.base_dof_adr
+        Rb = quat_to_mat(qpos[:, b + 3 : b + 7])  # (N, 3, 3) base -> world
+        base = qpos[:, b : b + 3]
+        lin = np.matmul(qvel[:, None, d : d + 3], Rb)[:, 0]  # R^T v
+        ang = qvel[:, d + 3 : d + 6]
+        grav = -Rb[:, 2, :]
+        yaw = np.arctan2(Rb[:, 1, 0], Rb[:, 0, 0])
+        q, qd = qpos[:, self.scene.qpos_adr], qvel[:, self.scene.dof_adr]
+        foot_pos = sim.foot_pos  # (N, 2, 3)
+        Rf = sim.body_rot(self.scene.foot_ids)  # (N, 2, 3, 3)
+        corners = foot_pos[:, :, None, :] + np.matmul(
+            self.foot_corners[None], np.swapaxes(Rf, 2, 3)
+        )  # (N, 2, 4, 3)
+        corner_z = corners[..., 2]
+        rel_b = np.matmul(corners - base[:, None, None, :], Rb[:, None])  # base frame
+        toe_heel_y = np.stack(
+            [rel_b[:, :, 2:, 1].mean(-1), rel_b[:, :, :2, 1].mean(-1)], axis=-1
+        )  # (N, 2, 2)
+        foot_y = rel_b[:, :, :, 1].mean(-1)
+        knees = sim._xpos[:, self.knee_body]  # (N, 2, 3)
+        knee_y = np.matmul(knees - base[:, None, :], Rb)[:, :, 1]
+        return {
+            "lin_vel": lin, "ang_vel": ang, "gravity": grav, "yaw": yaw, "height": base[:, 2], "up": Rb[:, 2, 2],
+            "q": q, "qd": qd, "q_leg": q[:, self.legs], "qd_leg": qd[:, self.legs],
+            "tau_leg": sim.actuator_force[:, self.legs], "contact": sim.foot_contact, "foot_force": sim.foot_force,
+            "foot_pos": foot_pos, "foot_z": corner_z.min(axis=2), "corner_z": corner_z, "foot_y": foot_y,
+            "toe_heel_y": toe_heel_y, "knee_y": knee_y, "base_pos": base,
+        }  # fmt: skip
+
+    def _reset_envs(self, ids: np.ndarray) -> None:
+        sim, n = self.sim, len(ids)
+        self.randomizer.apply(ids)
+        q0 = np.tile(sim.standing_qpos(), (n, 1))
+        b = self.scene.base_qpos_adr
+        dr = self.dr_cfg
+        if dr.enabled:
+            scale = self.rng.uniform(*dr.init_joint_scale, size=(n, self.num_actions))
+            q0[:, self.scene.qpos_adr[self.legs]] = self.default_leg * scale
+            q0[:, b : b + 2] += self.rng.uniform(-dr.body_displacement_m, dr.body_displacement_m, size=(n, 2))
+            q0[:, b + 2] += 0.01
+        yaw = self.rng.uniform(-math.pi, math.pi, n)
+        q0[:, b + 3 : b + 7] = np.stack([np.cos(yaw / 2), np.zeros(n), np.zeros(n), np.sin(yaw / 2)], axis=1)
+        sim.reset(ids, qpos=q0)
+        sim.set_joint_torque(np.zeros((n, sim.nj)), ids)
+        if dr.enabled:
+            lo, hi = dr.action_lag_steps
+            self.action_lag[ids] = self.rng.integers(lo, hi + 1, n)
+            sim.set_action_lag(self.action_lag[ids], ids)
+            self.imu_delay.set_lags(self.rng.integers(dr.imu_lag_steps[0], dr.imu_lag_steps[1] + 1, n), ids)
+            self.joint_delay.set_lags(
+                self.rng.integers(dr.joint_lag_steps[0], dr.joint_lag_steps[1] + 1, n), ids
+            )
+        self.push_phase[ids] = self.rng.integers(0, self.push_steps, n)
+        self.commands.reset(ids)
+        self.shaper.reset(ids, np.full(n, self.h_nom))
+        self.segments.reset(ids)
+        if self.arm_gen is not None:
+            self.arm_gen.reset(ids)
+        for arr in (self.actions, self.actions_prev, self.actions_prev2, self.qd_prev, self.air_time):
+            arr[ids] = 0.0
+        self.contact_prev[ids] = True
+        self.foot_pos_prev[ids] = sim.foot_pos[ids]
+        for v in self.ep_sums.values():
+            v[ids] = 0.0
+        self._ep[torch.as_tensor(ids)] = 0
+        self.v_ref[ids] = 0.0
+        self.h_ref[ids] = self.h_nom
+
+    def _readings(
+        self, ids: np.ndarray | None = None, st: dict[str, np.ndarray] | None = None
+    ) -> dict[str, np.ndarray]:
+        """Unlagged sensor readings for the envs ``ids`` (all if None), from ``st`` when given, else the sim."""
+        sim, c = self.sim, self.cfg
+        if st is None:
+            sel = slice(None) if ids is None else ids
+            qpos, qvel = sim.qpos[sel], sim.qvel[sel]
+            b, d = self.scene.base_qpos_adr, self.scene.base_dof_adr
+            Rb = quat_to_mat(qpos[:, b + 3 : b + 7])
+            lin = np.matmul(qvel[:, None, d : d + 3], Rb)[:, 0]
+            st = {"ang_vel": qvel[:, d + 3 : d + 6], "gravity": -Rb[:, 2, :], "q": qpos[:, self.scene.qpos_adr],
+                  "qd": qvel[:, self.scene.dof_adr], "lin_vel": lin, "height": qpos[:, b + 2],
+                  "contact": sim.foot_contact[sel]}  # fmt: skip
+        jo = self.obs_joints
+        return {
+            "imu": np.concatenate([st["ang_vel"] * c.ang_vel_scale, st["gravity"]], axis=1),
+            "joints": np.concatenate(
+                [st["q"][:, jo] - self.default[jo], st["qd"][:, jo] * c.joint_vel_scale], axis=1
+            ),
+            "lin_vel": st["lin_vel"],
+            "height": st["height"],
+            "contact": st["contact"],
+        }
+
+    def _observe(
+        self, reset_ids: np.ndarray, fresh: bool, st: dict[str, np.ndarray] | None = None
+    ) -> TensorDict:
+        """Observations after a step (``st``: the pre-reset state of every env; reset envs are re-read)."""
+        if fresh:
+            r = self._readings()
+            all_ids = np.arange(self.num_envs)
+            self.imu_delay.reset(all_ids, r["imu"])
+            self.joint_delay.reset(all_ids, r["joints"])
+        else:
+            r = self._readings(st=st)
+            if reset_ids.size:
+                fresh_rows = self._readings(reset_ids)
+                for k, v in fresh_rows.items():
+                    r[k][reset_ids] = v
+            self.imu_delay.push(r["imu"])
+            self.joint_delay.push(r["joints"])
+            if reset_ids.size:
+                self.imu_delay.reset(reset_ids, r["imu"][reset_ids])
+                self.joint_delay.reset(reset_ids, r["joints"][reset_ids])
+        frame = np.concatenate(
+            [self.commands.observation, self.imu_delay.get(), self.joint_delay.get(), self.actions], axis=1
+        )
+        self.obs_hist[:, 1:] = self.obs_hist[:, :-1]
+        self.obs_hist[:, 0] = frame
+        rid = np.arange(self.num_envs) if fresh else reset_ids
+        if rid.size:
+            self.obs_hist[rid] = frame[rid][:, None, :]
+        p = self.randomizer.params
+        n = self.num_envs
+        priv = np.empty((n, 20), dtype=np.float32)
+        priv[:, 0:3] = r["lin_vel"] * 2.0
+        priv[:, 3] = r["height"] - self.h_nom
+        priv[:, 4:6] = r["contact"]
+        priv[:, 6:9] = self.v_ref
+        priv[:, 9] = self.h_ref - self.h_nom
+        priv[:, 10:16] = r["imu"]
+        priv[:, 16] = p["friction"] if "friction" in p else 1.0
+        priv[:, 17] = p["torso_payload"] / 10.0 if "torso_payload" in p else 0.0
+        priv[:, 18] = p["kp_scale"].mean(axis=1) if "kp_scale" in p else 1.0
+        priv[:, 19] = self.action_lag / 8.0
+        return TensorDict(
+            {
+                "policy": torch.from_numpy(self.obs_hist.reshape(n, -1).copy()),
+                "privileged": torch.from_numpy(priv),
+            },
+            batch_size=[n],
+        )
+
+    def _log(self, st, flags, v_ref, done, time_out, fell, broken) -> dict[str, Any]:
+        log: dict[str, Any] = {}
+        ids = np.flatnonzero(done)
+        if ids.size:
+            ep_s = self.cfg.episode_s
+            for k, v in self.ep_sums.items():
+                log[f"Episode_Reward/{k}"] = float(v[ids].mean() / ep_s)
+            log["Episode/fall_rate"] = float(fell[ids].mean())
+            log["Episode/length_s"] = float(self._ep.numpy()[ids].mean() * self.dt)
+        self.nan_resets += int(broken.sum())
+        self.total_falls += int(fell.sum())
+        log["Metrics/alive_s"] = float(self._ep.numpy().mean() * self.dt)
+        log["Metrics/nan_resets"] = float(self.nan_resets)
+        log["Metrics/falls_total"] = float(self.total_falls)
+        # commanded-direction progress: speed along the flag over the reference speed, per axis
+        meas = np.stack([st["lin_vel"][:, 0], st["lin_vel"][:, 1], st["ang_vel"][:, 2]], axis=1)
+        for i, ax in enumerate(("x", "y", "yaw")):
+            on = (flags[:, i] != 0) & (np.abs(v_ref[:, i]) > 0.05)
+            if on.any():
+                log[f"Metrics/progress_{ax}"] = float(
+                    np.sum(meas[on, i] * np.sign(v_ref[on, i])) / np.sum(np.abs(v_ref[on, i]))
+                )
+                log[f"Metrics/track_err_{ax}"] = float(np.mean(np.abs(meas[on, i] - v_ref[on, i])))
+        still = ~np.any(flags != 0, axis=1)
+        if still.any():
+            log["Metrics/still_speed"] = float(np.mean(np.linalg.norm(st["lin_vel"][still, :2], axis=1)))
+        if isinstance(self.arm_gen, RandomArmTargets):
+            log["Curriculum/arm_range"] = float(self.arm_gen.factor)
+        log["Curriculum/dr_level"] = float(self.dr_level)
+        return log
+
+    def _update_curriculum(self, falls: int) -> None:
+        """Every 2 s of simulated time across all envs: if falls are rare enough that the expected lifetime
+        (env-steps per fall) exceeds ``curriculum_episode_frac * episode_s``, widen the arm range and raise the
+        randomisation level."""
+        c = self.curriculum
+        c["falls"] += falls
+        c["env_steps"] += self.num_envs
+        if c["env_steps"] < self.num_envs * int(round(2.0 / self.dt)):
+            return
+        lifetime_s = c["env_steps"] * self.dt / max(c["falls"], 1)
+        if lifetime_s >= self.cfg.curriculum_episode_frac * self.cfg.episode_s:
+            if isinstance(self.arm_gen, RandomArmTargets):
+                self.arm_gen.factor = min(1.0, self.arm_gen.factor + self.cfg.arms.curriculum_step)
+            if self.dr_full.enabled and self.dr_level < 1.0:
+                self.set_dr_level(self.dr_level + self.dr_full.curriculum_step)
+        c["falls"] = c["env_steps"] = 0
+
+    def _build_mirror(self, model) -> Mirror | None:
+        robot = self.robot
+        try:
+            jp, js = joint_mirror(model, robot.actuated_joints[: len(self.obs_joints)])
+            ap, asg = joint_mirror(model, robot.legs)
+        except ConfigError:
+            return None
+        Jo = len(self.obs_joints)
+        # frame: u(4) | w(3) g(3) | q(Jo) qd(Jo) | a(L)
+        perm = list(range(4 + 6))
+        sign = [1.0, -1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0]
+        off = 10
+        perm += [off + int(p) for p in jp]
+        sign += list(js)
+        perm += [off + Jo + int(p) for p in jp]
+        sign += list(js)
+        perm += [off + 2 * Jo + int(p) for p in ap]
+        sign += list(asg)
+        F = self.frame_dim
+        H = self.cfg.history
+        pperm = np.concatenate([np.array(perm) + h * F for h in range(H)])
+        psign = np.tile(np.array(sign), H)
+        # privileged: lin(3) dh(1) contacts(2) vref(3) dhref(1) w(3) g(3) friction payload kp lag
+        vperm = [0, 1, 2, 3, 5, 4, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]
+        vsign = [1, -1, 1, 1, 1, 1, 1, -1, -1, 1, -1, 1, -1, 1, -1, 1, 1, 1, 1, 1]
+        return Mirror(pperm, psign, np.array(vperm), np.array(vsign, dtype=float), ap, asg)
+
+    # ------------------------------------------------------------------ layout (for the sidecar)
+    def observation_layout(self) -> list[dict[str, Any]]:
+        Jo = len(self.obs_joints)
+        cmd = (
+            ["s_x", "s_y", "s_psi", "h_star"]
+            if self.cfg.commands.mode == "discrete"
+            else ["v_x", "v_y", "w_z", "h_star"]
+        )
+        return [
+            {"name": "command", "size": 4, "fields": cmd, "scale": 1.0},
+            {"name": "base_ang_vel", "size": 3, "scale": self.cfg.ang_vel_scale, "frame": "base"},
+            {"name": "projected_gravity", "size": 3, "scale": 1.0, "frame": "base"},
+            {"name": "joint_pos_minus_default", "size": Jo, "scale": 1.0},
+            {"name": "joint_vel", "size": Jo, "scale": self.cfg.joint_vel_scale},
+            {"name": "previous_action", "size": self.num_actions, "scale": 1.0},
+        ]
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,314 @@
+"""Training of an LMO controller with rsl-rl-lib's ``OnPolicyRunner`` (PPO), stage by stage.
+
+Layout of a ``train-lmo`` run directory::
+
+    stage1/ tensorboard/ (rsl-rl scalars), checkpoint.pt (latest, for --resume), model.pt (final),
+            policy.onnx, policy.pt, policy.json
+    stage2/ ...              (initialised from stage1/model.pt, or from --init RUN)
+    policy.onnx, policy.pt, policy.json   (the last stage's export)
+    curves.png, metrics.jsonl, summary.json
+
+A stage is done when its ``model.pt`` exists; ``--resume`` skips done stages and continues the current one
+from ``checkpoint.pt`` (weights, optimiser, iteration; the simulation restarts from fresh episodes).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from wbvla_cli.errors import ConfigError, RunError
+from wbvla_cli.fsutil import atomic_path, write_json
+from wbvla_cli.lmo.config import PPOConfig, TrainLmoConfig, get_controller
+from wbvla_cli.runs import Run, RunInfo
+
+
+def runner_config(ppo: PPOConfig, symmetry: bool) -> dict[str, Any]:
+    """rsl-rl 5.x train_cfg dict (a fresh dict every call: rsl-rl pops keys out of it)."""
+    alg: dict[str, Any] = {
+        "class_name": "PPO",
+        "learning_rate": ppo.learning_rate,
+        "num_learning_epochs": ppo.num_learning_epochs,
+        "num_mini_batches": ppo.num_mini_batches,
+        "clip_param": ppo.clip_param,
+        "entropy_coef": ppo.entropy_coef,
+        "gamma": ppo.gamma,
+        "lam": ppo.lam,
+        "desired_kl": ppo.desired_kl,
+        "max_grad_norm": ppo.max_grad_norm,
+        "schedule": "adaptive",
+        "value_loss_coef": 1.0,
+        "use_clipped_value_loss": True,
+    }
+    if symmetry:
+        from wbvla_cli.lmo.symmetry import augment
+
+        alg["symmetry_cfg"] = {
+            "data_augmentation_func": augment,
+            "use_data_augmentation": True,
+            "use_mirror_loss": False,
+        }
+    model = {"class_name": "MLPModel", "hidden_dims": list(ppo.hidden_dims), "activation": ppo.activation,
+             "obs_normalization": ppo.obs_normalization}  # fmt: skip
+    return {
+        "num_steps_per_env": ppo.num_steps_per_env,
+        "save_interval": 10**9,
+        "obs_groups": {"actor": ["policy"], "critic": ["policy", "privileged"]},
+        "algorithm": alg,
+        "actor": {
+            **model,
+            "distribution_cfg": {
+                "class_name": "GaussianDistribution",
+                "init_std": ppo.init_std,
+                "std_type": "scalar",
+            },
+        },
+        "critic": dict(model),
+        "logger": "tensorboard",
+        "check_for_nan": True,
+    }
+
+
+def make_runner(env, ppo: PPOConfig, log_dir: Path, on_iteration, device: str):
+    from rsl_rl.runners import OnPolicyRunner
+    from rsl_rl.utils.logger import Logger
+
+    class _Logger(Logger):
+        def log(self, it, *args, **kwargs):  # type: ignore[override]
+            collect, learn = kwargs.get("collect_time", 0.0), kwargs.get("learn_time", 0.0)
+            extras = list(self.ep_extras)
+            with contextlib.redirect_stdout(io.StringIO()):
+                super().log(it, *args, **kwargs)
+            on_iteration(it, extras, kwargs.get("loss_dict", {}), collect, learn, self)
+
+    class _Runner(OnPolicyRunner):
+        checkpoint_path: Path | None = None
+
+        def save(
+            self, path: str, infos: dict | None = None
+        ) -> None:  # rsl-rl's own saves go to our checkpoint
+            if self.checkpoint_path is None:
+                return
+            save_runner(self, self.checkpoint_path, self.current_learning_iteration + 1)
+
+    use_sym = ppo.symmetry and env.mirror is not None
+    cfg = copy.deepcopy(runner_config(ppo, use_sym))
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner = _Runner(env, cfg, log_dir=str(log_dir), device=device)
+    old = runner.logger
+    runner.logger = _Logger(log_dir=old.log_dir, cfg=old.cfg, env_cfg=old.env_cfg, num_envs=old.num_envs,
+                            is_distributed=False, gpu_world_size=1, gpu_global_rank=0, device=old.device)  # fmt: skip
+    runner.logger.git_status_repos = []
+    return runner, use_sym
+
+
+def save_runner(runner, path: Path, iterations_done: int) -> None:
+    d = runner.alg.save()
+    d["iter"] = int(iterations_done)
+    d["infos"] = {"iterations_done": int(iterations_done), "curriculum": runner.env.curriculum_state()}
+    with atomic_path(path) as tmp:
+        torch.save(d, tmp)
+
+
+def load_weights(runner, path: Path, full: bool) -> int:
+    """Load a checkpoint: everything including the curriculum (resume) or the actor and critic alone (init).
+    Returns its iteration."""
+    try:
+        d = torch.load(path, weights_only=False, map_location="cpu")
+    except Exception as e:
+        raise RunError(f"checkpoint {path} cannot be read: {str(e).splitlines()[0]}") from None
+    load_cfg = None if full else {"actor": True, "critic": True}
+    try:
+        runner.alg.load(d, load_cfg, strict=True)
+    except RuntimeError as e:
+        raise RunError(f"checkpoint {path} does not fit this policy (different observation or network size): "
+                       f"{str(e).splitlines()[0]}") from None  # fmt: skip
+    if full:
+        runner.env.load_curriculum_state((d.get("infos") or {}).get("curriculum", {}))
+    return int(d.get("iter", 0))
+
+
+def check_init(info: RunInfo, cfg: TrainLmoConfig) -> Path:
+    """The model of a complete train-lmo run usable as ``--init`` for this config."""
+    if info.stage != "train-lmo":
+        raise RunError(f"--init {info.path} is a '{info.stage}' run; expected a 'train-lmo' run")
+    rc = info.config
+    if rc.get("robot") != cfg.robot:
+        raise RunError(f"--init {info.path} trained robot '{rc.get('robot')}', this run is for '{cfg.robot}'")
+    if rc.get("controller") != cfg.controller:
+        raise RunError(
+            f"--init {info.path} trained controller '{rc.get('controller')}', this run is '{cfg.controller}'"
+        )
+    last = max(rc.get("stages", [1]))
+    model = info.path / f"stage{last}" / "model.pt"
+    if not model.is_file():
+        raise RunError(f"--init {info.path} has no stage{last}/model.pt")
+    return model
+
+
+def _scalar(extras: list[dict], key: str) -> float | None:
+    vals = [float(e[key]) for e in extras if key in e]
+    return float(np.mean(vals)) if vals else None
+
+
+LOGGED = (
+    "Episode/fall_rate", "Episode/length_s", "Metrics/progress_x", "Metrics/progress_y", "Metrics/progress_yaw",
+    "Metrics/track_err_x", "Metrics/still_speed", "Metrics/nan_resets", "Metrics/alive_s", "Curriculum/arm_range",
+    "Curriculum/dr_level",
+)  # fmt: skip
+
+
+def train(run: Run, cfg: TrainLmoConfig, ui, resumed: bool) -> dict[str, Any]:
+    """Train every stage of ``cfg.stages`` in order; each starts from the previous stage's model."""
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(max(1, cfg.threads))
+    ctrl = get_controller(cfg.controller)
+    prev_model = check_init(RunInfo.load(cfg.init), cfg) if cfg.init else None
+    if cfg.init is None and cfg.stages[0] == 2 and ctrl.name != "lmo-no-stage1":
+        raise ConfigError(
+            f"stage 2 of '{ctrl.name}' starts from a Stage I policy: pass --init RUN (or --stages 1,2)"
+        )
+    summary: dict[str, Any] = {"controller": cfg.controller, "robot": cfg.robot, "stages": {}}
+    base_it = 0
+    for stage in cfg.stages:
+        sdir = run.path / f"stage{stage}"
+        if (sdir / "model.pt").is_file() and (sdir / "policy.json").is_file():  # done in an earlier process
+            summary["stages"][str(stage)] = read_stage_summary(sdir)
+        else:
+            summary["stages"][str(stage)] = train_stage(run, cfg, ui, resumed, stage, base_it, prev_model)
+        prev_model = sdir / "model.pt"
+        base_it += cfg.stage_iterations(stage)
+    last = max(cfg.stages)
+    for name in ("policy.onnx", "policy.pt", "policy.json"):
+        with run.artifact(name) as tmp:
+            shutil.copyfile(run.path / f"stage{last}" / name, tmp)
+    plot_curves(run)
+    summary["policy"] = str(run.path / "policy.onnx")
+    summary["env_steps"] = int(sum(s.get("env_steps", 0) for s in summary["stages"].values()))
+    run.write_json("summary.json", summary)
+    return summary
+
+
+def train_stage(
+    run: Run, cfg: TrainLmoConfig, ui, resumed: bool, stage: int, base_it: int, prev_model: Path | None
+) -> dict[str, Any]:
+    """One stage: build the env and runner, resume or initialise, learn, save, export."""
+    from wbvla_cli.lmo.env import LmoEnv
+    from wbvla_cli.lmo.export import export_policy
+
+    sdir = run.path / f"stage{stage}"
+    sdir.mkdir(exist_ok=True)
+    n_it = cfg.stage_iterations(stage)
+    env = LmoEnv(cfg.env_config(stage))
+    steps_per_it = env.num_envs * cfg.ppo.num_steps_per_env
+    t0 = time.time()
+    stats = {"collect_s": 0.0, "learn_s": 0.0}
+    ck = sdir / "checkpoint.pt"
+    holder: dict[str, Any] = {}
+
+    with ui.progress(f"train-lmo {cfg.controller} stage {stage}", n_it) as advance:
+
+        def on_iteration(it, extras, losses, collect, learn, logger) -> None:
+            done = it + 1
+            stats["collect_s"] += collect
+            stats["learn_s"] += learn
+            runner = holder["runner"]
+            rec: dict[str, Any] = {
+                "stage": stage,
+                "iteration": done,
+                "mean_reward": float(np.mean(logger.rewbuffer)) if logger.rewbuffer else None,
+                "mean_episode_s": float(np.mean(logger.lenbuffer)) * env.dt if logger.lenbuffer else None,
+                "collect_s": collect,
+                "learn_s": learn,
+                "steps_per_s": steps_per_it / max(collect + learn, 1e-9),
+                "action_std": float(runner.alg.get_policy().output_std.detach().mean()),
+            }
+            for key in LOGGED:
+                v = _scalar(extras, key)
+                if v is not None:
+                    rec[key.split("/")[1]] = v
+            rec.update({f"loss_{k}": float(v) for k, v in losses.items()})
+            run.log_metrics(base_it + done, **rec)
+            if done % cfg.checkpoint_every == 0 and done < n_it:
+                save_runner(runner, ck, done)
+            advance(1)
+
+        runner, used_sym = make_runner(env, cfg.ppo, sdir / "tensorboard", on_iteration, cfg.device)
+        holder["runner"] = runner
+        start = 0
+        if resumed and ck.is_file():
+            start = load_weights(runner, ck, full=True)
+            run.truncate_metrics(base_it + start)
+            advance(start)
+        elif prev_model is not None:
+            load_weights(runner, prev_model, full=False)
+        runner.current_learning_iteration = start
+        if n_it - start > 0:
+            runner.learn(n_it - start, init_at_random_ep_len=True)
+    save_runner(runner, sdir / "model.pt", n_it)
+    export_policy(runner, env, sdir, cfg.controller, stage)
+    ck.unlink(missing_ok=True)
+    out = {
+        "iterations": n_it,
+        "env_steps": int(n_it * steps_per_it),
+        "wall_s": time.time() - t0,
+        "collect_s": stats["collect_s"],
+        "learn_s": stats["learn_s"],
+        "symmetry": used_sym,
+        "nan_resets": int(env.nan_resets),
+        "final": last_metrics(run, stage),
+    }
+    write_json(sdir / "stage_summary.json", out)
+    return out
+
+
+def read_stage_summary(sdir: Path) -> dict[str, Any]:
+    import json
+
+    p = sdir / "stage_summary.json"
+    return json.loads(p.read_text()) if p.is_file() else {}
+
+
+def last_metrics(run: Run, stage: int) -> dict[str, Any]:
+    rows = [m for m in run.read_metrics() if m.get("stage") == stage]
+    if not rows:
+        return {}
+    tail = rows[-max(1, len(rows) // 10) :]
+    keys = (
+        "mean_reward",
+        "mean_episode_s",
+        "alive_s",
+        "fall_rate",
+        "progress_x",
+        "progress_y",
+        "progress_yaw",
+        "still_speed",
+    )
+    out = {}
+    for k in keys:
+        vals = [r[k] for r in tail if r.get(k) is not None]
+        if vals:
+            out[k] = float(np.mean(vals))
+    return out
+
+
+def plot_curves(run: Run) -> None:
+    from wbvla_cli.plotting import training_curves
+
+    rows = run.read_metrics()
+    if not rows:
+        return
+    with run.artifact("curves.png") as tmp:
+        training_curves(tmp, rows)
+
+
+os.environ.setdefault("MUJOCO_GL", "egl")
