@@ -8,6 +8,7 @@ import sys
 import typer
 
 from wbvla_cli import __version__
+from wbvla_cli.cli import lmo as lmo_cmd
 from wbvla_cli.cli import robots as robots_cmd
 from wbvla_cli.cli import sim as sim_cmd
 from wbvla_cli.errors import WbvlaError
@@ -39,6 +40,13 @@ def _root(
 app.command("robots", help="List the registered robots (or describe one).")(robots_cmd.robots)
 app.command("sim", help="Simulate a robot standing and squatting under PD; writes an MP4 and a CoM plot.")(
     sim_cmd.sim
+)
+app.command(
+    "train-lmo",
+    help="Train the LMO lower-body controller with PPO (rsl-rl); exports ONNX, TorchScript and a sidecar.",
+)(lmo_cmd.train_lmo)
+app.command("arm-motion", help="Write the built-in arm-motion clip library in the aligned_joints.h5 layout.")(
+    lmo_cmd.arm_motion
 )
 
 

@@ -1,0 +1,176 @@
+import numpy as np
+import pytest
+import torch
+
+from wbvla_cli.lmo.config import TrainLmoConfig
+from wbvla_cli.lmo.env import LmoEnv
+from wbvla_cli.lmo.rewards import TERMS
+from wbvla_cli.lmo.symmetry import augment
+from wbvla_cli.robots import registry
+from wbvla_cli.sim.batched import BatchedSim
+from wbvla_cli.sim.scene import SceneSpec, build_scene
+
+
+def make_env(stage=1, n=8, **over):
+    cfg = TrainLmoConfig(num_envs=n, threads=1, stages=(1, 2), **{f"stage{stage}": over}).env_config(stage)
+    return LmoEnv(cfg)
+
+
+def test_vecenv_contract_shapes_and_logs():
+    env = make_env()
+    obs = env.get_observations()
+    n, L = env.num_envs, env.num_actions
+    assert L == 12 and set(obs.keys()) == {"policy", "privileged"}
+    assert obs["policy"].shape == (n, env.frame_dim * env.cfg.history)
+    assert obs["policy"].dtype == torch.float32
+    obs, rew, done, extras = env.step(torch.zeros(n, L))
+    assert rew.shape == (n,) and done.shape == (n,) and done.dtype == torch.bool
+    assert extras["time_outs"].shape == (n,)
+    assert isinstance(env.episode_length_buf, torch.Tensor) and int(env.episode_length_buf.max()) == 1
+    assert env.max_episode_length == 1000
+    log = extras["log"]
+    assert all(k.count("/") == 1 for k in log)
+    assert "Metrics/nan_resets" in log and "Metrics/alive_s" in log
+    # per-term episode sums are logged for every weighted term when episodes end
+    env2 = make_env(episode_s=0.1)
+    for _ in range(5):
+        _, _, d, ex = env2.step(torch.zeros(env2.num_envs, L))
+        if d.any():
+            break
+    assert d.all() and ex["time_outs"].all()  # time limit, not falls
+    assert {k.split("/")[1] for k in ex["log"] if k.startswith("Episode_Reward/")} == set(env2.weights)
+    assert set(env2.weights) <= set(TERMS)
+    assert int(env2.episode_length_buf.max()) == 0  # auto-reset
+
+
+def test_nan_actions_reset_the_env_and_are_counted():
+    env = make_env()
+    a = torch.zeros(env.num_envs, env.num_actions)
+    a[2, 0] = float("nan")
+    obs, rew, done, extras = env.step(a)
+    assert bool(done[2]) and not bool(extras["time_outs"][2])
+    assert extras["log"]["Metrics/nan_resets"] == 1.0
+    assert torch.isfinite(obs["policy"]).all() and torch.isfinite(rew).all()
+    obs, rew, done, _ = env.step(torch.zeros(env.num_envs, env.num_actions))
+    assert torch.isfinite(obs["policy"]).all()
+
+
+def test_standing_without_randomisation_survives_and_discrete_commands_are_observed():
+    env = make_env(n=4, dr={"enabled": False}, arms={"mode": "default"})
+    falls = 0
+    for _ in range(100):
+        obs, _, done, ex = env.step(torch.zeros(4, env.num_actions))
+        falls += int(done.sum())
+    assert falls == 0
+    u = obs["policy"][:, :4].numpy()
+    assert set(np.unique(u[:, :3])) <= {-1.0, 0.0, 1.0}
+    np.testing.assert_allclose(u[:, 3], env.commands.h_star, atol=1e-6)
+
+
+def test_randomisation_differs_per_env_and_pushes_move_the_base():
+    env = make_env(n=16, dr={"push_interval_s": 0.02, "push_velocity_mps": 0.5, "curriculum_start": 1.0})
+    p = env.randomizer.params
+    assert np.ptp(p["friction"]) > 0.1 and np.ptp(p["torso_payload"]) > 1.0
+    assert (p["friction"] >= 0.1).all() and (p["friction"] <= 3.0).all()
+    assert set(np.unique(env.action_lag)) <= set(range(2, 9))
+    assert (env.imu_delay.lag >= 1).all() and (env.imu_delay.lag <= 10).all()
+    v0 = env.sim.base_lin_vel_world[:, :2].copy()
+    env.step(torch.zeros(16, env.num_actions))
+    dv = np.linalg.norm(env.sim.base_lin_vel_world[:, :2] - v0, axis=1)
+    assert dv.max() > 0.05
+
+
+def test_randomisation_curriculum_scales_ranges_and_rises_when_envs_survive():
+    from wbvla_cli.lmo.config import LmoRandomization
+
+    full = LmoRandomization()
+    zero = full.at_level(0.0)
+    assert (
+        zero.friction == (1.0, 1.0)
+        and zero.torso_payload_kg == (0.0, 0.0)
+        and zero.action_lag_steps == (0, 0)
+    )
+    half = full.at_level(0.5)
+    assert half.friction == pytest.approx((0.55, 2.0)) and half.push_velocity_mps == pytest.approx(0.25)
+    assert full.at_level(1.0) == full
+    env = make_env(n=4, dr={"curriculum_step": 0.25}, arms={"curriculum_start": 0.0, "curriculum_step": 0.5},
+                   episode_s=2.0)  # fmt: skip
+    assert env.dr_level == 0.0
+    for _ in range(100):  # 2 s without falls (nominal dynamics, zero actions): one curriculum step
+        env.step(torch.zeros(4, env.num_actions))
+    assert env.dr_level == pytest.approx(0.25) and env.arm_gen.factor == pytest.approx(0.5)
+    assert env.curriculum_state() == {"dr_level": 0.25, "arm_range": 0.5}
+
+
+def test_mirror_is_an_involution_and_fixes_the_default_pose():
+    env = make_env()
+    assert env.mirror is not None
+    obs = env.get_observations()
+    acts = torch.randn(env.num_envs, env.num_actions)
+    aug_obs, aug_act = augment(env, obs, acts)
+    n = env.num_envs
+    assert aug_obs["policy"].shape[0] == 2 * n and aug_act.shape[0] == 2 * n
+    back_obs, back_act = augment(env, aug_obs[n:], aug_act[n:])
+    torch.testing.assert_close(back_obs["policy"][n:], obs["policy"], rtol=0, atol=0)
+    torch.testing.assert_close(back_obs["privileged"][n:], obs["privileged"], rtol=0, atol=0)
+    torch.testing.assert_close(back_act[n:], acts, rtol=0, atol=0)
+    # the default pose is mirror-symmetric: q - q_default of the default is 0 and stays 0
+    m = env.mirror
+    Jo = len(env.obs_joints)
+    d = env.default[env.obs_joints]
+    jp = m.policy_perm[10 : 10 + Jo] - 10
+    np.testing.assert_allclose(d[jp] * m.policy_sign[10 : 10 + Jo], d, atol=1e-12)
+    # left hip roll (index 1) mirrors to minus the right hip roll (index 7)
+    assert m.action_perm[1] == 7 and m.action_sign[1] == -1.0
+    assert m.action_perm[0] == 6 and m.action_sign[0] == 1.0
+
+
+def test_stage2_replays_clips_on_the_arms():
+    env = make_env(stage=2, n=4)
+    q0 = env.sim.joint_pos[:, env.arms].copy()
+    for _ in range(25):
+        env.step(torch.zeros(4, env.num_actions))
+    moved = np.abs(env.sim.joint_pos[:, env.arms] - q0).max()
+    assert moved > 0.05
+    assert env.weights["direction"] < 0
+
+
+def test_velocity_controller_observes_continuous_commands():
+    cfg = TrainLmoConfig(controller="velocity", num_envs=64, threads=1).env_config(1)
+    env = LmoEnv(cfg)
+    env.commands.resample(np.arange(64))
+    u = env.commands.observation
+    assert len(np.unique(np.round(u[:, 0], 6))) > 10
+    assert "stand_still" not in env.weights and "direction" not in env.weights
+
+
+@pytest.mark.parametrize("lag", [0, 1, 3, 4, 6, 8])
+def test_native_action_lag_delays_targets_by_whole_physics_steps(lag):
+    scene = build_scene(registry.get("x2"), SceneSpec(action_history=10))
+    a = BatchedSim(scene, 2, decimation=4)
+    a.set_action_lag(np.array([0, lag]))
+    b = BatchedSim(build_scene(registry.get("x2")), 1, decimation=1)  # reference: no history, per substep
+    t0 = a.default_targets.copy()
+    t1 = t0.copy()
+    t1[0] += 0.2  # a step in the first leg joint's target, issued at physics step 8
+    for t in (t0, t0, t1, t1, t1):
+        a.step(np.tile(t, (2, 1)))
+    seq = [t0] * (8 + lag) + [t1] * (12 - lag)
+    for t in seq:
+        b.step(t[None])
+    np.testing.assert_allclose(a.qpos[1], b.qpos[0], atol=1e-10)
+    if lag:
+        assert np.abs(a.qpos[1] - a.qpos[0]).max() > 1e-6  # the lag changed the motion
+    with pytest.raises(ValueError):
+        a.set_action_lag(np.array([0, 9]))
+
+
+@pytest.mark.parametrize("robot", ["x2", "g1"])
+def test_env_builds_for_builtin_robots(robot):
+    from wbvla_cli.robots import g1
+
+    if robot == "g1" and not g1.available():
+        pytest.skip("needs the wbvla[g1] extra")
+    env = make_env(n=2, robot=robot)
+    obs, rew, done, _ = env.step(torch.zeros(2, env.num_actions))
+    assert torch.isfinite(rew).all() and obs["policy"].shape[1] == env.frame_dim * env.cfg.history
