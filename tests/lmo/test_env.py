@@ -174,3 +174,54 @@ def test_env_builds_for_builtin_robots(robot):
     env = make_env(n=2, robot=robot)
     obs, rew, done, _ = env.step(torch.zeros(2, env.num_actions))
     assert torch.isfinite(rew).all() and obs["policy"].shape[1] == env.frame_dim * env.cfg.history
+
+
+def test_example_config_builds_both_stages():
+    from pathlib import Path
+
+    from wbvla_cli.config import build, load_file
+
+    ex = Path(__file__).resolve().parents[2] / "examples" / "train_lmo.yaml"
+    cfg = build(TrainLmoConfig, load_file(ex))
+    assert cfg.stages == (1, 2) and cfg.stage_iterations(2) == 100
+    s1, s2 = cfg.env_config(1), cfg.env_config(2)
+    assert s1.dr.curriculum_start == 0.0 and s1.commands.goal == "uniform" and s1.arms.mode == "random"
+    assert s2.dr.curriculum_start == 1.0 and s2.commands.goal == "fixed" and s2.arms.mode == "clips"
+    assert s2.weights()["direction"] == -1.0 and s1.weights()["direction"] == 0.0
+
+
+def test_user_spec_robot_without_arms(tmp_path):
+    from tests.robots.test_robots import _user_spec
+
+    spec = str(_user_spec(tmp_path))
+    for stage in (1, 2):
+        env = make_env(stage=stage, n=2, robot=spec)
+        assert env.arm_gen is None and env.num_actions == 12
+        obs, rew, done, _ = env.step(torch.zeros(2, 12))
+        assert torch.isfinite(rew).all()
+        assert obs["policy"].shape[1] == env.frame_dim * env.cfg.history
+
+
+def test_runtime_builds_the_same_observation_as_the_training_env(tmp_path):
+    """The robot-side runner and the env agree on the observation layout (no lags, no noise)."""
+    from wbvla_cli.lmo.config import PPOConfig
+    from wbvla_cli.lmo.export import ExportedPolicy, export_policy
+    from wbvla_cli.lmo.runtime import PolicyRunner, RobotState
+    from wbvla_cli.lmo.train import make_runner
+
+    env = make_env(n=3, dr={"enabled": False})
+    runner, _ = make_runner(env, PPOConfig(), tmp_path / "tb", lambda *a: None, "cpu")
+    export_policy(runner, env, tmp_path / "exp", "lmo", 1)
+    pol = ExportedPolicy(tmp_path / "exp")
+    rt = PolicyRunner(pol, env.robot, 3)
+    acts = [torch.randn(3, 12) * 0.2 for _ in range(4)]
+    # replay the env's actions through the runtime's bookkeeping and compare after each step
+    obs = env.get_observations()
+    rt_obs = rt.observe(RobotState.from_sim(env.sim), env.commands.observation)
+    np.testing.assert_allclose(rt_obs, obs["policy"].numpy(), atol=1e-6)
+    for a in acts:
+        obs, _, done, _ = env.step(a)
+        assert not done.any()
+        rt.prev_action[:] = a.numpy()
+        rt_obs = rt.observe(RobotState.from_sim(env.sim), env.commands.observation)
+        np.testing.assert_allclose(rt_obs, obs["policy"].numpy(), atol=1e-5)

@@ -8,6 +8,7 @@ import sys
 import typer
 
 from wbvla_cli import __version__
+from wbvla_cli.cli import evalsim as evalsim_cmd
 from wbvla_cli.cli import lmo as lmo_cmd
 from wbvla_cli.cli import robots as robots_cmd
 from wbvla_cli.cli import sim as sim_cmd
@@ -45,6 +46,10 @@ app.command(
     "train-lmo",
     help="Train the LMO lower-body controller with PPO (rsl-rl); exports ONNX, TorchScript and a sidecar.",
 )(lmo_cmd.train_lmo)
+app.command(
+    "eval-sim",
+    help="Evaluate controllers with the paper's MuJoCo protocols: locomotion accuracy or CoM sway.",
+)(evalsim_cmd.eval_sim)
 app.command("arm-motion", help="Write the built-in arm-motion clip library in the aligned_joints.h5 layout.")(
     lmo_cmd.arm_motion
 )

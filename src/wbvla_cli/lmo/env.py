@@ -122,7 +122,10 @@ class LmoEnv(VecEnv):
 
         # ---- arms
         arm_default = self.default[self.arms]
-        if cfg.arms.mode == "clips":
+        self.arm_gen: ClipPlayer | RandomArmTargets | None = None
+        if not robot.arms:  # a robot without arms: nothing to disturb the legs with
+            pass
+        elif cfg.arms.mode == "clips":
             lib = clip_library
             if lib is None:
                 lib = (
@@ -136,14 +139,13 @@ class LmoEnv(VecEnv):
                 )
             self.clip_library = lib
             a = cfg.arms
-            self.arm_gen: Any = ClipPlayer(lib, self.num_envs, self.dt, self.rng, arm_default, segment_s=a.segment_s,
+            self.arm_gen = ClipPlayer(lib, self.num_envs, self.dt, self.rng, arm_default, segment_s=a.segment_s,
                                            rate=a.rate, rate_jitter=a.rate_jitter, noise_std=a.noise_std)  # fmt: skip
         elif cfg.arms.mode == "random":
-            self.arm_gen = RandomArmTargets(self.num_envs, self.dt, self.rng, arm_default, self.q_lower[self.arms],
-                                            self.q_upper[self.arms], cfg.arms.interval_s)  # fmt: skip
-            self.arm_gen.factor = cfg.arms.curriculum_start
-        else:
-            self.arm_gen = None
+            gen = RandomArmTargets(self.num_envs, self.dt, self.rng, arm_default, self.q_lower[self.arms],
+                                   self.q_upper[self.arms], cfg.arms.interval_s)  # fmt: skip
+            gen.factor = cfg.arms.curriculum_start
+            self.arm_gen = gen
         self.curriculum = {"falls": 0, "env_steps": 0}
 
         # ---- randomisation

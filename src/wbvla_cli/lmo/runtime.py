@@ -1,0 +1,107 @@
+"""Running an exported LMO policy on a simulator (or a robot): the robot-side half of the sidecar contract.
+
+:class:`PolicyRunner` builds observation frames exactly as the training environment lays them out (the
+sidecar's ``observation.frame``), keeps the history and the previous action, and turns the policy's actions
+into PD targets ``default + scale * action`` for the leg joints. It reads state through a small
+:class:`RobotState` so that the same code serves the batched simulator and a robot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from wbvla_cli.errors import ConfigError
+
+
+@dataclass
+class RobotState:
+    """Proprioception for n robots: base angular velocity and projected gravity in the base frame (n, 3),
+    joint positions and velocities in the robot's actuated-joint order (n, J)."""
+
+    ang_vel: np.ndarray
+    gravity: np.ndarray
+    joint_pos: np.ndarray
+    joint_vel: np.ndarray
+
+    @classmethod
+    def from_sim(cls, sim) -> RobotState:
+        return cls(sim.base_ang_vel, sim.projected_gravity, sim.joint_pos, sim.joint_vel)
+
+
+class PolicyRunner:
+    """Observation building and action decoding for ``policy`` (an ExportedPolicy) on robot ``robot``."""
+
+    def __init__(self, policy, robot, num_envs: int):
+        meta: dict[str, Any] = policy.meta
+        self.policy, self.meta, self.robot = policy, meta, robot
+        if meta["robot"] != robot.name:
+            raise ConfigError(
+                f"policy {policy.dir} was trained for robot '{meta['robot']}', not '{robot.name}'"
+            )
+        if list(meta["joint_order"]) != list(robot.actuated_joints):
+            raise ConfigError(f"policy {policy.dir} has another joint order than robot '{robot.name}'")
+        obs = meta["observation"]
+        self.history = int(obs["history"])
+        self.frame_dim = int(obs["frame_dim"])
+        index = {j: i for i, j in enumerate(robot.actuated_joints)}
+        self.obs_idx = np.array([index[j] for j in obs["observed_joints"]])
+        self.act_idx = np.array([index[j] for j in meta["action"]["joints"]])
+        self.scale = float(meta["action"]["scale"])
+        self.default = np.array([meta["default_pose"][j] for j in robot.actuated_joints])
+        sizes = {f["name"]: f for f in obs["frame"]}
+        self.ang_scale = float(sizes["base_ang_vel"]["scale"])
+        self.vel_scale = float(sizes["joint_vel"]["scale"])
+        expect = 4 + 6 + 2 * len(self.obs_idx) + len(self.act_idx)
+        if expect != self.frame_dim:
+            raise ConfigError(
+                f"policy sidecar {policy.dir}: frame layout does not add up ({expect} != {self.frame_dim})"
+            )
+        self.mode = meta["command_space"]["mode"]
+        self.n = num_envs
+        self.prev_action = np.zeros((num_envs, len(self.act_idx)))
+        self.hist = np.zeros((num_envs, self.history, self.frame_dim), dtype=np.float32)
+        self._fresh = np.ones(num_envs, dtype=bool)
+
+    def reset(self, ids: np.ndarray | None = None) -> None:
+        ids = np.arange(self.n) if ids is None else ids
+        self.prev_action[ids] = 0.0
+        self._fresh[ids] = True
+
+    def frame(self, state: RobotState, command: np.ndarray) -> np.ndarray:
+        """One observation frame (n, F); ``command`` (n, 4) is u_t in the sidecar's command fields."""
+        jo = self.obs_idx
+        return np.concatenate(
+            [
+                command,
+                state.ang_vel * self.ang_scale,
+                state.gravity,
+                state.joint_pos[:, jo] - self.default[jo],
+                state.joint_vel[:, jo] * self.vel_scale,
+                self.prev_action,
+            ],
+            axis=1,
+        ).astype(np.float32)
+
+    def observe(self, state: RobotState, command: np.ndarray) -> np.ndarray:
+        f = self.frame(state, command)
+        self.hist[:, 1:] = self.hist[:, :-1]
+        self.hist[:, 0] = f
+        if self._fresh.any():
+            self.hist[self._fresh] = f[self._fresh][:, None, :]
+            self._fresh[:] = False
+        return self.hist.reshape(self.n, -1)
+
+    def act(
+        self, state: RobotState, command: np.ndarray, targets: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Write leg targets into ``targets`` (n, J); returns (targets, finite (n,) bool per env)."""
+        obs = self.observe(state, command)
+        a = np.asarray(self.policy.act(obs), dtype=np.float64)
+        ok: np.ndarray = np.asarray(np.isfinite(a).all(axis=1))
+        a = np.where(ok[:, None], a, 0.0)
+        self.prev_action[:] = a
+        targets[:, self.act_idx] = self.default[self.act_idx] + self.scale * a
+        return targets, ok
