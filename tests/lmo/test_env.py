@@ -225,3 +225,17 @@ def test_runtime_builds_the_same_observation_as_the_training_env(tmp_path):
         rt.prev_action[:] = a.numpy()
         rt_obs = rt.observe(RobotState.from_sim(env.sim), env.commands.observation)
         np.testing.assert_allclose(rt_obs, obs["policy"].numpy(), atol=1e-5)
+
+
+def test_nan_in_the_simulation_resets_that_env_only():
+    env = make_env(n=4)
+    env.sim.qvel[1, 3] = float("nan")  # a diverged simulation state
+    obs, rew, done, extras = env.step(torch.zeros(4, env.num_actions))
+    assert done.tolist() == [False, True, False, False]
+    assert extras["log"]["Metrics/nan_resets"] == 1.0
+    assert (
+        torch.isfinite(obs["policy"]).all()
+        and torch.isfinite(obs["privileged"]).all()
+        and torch.isfinite(rew).all()
+    )
+    assert np.isfinite(env.sim.qvel).all()

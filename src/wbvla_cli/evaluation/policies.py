@@ -82,6 +82,10 @@ def resolve(spec: str) -> tuple[str, Path | None]:
     if p.is_file() and p.suffix == ".json":
         return "exported", p.parent
     if p.is_dir():
+        if (p / "manifest.json").is_file():  # a run directory: it must be complete
+            from wbvla_cli.runs import RunInfo
+
+            RunInfo.load(p)
         if (p / "policy.json").is_file():
             return "exported", p
         raise ConfigError(

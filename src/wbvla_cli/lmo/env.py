@@ -218,7 +218,8 @@ class LmoEnv(VecEnv):
                 * self.tl_leg
             )
             sim.set_joint_torque(tau)
-        sim.failed[:] = False
+        # a state that diverged (or was written) non-finite: MuJoCo would silently reset it to qpos0 in the step
+        sim.failed[:] = ~np.isfinite(sim.qpos).all(axis=1) | ~np.isfinite(sim.qvel).all(axis=1)
         t_phys = time.perf_counter()
         sim.step(targets)
         self.physics_s += time.perf_counter() - t_phys

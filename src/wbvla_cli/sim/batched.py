@@ -83,7 +83,8 @@ class BatchedSim:
         self._stand: np.ndarray | None = None
         self._delay: np.ndarray | None = None
         self._history = b.bind("history") if self.model.nhistory else None
-        self.failed = np.zeros(self.num_envs, dtype=bool)  # envs MuJoCo raised in since the last clear
+        # envs MuJoCo raised in, or reset itself after a divergence, since the caller last cleared this
+        self.failed = np.zeros(self.num_envs, dtype=bool)
         self.reset()
 
     # ----------------------------------------------------------------- timing
@@ -148,10 +149,13 @@ class BatchedSim:
                 self.action_delay.push(targets)
                 targets = self.action_delay.get()
             self._ctrl[:] = targets + self.actuation_offset
+            t_before = self._time.reshape(self.num_envs).copy()
             try:
                 self.batch.step(None, nstep=self.decimation, stage=mujoco.mjtStage.mjSTAGE_VEL)
             except mujoco.batch.SimulationError as e:  # those envs kept their state; the caller resets them
                 self.failed[e.ids] = True
+            # MuJoCo resets a diverged simulation (bad qpos/qvel/qacc) to qpos0 with a warning: time goes back
+            self.failed |= self._time.reshape(self.num_envs) < t_before + 0.5 * self.control_dt
             return
         ids = self._ids(env_ids)
         self._ctrl[ids] = targets + self.actuation_offset[ids]
