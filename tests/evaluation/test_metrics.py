@@ -84,3 +84,17 @@ def test_push_reaches_the_torso_in_the_simulator():
     assert (
         dv[0] > 0.2 and abs(dv[1]) < 0.05
     )  # 100 N for 0.2 s on ~35 kg: ~0.57 m/s minus what the feet resist
+
+
+def test_lmo_controllers_get_discrete_flags_and_velocity_controllers_velocities():
+    from wbvla_cli.evaluation.policies import ExportedController
+
+    cmd = np.array([[0.3, 0.0, 0.0, 0.7], [0.0, -0.3, 0.0, 0.7], [0.0, 0.0, 0.3, 0.6]])
+    lmo = ExportedController.__new__(ExportedController)
+    lmo.mode = "discrete"
+    np.testing.assert_array_equal(
+        lmo.to_policy_command(cmd), [[1, 0, 0, 0.7], [0, -1, 0, 0.7], [0, 0, 1, 0.6]]
+    )
+    vel = ExportedController.__new__(ExportedController)
+    vel.mode = "velocity"
+    np.testing.assert_array_equal(vel.to_policy_command(cmd), cmd)

@@ -204,3 +204,33 @@ def test_kill_and_resume_continues_from_the_checkpoint(tmp_path):
     assert out["env_steps"] == 40 * 32 * 24
     p = run_cli("train-lmo", "--resume", str(run))
     assert_one_line_error(p, "already complete")
+
+
+def test_init_checks_stage_robot_and_controller(tmp_path):
+    from wbvla_cli.errors import RunError
+    from wbvla_cli.lmo.config import TrainLmoConfig
+    from wbvla_cli.lmo.train import check_init
+    from wbvla_cli.runs import RunInfo
+
+    cfg = TrainLmoConfig(stages=(2,))
+    for manifest, config, fragment in (
+        ({"stage": "sim"}, {"robot": "x2", "controller": "lmo"}, "expected a 'train-lmo' run"),
+        ({"stage": "train-lmo"}, {"robot": "g1", "controller": "lmo"}, "robot 'g1'"),
+        ({"stage": "train-lmo"}, {"robot": "x2", "controller": "velocity"}, "controller 'velocity'"),
+        ({"stage": "train-lmo"}, {"robot": "x2", "controller": "lmo", "stages": [1]}, "no stage1/model.pt"),
+    ):
+        with pytest.raises(RunError, match=fragment):
+            check_init(RunInfo(tmp_path, manifest, config, True), cfg)
+
+
+def test_arm_motion_command_writes_a_readable_library(tmp_path):
+    from wbvla_cli.lmo.arm_motion import read_clip_file
+
+    out = tmp_path / "clips.h5"
+    p = run_cli("arm-motion", "--out", str(out), "--json")
+    assert p.returncode == 0, p.stderr
+    info = json.loads(p.stdout)
+    lib = read_clip_file(out)
+    assert info["clips"] == len(lib.clips) == 20 and info["frames"] == lib.frames and lib.width == 14
+    p = run_cli("arm-motion", "--out", str(tmp_path / "missing" / "x.h5"))
+    assert_one_line_error(p, "does not exist")
