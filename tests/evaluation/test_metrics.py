@@ -98,3 +98,14 @@ def test_lmo_controllers_get_discrete_flags_and_velocity_controllers_velocities(
     vel = ExportedController.__new__(ExportedController)
     vel.mode = "velocity"
     np.testing.assert_array_equal(vel.to_policy_command(cmd), cmd)
+
+
+def test_commanded_progress_tells_walking_from_standing():
+    p0 = np.zeros((4, 2))
+    y0 = np.array([0.0, np.pi / 2, 0.0, 0.0])
+    cmd = np.array([[0.3, 0, 0], [0, 0.3, 0], [0, 0, -0.3], [-0.3, 0, 0]])
+    pos_end = np.array([[1.5, 0.0], [-0.75, 0.0], [0.0, 0.0], [0.0, 0.0]])  # all / half / - / standing still
+    yaw_end = np.array([0.0, np.pi / 2, -1.5, 0.0])
+    np.testing.assert_allclose(
+        M.commanded_progress(pos_end, yaw_end, p0, y0, cmd, 5.0), [1.0, 0.5, 1.0, 0.0], atol=1e-12
+    )

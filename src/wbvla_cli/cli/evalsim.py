@@ -74,6 +74,9 @@ def eval_sim(
 def _public(policies: dict) -> dict:
     """The JSON contract: per cell the statistics, falls and trials (failure reasons stay in results.json)."""
     return {
-        n: {cell: {k: v for k, v in d.items() if k != "failures"} for cell, d in cells.items()}
+        n: {
+            cell: {k: v for k, v in d.items() if k not in ("failures", "moved_ratio")}
+            for cell, d in cells.items()
+        }
         for n, cells in policies.items()
     }

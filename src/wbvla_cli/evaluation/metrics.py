@@ -42,6 +42,31 @@ def settling_errors(
     return pe, ye
 
 
+def commanded_progress(
+    pos_end: np.ndarray,
+    yaw_end: np.ndarray,
+    p0: np.ndarray,
+    yaw0: np.ndarray,
+    cmd: np.ndarray,
+    active_s: float,
+) -> np.ndarray:
+    """How much of the commanded motion happened during the active phase, per trial (1 = all, 0 = none).
+
+    Translation: displacement along the commanded direction (start frame) over |v| * active_s; turning: the
+    heading change along the commanded sense over |w| * active_s. It tells walking from standing still.
+    """
+    c, s = np.cos(yaw0), np.sin(yaw0)
+    d = pos_end - p0
+    fwd = c * d[:, 0] + s * d[:, 1]
+    lat = -s * d[:, 0] + c * d[:, 1]
+    turn = wrap_angle(yaw_end - yaw0)
+    out = np.zeros(len(cmd))
+    for k, moved in enumerate((fwd, lat, turn)):
+        on = cmd[:, k] != 0
+        out[on] = moved[on] * np.sign(cmd[on, k]) / (np.abs(cmd[on, k]) * active_s)
+    return out
+
+
 def com_sway(com_xy: np.ndarray) -> np.ndarray:
     """CoM sway (m) per trial from horizontal CoM samples (T, n, 2) at a uniform rate."""
     dev = com_xy - com_xy.mean(axis=0, keepdims=True)

@@ -152,16 +152,20 @@ def run_accuracy(
     p_ref, y_ref = M.integrate_reference(p_start, y_start, cmd, dt, n_act)
     sl = slice(n_warm + n_act, total)
     pe, ye = M.settling_errors(pos[sl], yaw[sl], p_ref, y_ref)
+    moved = M.commanded_progress(
+        pos[n_warm + n_act - 1], yaw[n_warm + n_act - 1], p_start, y_start, cmd, cfg.active_s
+    )
     cells = {}
     for j, name in enumerate(PRIMITIVES):
         idx = np.flatnonzero(prim == j)
         good = idx[~failed[idx]]
         pm, ps = M.mean_std(pe[good])
         ym, ys = M.mean_std(ye[good])
+        mm, _ = M.mean_std(moved[good])
         cells[name] = {
             "pos_err_mean": pm, "pos_err_std": ps, "yaw_err_mean": ym, "yaw_err_std": ys,
             "falls": int(failed[idx].sum()), "trials": int(len(idx)),
-            "failures": [reason[i] for i in idx if failed[i]],
+            "moved_ratio": mm, "failures": [reason[i] for i in idx if failed[i]],
         }  # fmt: skip
     traces = {"t": np.arange(total) * dt, "pos": pos, "yaw": yaw, "prim": prim, "sign": sign, "p_start": p_start,
               "y_start": y_start, "p_ref": p_ref, "y_ref": y_ref, "n_warm": n_warm, "n_act": n_act, "failed": failed,

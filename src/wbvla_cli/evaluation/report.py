@@ -24,14 +24,20 @@ def table_rows(metric: str, results: dict[str, dict[str, Any]]) -> tuple[list[st
     if metric == "accuracy":
         head = ["policy"]
         for p in PRIMITIVES:
-            head += [f"{LABELS[p]} pos err (m)", f"{LABELS[p]} yaw err (rad)", f"{LABELS[p]} falls"]
+            head += [
+                f"{LABELS[p]} pos err (m)",
+                f"{LABELS[p]} yaw err (rad)",
+                f"{LABELS[p]} moved",
+                f"{LABELS[p]} falls",
+            ]
         rows = []
         for name, cells in results.items():
             r = [name]
             for p in PRIMITIVES:
                 c = cells[p]
+                mv = c.get("moved_ratio")
                 r += [_pm(c["pos_err_mean"], c["pos_err_std"]), _pm(c["yaw_err_mean"], c["yaw_err_std"]),
-                      f"{c['falls']}/{c['trials']}"]  # fmt: skip
+                      "n/a" if mv is None else f"{mv:.2f}", f"{c['falls']}/{c['trials']}"]  # fmt: skip
             rows.append(r)
         return head, rows
     head = ["policy"]
