@@ -34,6 +34,11 @@ install-dev: $(VENV)/.installed-dev
 demo: install
 	$(BIN)/wbvla robots
 	$(BIN)/wbvla sim --robot x2 --motion stand-squat --runs-root $(RUNS) --name demo
+	mkdir -p $(RUNS)
+	$(BIN)/wbvla arm-motion --robot x2 --out $(RUNS)/arm_motion_x2.h5
+	$(BIN)/wbvla train-lmo --robot x2 --stages 1,2 --iterations 3 --num-envs 128 --arm-motion $(RUNS)/arm_motion_x2.h5 --runs-root $(RUNS) --name demo
+	$(BIN)/wbvla eval-sim --metric accuracy --policy stand --policy "$$(ls -d $(RUNS)/train-lmo/*-demo* | tail -n 1)" --trials 2 --runs-root $(RUNS) --name demo
+	$(BIN)/wbvla eval-sim --metric coms --policy stand --policy "$$(ls -d $(RUNS)/train-lmo/*-demo* | tail -n 1)" --trials 2 --arm-motion $(RUNS)/arm_motion_x2.h5 --runs-root $(RUNS) --name demo
 	@echo "demo runs written under $(RUNS)/"
 
 test: install-dev
@@ -48,6 +53,8 @@ typecheck: install-dev
 
 bench: install-dev
 	$(BIN)/python benchmarks/sim_throughput.py --robot x2 --json
+	$(BIN)/python benchmarks/lmo_env.py --json
+	$(BIN)/python benchmarks/policy_latency.py --json
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache
