@@ -15,7 +15,7 @@ failed trial is counted in ``falls`` (with its reason) and left out of the error
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -84,12 +84,23 @@ def _fallen(sim: BatchedSim, h_nom: float) -> np.ndarray:
     return (up < 0.5) | (sim.base_pos[:, 2] < 0.5 * h_nom)
 
 
-@dataclass
-class Cell:
-    trials: int = 0
-    falls: int = 0
-    reasons: list[str] = field(default_factory=list)
-    values: dict[str, list[float]] = field(default_factory=dict)
+class Failures:
+    """Which trials failed, at which control step and why (the first reason wins)."""
+
+    def __init__(self, n: int, total_steps: int):
+        self.failed = np.zeros(n, dtype=bool)
+        self.step = np.full(n, total_steps)
+        self.reason = [""] * n
+
+    def mark(self, mask: np.ndarray, k: int, why: str) -> None:
+        new = np.asarray(mask) & ~self.failed
+        for i in np.flatnonzero(new):
+            self.reason[i] = why
+        self.step[new] = k
+        self.failed |= new
+
+    def of(self, idx: np.ndarray) -> list[str]:
+        return [self.reason[i] for i in idx if self.failed[i]]
 
 
 def _start(sim: BatchedSim, rng: np.random.Generator, yaw: np.ndarray) -> None:
@@ -119,9 +130,7 @@ def run_accuracy(
     n_warm, n_act, n_set = (int(round(x / dt)) for x in (cfg.warmup_s, cfg.active_s, cfg.settle_s))
     total = n_warm + n_act + n_set
     targets = np.tile(sim.default_targets, (n, 1))
-    failed = np.zeros(n, dtype=bool)
-    fail_step = np.full(n, total)
-    reason = [""] * n
+    fails = Failures(n, total)
     pos = np.zeros((total, n, 2))
     yaw = np.zeros((total, n))
     p_start = np.zeros((n, 2))
@@ -135,17 +144,10 @@ def run_accuracy(
         if active:
             command[:, :3] = cmd
         targets, ok = controller.act(sim, command, targets)
-        for i in np.flatnonzero(~ok & ~failed):
-            reason[i] = f"non-finite action at t={k * dt:.2f} s"
-            fail_step[i] = k
-        failed |= ~ok
+        fails.mark(~ok, k, f"non-finite action at t={k * dt:.2f} s")
         targets[~np.isfinite(targets)] = 0.0
         sim.step(targets)
-        fell = _fallen(sim, h_nom) | sim.failed
-        for i in np.flatnonzero(fell & ~failed):
-            reason[i] = f"fell at t={(k + 1) * dt:.2f} s"
-        fail_step[(fell | ~ok) & ~failed] = k
-        failed |= fell
+        fails.mark(_fallen(sim, h_nom) | sim.failed, k, f"fell at t={(k + 1) * dt:.2f} s")
         pos[k], yaw[k] = sim.base_pos[:, :2], sim.base_yaw
         if progress:
             progress(1)
@@ -158,18 +160,18 @@ def run_accuracy(
     cells = {}
     for j, name in enumerate(PRIMITIVES):
         idx = np.flatnonzero(prim == j)
-        good = idx[~failed[idx]]
+        good = idx[~fails.failed[idx]]
         pm, ps = M.mean_std(pe[good])
         ym, ys = M.mean_std(ye[good])
         mm, _ = M.mean_std(moved[good])
         cells[name] = {
             "pos_err_mean": pm, "pos_err_std": ps, "yaw_err_mean": ym, "yaw_err_std": ys,
-            "falls": int(failed[idx].sum()), "trials": int(len(idx)),
-            "moved_ratio": mm, "failures": [reason[i] for i in idx if failed[i]],
+            "falls": int(fails.failed[idx].sum()), "trials": int(len(idx)),
+            "moved_ratio": mm, "failures": fails.of(idx),
         }  # fmt: skip
     traces = {"t": np.arange(total) * dt, "pos": pos, "yaw": yaw, "prim": prim, "sign": sign, "p_start": p_start,
-              "y_start": y_start, "p_ref": p_ref, "y_ref": y_ref, "n_warm": n_warm, "n_act": n_act, "failed": failed,
-              "fail_step": fail_step}  # fmt: skip
+              "y_start": y_start, "p_ref": p_ref, "y_ref": y_ref, "n_warm": n_warm, "n_act": n_act, "failed": fails.failed,
+              "fail_step": fails.step}  # fmt: skip
     return {"cells": cells, "traces": traces}
 
 
@@ -218,9 +220,7 @@ def run_coms(
     n_warm, n_meas = int(round(cfg.warmup_s / dt)), int(round(cfg.duration_s / dt))
     total = n_warm + n_meas
     targets = np.tile(sim.default_targets, (n, 1))
-    failed = np.zeros(n, dtype=bool)
-    fail_step = np.full(n, total)
-    reason = [""] * n
+    fails = Failures(n, total)
     com = np.zeros((total, n, 2))
     for k in range(total):
         t = k * dt
@@ -229,20 +229,13 @@ def run_coms(
         targets, ok = controller.act(sim, command, targets)
         if player is not None and k >= n_warm:  # arms hold their default pose while the posture settles
             targets[:, arms] = np.clip(player.step(), lim[:, 0], lim[:, 1])
-        for i in np.flatnonzero(~ok & ~failed):
-            reason[i] = f"non-finite action at t={t:.2f} s"
-            fail_step[i] = k
-        failed |= ~ok
+        fails.mark(~ok, k, f"non-finite action at t={t:.2f} s")
         targets[~np.isfinite(targets)] = 0.0
         if k >= n_warm:
             f, tau = pushes.wrench(t)
             sim.set_torso_wrench(f, tau)
         sim.step(targets)
-        fell = _fallen(sim, h_nom) | sim.failed
-        for i in np.flatnonzero(fell & ~failed):
-            reason[i] = f"fell at t={t + dt:.2f} s"
-        fail_step[(fell | ~ok) & ~failed] = k
-        failed |= fell
+        fails.mark(_fallen(sim, h_nom) | sim.failed, k, f"fell at t={t + dt:.2f} s")
         com[k] = sim.com[:, :2]
         if progress:
             progress(1)
@@ -250,10 +243,10 @@ def run_coms(
     cells = {}
     for j, name in enumerate(POSTURES):
         idx = np.flatnonzero(posture == j)
-        good = idx[~failed[idx]]
+        good = idx[~fails.failed[idx]]
         cm, cs = M.mean_std(sway[good])
-        cells[name] = {"coms_mean": cm, "coms_std": cs, "falls": int(failed[idx].sum()), "trials": int(len(idx)),
-                       "failures": [reason[i] for i in idx if failed[i]]}  # fmt: skip
+        cells[name] = {"coms_mean": cm, "coms_std": cs, "falls": int(fails.failed[idx].sum()), "trials": int(len(idx)),
+                       "failures": fails.of(idx)}  # fmt: skip
     traces = {"t": np.arange(total) * dt, "com": com, "posture": posture, "n_warm": n_warm,
-              "pushes": pushes.events, "failed": failed, "fail_step": fail_step}  # fmt: skip
+              "pushes": pushes.events, "failed": fails.failed, "fail_step": fails.step}  # fmt: skip
     return {"cells": cells, "traces": traces}

@@ -314,10 +314,7 @@ class TrainLmoConfig:
             common["arms"] = {"clip_file": self.arm_motion}
         user = self.stage1 if stage == 1 else self.stage2
         merged = _deep_merge(_deep_merge(base, common), user)
-        try:
-            return build(LmoEnvConfig, merged, prefix=f"stage{stage}.")
-        except ConfigError as e:
-            raise ConfigError(str(e)) from None
+        return build(LmoEnvConfig, merged, prefix=f"stage{stage}.")
 
 
 def _deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:

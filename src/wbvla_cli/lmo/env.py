@@ -41,16 +41,15 @@ from wbvla_cli.lmo.config import LmoEnvConfig
 from wbvla_cli.lmo.symmetry import Mirror, joint_mirror
 from wbvla_cli.robots import registry
 from wbvla_cli.robots.posture import squat_pose
+from wbvla_cli.robots.spec import RobotSpec
 from wbvla_cli.sim.batched import BatchedSim, quat_to_mat
 from wbvla_cli.sim.delay import FractionalDelay
 from wbvla_cli.sim.randomization import DomainRandomization, Randomizer
 from wbvla_cli.sim.scene import SceneSpec, build_scene
 
 
-def default_clip_library(robot, model, seed: int = 0) -> ClipLibrary:
-    from wbvla_cli.robots.spec import RobotSpec
-
-    assert isinstance(robot, RobotSpec)
+def default_clip_library(robot: RobotSpec, model: mujoco.MjModel, seed: int = 0) -> ClipLibrary:
+    """The built-in arm-motion library for ``robot``'s arm joints (default pose and joint limits)."""
     arms = robot.group_slice("arms")
     default = robot.default_vector()[arms]
     rng = np.array([model.jnt_range[model.joint(j).id] for j in robot.arms])

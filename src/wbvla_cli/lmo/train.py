@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import io
-import os
 import shutil
 import time
 from pathlib import Path
@@ -309,6 +308,3 @@ def plot_curves(run: Run) -> None:
         return
     with run.artifact("curves.png") as tmp:
         training_curves(tmp, rows)
-
-
-os.environ.setdefault("MUJOCO_GL", "egl")
