@@ -83,6 +83,8 @@ def test_missing_dataset_and_non_hdf5(tmp_path):
     q.write_text("not hdf5")
     with pytest.raises(ConfigError, match="cannot be read as HDF5"):
         read_clip_file(q)
+    with pytest.raises(ConfigError, match="not found"):
+        read_clip_file(tmp_path / "missing.h5")
 
 
 def test_player_time_warp_follows_the_paper():

@@ -63,6 +63,8 @@ def read_clip_file(path: str | Path, width: int | None = 14) -> ClipLibrary:
     import h5py
 
     p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"arm-motion file not found: {p}")
     files = sorted(p.rglob("*.h5")) if p.is_dir() else [p]
     if not files:
         raise ConfigError(f"arm-motion directory {p} holds no .h5 files")

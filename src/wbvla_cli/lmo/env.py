@@ -149,16 +149,14 @@ class LmoEnv(VecEnv):
 
         # ---- randomisation
         dr = cfg.dr
-        on = dr.enabled
-        self.dr_cfg = dr
-        self.dr_full = dr
-        self.dr_level = dr.curriculum_start if on else 0.0
-        self.randomizer = Randomizer(sim, self._sim_randomization(dr.at_level(self.dr_level)), self.rng)
+        self.dr_full = dr  # the table's ranges; dr_cfg is them at the current curriculum level
+        self.dr_level = dr.curriculum_start if dr.enabled else 0.0
+        self.dr_cfg = dr.at_level(self.dr_level)
+        self.randomizer = Randomizer(sim, self._sim_randomization(self.dr_cfg), self.rng)
         self.max_lag = lag_max
         self.action_lag = np.zeros(self.num_envs, dtype=np.int64)
         self.imu_delay = FractionalDelay(self.num_envs, 6, self.max_lag, cfg.decimation)
         self.joint_delay = FractionalDelay(self.num_envs, 2 * n_obs_j, self.max_lag, cfg.decimation)
-        self.dr_cfg = dr.at_level(self.dr_level)
         self.push_steps = max(1, int(round(dr.push_interval_s / self.dt)))
         self.push_phase = np.zeros(self.num_envs, dtype=np.int64)
 

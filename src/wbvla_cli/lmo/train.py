@@ -15,7 +15,6 @@ from ``checkpoint.pt`` (weights, optimiser, iteration; the simulation restarts f
 from __future__ import annotations
 
 import contextlib
-import copy
 import io
 import shutil
 import time
@@ -100,7 +99,7 @@ def make_runner(env, ppo: PPOConfig, log_dir: Path, on_iteration, device: str):
             save_runner(self, self.checkpoint_path, self.current_learning_iteration + 1)
 
     use_sym = ppo.symmetry and env.mirror is not None
-    cfg = copy.deepcopy(runner_config(ppo, use_sym))
+    cfg = runner_config(ppo, use_sym)
     with contextlib.redirect_stdout(io.StringIO()):
         runner = _Runner(env, cfg, log_dir=str(log_dir), device=device)
     old = runner.logger
