@@ -8,6 +8,7 @@ import sys
 import typer
 
 from wbvla_cli import __version__
+from wbvla_cli.cli import collect as collect_cmd
 from wbvla_cli.cli import evalsim as evalsim_cmd
 from wbvla_cli.cli import lmo as lmo_cmd
 from wbvla_cli.cli import robots as robots_cmd
@@ -42,6 +43,10 @@ app.command("robots", help="List the registered robots (or describe one).")(robo
 app.command("sim", help="Simulate a robot standing and squatting under PD; writes an MP4 and a CoM plot.")(
     sim_cmd.sim
 )
+app.command(
+    "collect-ego",
+    help="Egocentric video (files, a camera, synthetic MuJoCo renders) or AgiBot World into a clip store.",
+)(collect_cmd.collect_ego)
 app.command(
     "train-lmo",
     help="Train the LMO lower-body controller with PPO (rsl-rl); exports ONNX, TorchScript and a sidecar.",

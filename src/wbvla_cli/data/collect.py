@@ -1,0 +1,378 @@
+"""The `collect-ego` stage: video files, a camera, the synthetic generators or AgiBot World into a clip store.
+
+Run directory::
+
+    store/              the clip store (index.h5 + segments/, docs/data.md)
+    contact_sheet.png   one row of frames per primitive
+    ingest.json         per input: status (ingested | skipped | failed), clips, frames, reason
+    summary.json        the store's summary (clips, frames, hours, primitives, sources)
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import json
+import multiprocessing as mp
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wbvla_cli.data import egomotion as E
+from wbvla_cli.data import primitives as P
+from wbvla_cli.data.ingest import IngestOptions, IngestResult, capture_camera, ingest_video
+from wbvla_cli.data.store import ClipInfo, ClipStore, SegmentData, SourceRecord, StoreWriter
+from wbvla_cli.errors import ConfigError
+
+STORE_DIR = "store"
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    mode: str = "synthetic"  # video | camera | synthetic | agibot
+    videos: tuple[str, ...] = ()
+    camera: int | None = None
+    duration_s: float = 10.0
+    synthetic: str = "loco"  # loco | mani
+    clips: int = 64
+    agibot: str | None = None
+    fps: float = 0.0  # 0: every source frame (synthetic: the generator's 15 fps)
+    size: int = 128
+    labels: str | None = None
+    intrinsics: tuple[float, float, float, float] | None = None
+    camera_pitch_deg: float = 20.0
+    fovy_deg: float = 60.0
+    val_fraction: float = 0.1
+    clip_seconds: float | None = None  # synthetic clip length (loco 3 s, mani 4 s)
+    primitives: tuple[str, ...] = P.LOCOMOTION
+    robot: str = "x2"
+    workers: int = 0  # synthetic generation processes (0: one per CPU, at most 4)
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.mode not in ("video", "camera", "synthetic", "agibot"):
+            raise ConfigError(f"unknown mode {self.mode!r}")
+        if self.mode == "video" and not self.videos:
+            raise ConfigError("give at least one --video")
+        if self.mode == "synthetic" and self.synthetic not in ("loco", "mani"):
+            raise ConfigError(f"--synthetic must be loco or mani (got {self.synthetic!r})")
+        if self.clips < 1:
+            raise ConfigError("--clips must be at least 1")
+        if self.fps < 0:
+            raise ConfigError("--fps must be >= 0 (0 keeps every frame)")
+        if self.size < 0 or (0 < self.size < 16) or self.size > 2048:
+            raise ConfigError("--size must be 0 (keep) or in [16, 2048]")
+        if self.mode in ("synthetic",) and self.size == 0:
+            raise ConfigError("synthetic clips need --size > 0")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ConfigError("--val-fraction must be in [0, 1)")
+        if self.duration_s <= 0:
+            raise ConfigError("--duration must be positive")
+        if self.workers < 0:
+            raise ConfigError("--workers must be >= 0")
+        for p in self.primitives:
+            P.normalize(p)
+
+    def label_config(self) -> E.LabelConfig:
+        return E.LabelConfig(camera_pitch_deg=self.camera_pitch_deg, fovy_deg=self.fovy_deg)
+
+    def ingest_options(self) -> IngestOptions:
+        return IngestOptions(
+            fps=self.fps, size=self.size, intrinsics=self.intrinsics, label=self.label_config()
+        )
+
+    @property
+    def domain(self) -> str:
+        return (
+            "mani"
+            if self.mode == "agibot" or (self.mode == "synthetic" and self.synthetic == "mani")
+            else "loco"
+        )
+
+
+# ----------------------------------------------------------------------- synthetic generation (workers)
+_GEN: Any = None
+
+
+def _make_generator(kind: str, cfg_d: dict, seed: int):
+    if kind == "loco":
+        from wbvla_cli.data.synth_loco import LocoGenerator, LocoSynthConfig
+
+        return LocoGenerator(LocoSynthConfig(**cfg_d), seed)
+    from wbvla_cli.data.synth_mani import ManiGenerator, ManiSynthConfig
+
+    return ManiGenerator(ManiSynthConfig(**cfg_d), seed)
+
+
+def _worker_init(kind: str, cfg_d: dict, seed: int) -> None:
+    global _GEN
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    _GEN = _make_generator(kind, cfg_d, seed)
+
+
+def _worker_clips(indices: list[int]) -> list[tuple[int, SegmentData]]:
+    return [(i, _GEN.clip(i)) for i in indices]
+
+
+def synth_config(cfg: CollectConfig) -> tuple[str, dict]:
+    fps = cfg.fps if cfg.fps > 0 else 15.0
+    if cfg.synthetic == "loco":
+        d = {
+            "clip_seconds": cfg.clip_seconds or 3.0,
+            "fps": fps,
+            "size": cfg.size,
+            "primitives": tuple(P.normalize(p) for p in cfg.primitives),
+        }
+    else:
+        d = {"robot": cfg.robot, "clip_seconds": cfg.clip_seconds or 4.0, "fps": fps, "size": cfg.size}
+    return cfg.synthetic, d
+
+
+def _synth_key(kind: str, cfg_d: dict, seed: int, index: int) -> str:
+    h = hashlib.sha256(json.dumps(cfg_d, sort_keys=True, default=list).encode()).hexdigest()[:10]
+    return f"synthetic-{kind}:{h}:seed={seed}:index={index}"
+
+
+def _commit_synthetic(
+    writer: StoreWriter, kind: str, cfg_d: dict, seed: int, index: int, data: SegmentData
+) -> int:
+    key = _synth_key(kind, cfg_d, seed, index)
+    seg = f"syn-{kind}-{key.split(':')[1]}-s{seed}-{index:06d}"
+    writer.add_segment(seg, data)
+    a = data.attrs
+    n = len(data.frames)
+    intr = tuple(a["intrinsics"]) if a.get("intrinsics") else None
+    clip = ClipInfo(
+        clip_id=f"syn-{kind}-s{seed}-{index:06d}",
+        segment=seg,
+        start=0,
+        length=n,
+        fps=float(a["fps"]),
+        primitive=a["primitive"],
+        confidence=1.0,
+        t_start=0.0,
+        t_end=n / float(a["fps"]),
+        domain="mani" if kind == "mani" else "loco",
+        instruction=a.get("instruction", ""),
+        source_kind="synthetic",
+        source=a["generator"],
+        seed=seed * 1_000_000 + index,
+        has_arm_joints="arm_joints" in data.per_frame,
+        has_camera_pose="camera_pose" in data.per_frame,
+        intrinsics=intr,  # type: ignore[arg-type]
+    )
+    writer.commit(SourceRecord(key, a["generator"], seg, n), [clip])
+    return n
+
+
+def generate_synthetic(writer: StoreWriter, cfg: CollectConfig, progress=None) -> list[IngestResult]:
+    kind, cfg_d = synth_config(cfg)
+    todo = [i for i in range(cfg.clips) if not writer.has_source(_synth_key(kind, cfg_d, cfg.seed, i))]
+    skipped = cfg.clips - len(todo)
+    if progress is not None and skipped:
+        progress(skipped)
+    results: list[IngestResult] = []
+    if skipped:
+        results.append(
+            IngestResult(
+                path=f"synthetic-{kind}", status="skipped", clips=skipped, reason="already in the store"
+            )
+        )
+    if not todo:
+        return results
+    workers = cfg.workers or min(4, os.cpu_count() or 1)
+    workers = max(1, min(workers, len(todo)))
+    per = 8  # consecutive clips share a room (its model and renderer)
+    chunks = [todo[i : i + per] for i in range(0, len(todo), per)]
+    frames = 0
+    if workers == 1:
+        _worker_init(kind, cfg_d, cfg.seed)
+        for ch in chunks:
+            for i, data in _worker_clips(ch):
+                frames += _commit_synthetic(writer, kind, cfg_d, cfg.seed, i, data)
+                if progress is not None:
+                    progress(1)
+    else:
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
+        with cf.ProcessPoolExecutor(
+            workers, mp_context=ctx, initializer=_worker_init, initargs=(kind, cfg_d, cfg.seed)
+        ) as ex:
+            for fut in [ex.submit(_worker_clips, ch) for ch in chunks]:
+                for i, data in fut.result():
+                    frames += _commit_synthetic(writer, kind, cfg_d, cfg.seed, i, data)
+                    if progress is not None:
+                        progress(1)
+    results.append(IngestResult(path=f"synthetic-{kind}", status="ingested", clips=len(todo), frames=frames))
+    return results
+
+
+# ----------------------------------------------------------------------- the stage
+def check(cfg: CollectConfig) -> None:
+    """Everything that can be checked before a run directory exists."""
+    if cfg.labels:
+        from wbvla_cli.data.labels import read_labels
+
+        read_labels(cfg.labels)
+    if cfg.mode == "camera":
+        import cv2
+
+        cap = cv2.VideoCapture(int(cfg.camera or 0))
+        ok = cap.isOpened()
+        cap.release()
+        if not ok:
+            raise ConfigError(f"camera {cfg.camera} cannot be opened (no such device, or it is in use)")
+    if cfg.mode == "agibot":
+        from wbvla_cli.data.agibot import find_episodes
+
+        if not cfg.agibot or not Path(cfg.agibot).is_dir():
+            raise ConfigError(f"AgiBot World root not found: {cfg.agibot}")
+        find_episodes(cfg.agibot)
+    if cfg.mode == "video":
+        from wbvla_cli.data.video import find_videos
+
+        if not find_videos(list(cfg.videos)):
+            raise ConfigError(f"no video files found in {', '.join(cfg.videos)}")
+    if cfg.mode == "synthetic" and cfg.synthetic == "mani":
+        from wbvla_cli.robots import registry
+
+        robot = registry.get(cfg.robot)
+        if len(robot.arms) != 14:
+            raise ConfigError(
+                f"--synthetic mani needs two 7-joint arms; robot '{robot.name}' has {len(robot.arms)} arm joints"
+            )
+
+
+@dataclass
+class CollectOutcome:
+    results: list[IngestResult] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[str]:
+        return [r.path for r in self.results if r.status == "failed"]
+
+
+def run_collect(run, cfg: CollectConfig, ui) -> tuple[dict, CollectOutcome]:
+    store_path = run.path / STORE_DIR
+    writer = _open_writer(store_path, cfg)
+    out = CollectOutcome()
+    opts = cfg.ingest_options()
+    if cfg.mode == "synthetic":
+        with ui.progress(f"synthetic {cfg.synthetic} clips", cfg.clips) as adv:
+            out.results += generate_synthetic(writer, cfg, adv)
+    elif cfg.mode == "video":
+        from wbvla_cli.data.labels import read_labels, rows_for
+        from wbvla_cli.data.video import find_videos, open_video
+
+        rows = read_labels(cfg.labels) if cfg.labels else []
+        videos = find_videos(list(cfg.videos))
+        total = 0
+        for v in videos:
+            try:
+                cap, probe = open_video(v)
+                cap.release()
+                total += probe.declared_frames
+            except Exception:
+                pass
+        with ui.progress("decoding", max(total, 1)) as adv:
+            for v in videos:
+                r = ingest_video(writer, v, opts, rows_for(rows, v) if rows else None, adv)
+                out.results.append(r)
+                if r.status == "failed":
+                    ui.info(f"[yellow]skipped[/yellow] {r.reason}")
+    elif cfg.mode == "camera":
+        n = int(cfg.duration_s * 30)
+        with ui.progress(f"camera {cfg.camera}", n) as adv:
+            out.results.append(capture_camera(writer, int(cfg.camera or 0), cfg.duration_s, opts, adv))
+    elif cfg.mode == "agibot":
+        from wbvla_cli.data.agibot import find_episodes, import_episode
+
+        eps = find_episodes(cfg.agibot or "")
+        with ui.progress("AgiBot episodes", len(eps)) as adv:
+            for ep in eps:
+                r = import_episode(writer, ep, opts)
+                out.results.append(r)
+                adv(1)
+    writer.ensure_val()
+    with ClipStore(store_path) as store:
+        summary = store.summary()
+        contact_sheet(store, run.path / "contact_sheet.png")
+    run.write_json("ingest.json", [asdict(r) for r in out.results])
+    run.write_json("summary.json", summary)
+    return summary, out
+
+
+def _open_writer(store_path: Path, cfg: CollectConfig) -> StoreWriter:
+    if cfg.size > 0:
+        return StoreWriter(store_path, cfg.size, cfg.size, cfg.val_fraction)
+    # --size 0 keeps the source resolution: the first video sets it
+    from wbvla_cli.data.video import find_videos, open_video
+
+    for v in find_videos(list(cfg.videos)):
+        try:
+            cap, probe = open_video(v)
+            cap.release()
+            return StoreWriter(store_path, probe.height, probe.width, cfg.val_fraction)
+        except Exception:
+            continue
+    raise ConfigError("--size 0 keeps the source resolution, but no input video can be opened")
+
+
+# ----------------------------------------------------------------------- inspection
+def contact_sheet(store: ClipStore, path: Path, per_row: int = 6) -> Path | None:
+    """One row per primitive: frames evenly spaced through that primitive's most confident clip."""
+    import cv2
+
+    from wbvla_cli import fsutil
+
+    rows, names = [], []
+    for prim in P.PRIMITIVES + tuple(sorted({c.primitive for c in store.clips} - set(P.PRIMITIVES))):
+        ids = [i for i, c in enumerate(store.clips) if c.primitive == prim]
+        if not ids:
+            continue
+        best = max(ids, key=lambda i: (store.clips[i].confidence, store.clips[i].length))
+        c = store.clips[best]
+        t = np.linspace(0, c.length - 1, per_row).round().astype(int)
+        frames = [store.frame(best, int(k)) for k in t]
+        rows.append(np.concatenate(frames, axis=1))
+        names.append(f"{prim} ({sum(1 for _ in ids)} clips)")
+    if not rows:
+        return None
+    h, w = store.height, store.width
+    label_w = 170
+    sheet = np.full((len(rows) * (h + 4), label_w + per_row * w, 3), 255, dtype=np.uint8)
+    for k, (row, name) in enumerate(zip(rows, names, strict=True)):
+        y = k * (h + 4)
+        sheet[y : y + h, label_w : label_w + row.shape[1]] = row
+        cv2.putText(
+            sheet, name, (6, y + h // 2 + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (20, 20, 20), 1, cv2.LINE_AA
+        )
+    with fsutil.atomic_path(path) as tmp:
+        ok, buf = cv2.imencode(".png", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+        tmp.write_bytes(buf.tobytes())
+    return path
+
+
+def inspect_table(store: ClipStore):
+    from rich.table import Table
+
+    table = Table(title=f"clip store {store.path} ({store.width}x{store.height})")
+    for col in ("primitive", "clips", "frames", "minutes", "mean confidence", "train/val"):
+        table.add_column(col, justify="left" if col == "primitive" else "right")
+    by: dict[str, list[ClipInfo]] = {}
+    for c in store.clips:
+        by.setdefault(c.primitive, []).append(c)
+    order = [p for p in P.PRIMITIVES if p in by] + sorted(set(by) - set(P.PRIMITIVES))
+    for p in order:
+        cs = by[p]
+        table.add_row(
+            p,
+            str(len(cs)),
+            str(sum(c.length for c in cs)),
+            f"{sum(c.seconds for c in cs) / 60:.2f}",
+            f"{np.mean([c.confidence for c in cs]):.2f}",
+            f"{sum(c.split == 'train' for c in cs)}/{sum(c.split == 'val' for c in cs)}",
+        )
+    return table
