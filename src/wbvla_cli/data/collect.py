@@ -233,6 +233,9 @@ def check(cfg: CollectConfig) -> None:
     if cfg.mode == "video":
         from wbvla_cli.data.video import find_videos
 
+        for v in cfg.videos:
+            if not Path(v).exists():
+                raise ConfigError(f"video not found: {v}")
         if not find_videos(list(cfg.videos)):
             raise ConfigError(f"no video files found in {', '.join(cfg.videos)}")
     if cfg.mode == "synthetic" and cfg.synthetic == "mani":

@@ -134,7 +134,7 @@ def plan_primitive(
         goal = (kind, stop + 0.15, sign * dist, table_h)
         walking = 0.6
     elif primitive in ("turn-left", "turn-right"):
-        rate = math.radians(float(rng.uniform(40.0, 90.0)))
+        rate = math.radians(float(rng.uniform(30.0, 60.0)))
         total = rate * seconds * 0.85
         sign = 1.0 if primitive == "turn-left" else -1.0
         yaw = sign * total * s

@@ -231,6 +231,7 @@ class ManiGenerator:
         arms = np.empty((n, 14), dtype=np.float32)
         grips = np.empty((n, 2), dtype=np.float32)
         attached: np.ndarray | None = None
+        reach_err: float | None = None
         a_obj = self.obj_adr[name]
         renderer = self._renderer
         assert renderer is not None
@@ -242,7 +243,9 @@ class ManiGenerator:
             s = _smooth((u - u0) / max(u1 - u0, 1e-9))
             target = np.asarray(p0) + s * (np.asarray(p1) - np.asarray(p0))
             closed = waypoints[j][2] if s < 1.0 else g1
-            ik.solve(d, target, nominal=nominal, iters=4)
+            ik_err = ik.solve(d, target, nominal=nominal, iters=4)
+            if j == 2 and s >= 1.0 - 1e-9 or (j == 3 and reach_err is None):
+                reach_err = ik_err
             g = self.grip_closed[k_side] if closed else self.grip_open[k_side]
             d.qpos[self.grip_adr[k_side]] = g
             if self.mirror_adr[k_side] >= 0:
@@ -278,6 +281,7 @@ class ManiGenerator:
                 "primitive": P.MANIPULATE,
                 "instruction": instruction,
                 "arm": side,
+                "reach_error_m": float(reach_err if reach_err is not None else np.nan),
                 "intrinsics": [float(intr[0, 0]), float(intr[1, 1]), float(intr[0, 2]), float(intr[1, 2])],
                 "fps": cfg.fps,
             },
