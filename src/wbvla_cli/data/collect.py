@@ -196,7 +196,8 @@ def generate_synthetic(writer: StoreWriter, cfg: CollectConfig, progress=None) -
                 if progress is not None:
                     progress(1)
     else:
-        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
+        # spawn, not fork: a parent that already holds a GL context or threads would hang forked workers
+        ctx = mp.get_context("spawn")
         with cf.ProcessPoolExecutor(
             workers, mp_context=ctx, initializer=_worker_init, initargs=(kind, cfg_d, cfg.seed)
         ) as ex:

@@ -32,7 +32,7 @@ LABELS = P.LOCOMOTION + (P.STILL,)
 
 @dataclass(frozen=True)
 class LabelConfig:
-    pair_seconds: float = 0.2
+    pair_seconds: float = 0.3
     camera_pitch_deg: float = 20.0  # assumed downward pitch of the camera
     fovy_deg: float = 60.0  # assumed vertical field of view when the intrinsics are unknown
     still_px: float = 0.35  # median flow per pair (pixels of a 128-pixel frame) below which nothing moves
@@ -84,8 +84,8 @@ def pair_motion(g0: np.ndarray, g1: np.ndarray, K: np.ndarray, cfg: LabelConfig)
     if p0 is None or len(p0) < cfg.min_tracks:
         return None
     lk = {
-        "winSize": (15, 15),
-        "maxLevel": 3,
+        "winSize": (11, 11),
+        "maxLevel": 2,
         "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03),
     }
     p1, st, _ = cv2.calcOpticalFlowPyrLK(g0, g1, p0, None, **lk)

@@ -9,6 +9,8 @@ by automatic segmentation, which assigns every stored frame to exactly one clip.
 from __future__ import annotations
 
 import hashlib
+import queue
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -71,7 +73,11 @@ class _OnlineLabeller:
 
 
 class StreamWriter:
-    """Writes one source's frames to a segment and labels them online."""
+    """Writes one source's frames to a segment and labels them online.
+
+    HDF5 compression runs in a writer thread: OpenCV's decoding, resizing and optical flow release the
+    GIL, so on two cores the three overlap (benchmarks/ingest.py).
+    """
 
     def __init__(self, seg, fps: float, K: np.ndarray | None, label_cfg: E.LabelConfig, want_labels: bool):
         self.seg = seg
@@ -80,6 +86,21 @@ class StreamWriter:
         self.ts: list[float] = []
         self.count = 0
         self.labeller = _OnlineLabeller(fps, K, label_cfg) if want_labels else None
+        self._q: queue.Queue = queue.Queue(maxsize=4)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._write_loop, name="wbvla-h5-writer", daemon=True)
+        self._thread.start()
+
+    def _write_loop(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            if self._error is None:
+                try:
+                    self.seg.append(*item)
+                except BaseException as e:  # re-raised in the caller's thread by close()
+                    self._error = e
 
     def add(self, t: float, frame: np.ndarray) -> None:
         if self.labeller is not None:
@@ -92,8 +113,16 @@ class StreamWriter:
 
     def flush(self) -> None:
         if self.buf:
-            self.seg.append(np.stack(self.buf), np.asarray(self.ts))
+            self._q.put((np.stack(self.buf), np.asarray(self.ts)))
             self.buf, self.ts = [], []
+
+    def close(self) -> None:
+        """Write what is buffered and wait for the writer; raises what the writer raised."""
+        self.flush()
+        self._q.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
 
 
 def _auto_clips(
@@ -200,6 +229,8 @@ def ingest_video(
                 stats["stop"].set()
                 th.join(timeout=30)
                 cap.release()
+                if sw is not None:
+                    sw.close()
             decoded = int(stats["decoded"])
             res.decoded = decoded
             if stats["error"] is not None:
@@ -215,7 +246,6 @@ def ingest_video(
             if sw is None or sw.count == 0:
                 seg.abort()
                 raise VideoError(f"{path}: no frame falls inside its labelled intervals")
-            sw.flush()
             timestamps = seg.timestamps[:]
             intr_t = None if K is None else (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
             base = {
@@ -293,11 +323,11 @@ def capture_camera(
             if progress is not None:
                 progress(1)
         cap.release()
+        sw.close()
         if sw.count < 2:
             seg.abort()
             res.reason = f"camera {index} gave {sw.count} frames"
             return res
-        sw.flush()
         # the camera's delivered rate, not its nominal one
         timestamps = seg.timestamps[:]
         measured = (sw.count - 1) / max(timestamps[-1] - timestamps[0], 1e-6)
