@@ -33,6 +33,9 @@ install-dev: $(VENV)/.installed-dev
 
 demo: install
 	$(BIN)/wbvla robots
+	$(BIN)/wbvla collect-ego --synthetic loco --clips 16 --runs-root $(RUNS) --name demo-loco
+	$(BIN)/wbvla collect-ego --synthetic mani --clips 8 --runs-root $(RUNS) --name demo-mani
+	$(BIN)/wbvla collect-ego --inspect "$$(ls -d $(RUNS)/collect-ego/*-demo-loco* | tail -n 1)" --out $(RUNS)/demo-loco-contact_sheet.png
 	$(BIN)/wbvla sim --robot x2 --motion stand-squat --runs-root $(RUNS) --name demo
 	mkdir -p $(RUNS)
 	$(BIN)/wbvla arm-motion --robot x2 --out $(RUNS)/arm_motion_x2.h5
@@ -55,6 +58,8 @@ bench: install-dev
 	$(BIN)/python benchmarks/sim_throughput.py --robot x2 --json
 	$(BIN)/python benchmarks/lmo_env.py --json
 	$(BIN)/python benchmarks/policy_latency.py --json
+	$(BIN)/python benchmarks/ingest.py --json
+	$(BIN)/python benchmarks/egomotion_labels.py --json
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache

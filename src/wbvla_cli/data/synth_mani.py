@@ -163,8 +163,8 @@ class ManiGenerator:
         pos = {}
         for name, _kind, _c, half in self.objects:
             for _ in range(50):
-                xy = np.array([self.table_x + rng.uniform(0.1, 0.25), rng.uniform(-0.28, 0.28)])
-                if all(np.linalg.norm(xy - s) > 0.13 for s in spots):
+                xy = np.array([self.table_x + rng.uniform(0.12, 0.28), rng.uniform(-0.17, 0.17)])
+                if all(np.linalg.norm(xy - s) > 0.11 for s in spots):
                     break
             spots.append(xy)
             p = np.array([xy[0], xy[1], self.table_h + half[2] + 0.001])
