@@ -65,8 +65,8 @@ class CollectConfig:
             raise ConfigError("--fps must be >= 0 (0 keeps every frame)")
         if self.size < 0 or (0 < self.size < 16) or self.size > 2048:
             raise ConfigError("--size must be 0 (keep) or in [16, 2048]")
-        if self.mode in ("synthetic",) and self.size == 0:
-            raise ConfigError("synthetic clips need --size > 0")
+        if self.mode != "video" and self.size == 0:
+            raise ConfigError("--size 0 (keep the source resolution) works with --video only")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ConfigError("--val-fraction must be in [0, 1)")
         if self.duration_s <= 0:
