@@ -113,14 +113,13 @@ class SegmentData:
     )  # camera_pose (T, 7), arm_joints (T, 14), ...
 
 
-def split_for(clip_id: str, val_fraction: float) -> str:
-    """Deterministic train/val assignment by clip: stable when the store grows."""
-    h = int(hashlib.sha1(clip_id.encode("utf-8")).hexdigest()[:8], 16) / 2**32
-    return "val" if h < val_fraction else "train"
-
-
 def _clip_hash(clip_id: str) -> float:
     return int(hashlib.sha1(clip_id.encode("utf-8")).hexdigest()[:8], 16) / 2**32
+
+
+def split_for(clip_id: str, val_fraction: float) -> str:
+    """Deterministic train/val assignment by clip: stable when the store grows."""
+    return "val" if _clip_hash(clip_id) < val_fraction else "train"
 
 
 def resolve_store_path(path: str | os.PathLike[str]) -> Path:
