@@ -10,6 +10,7 @@ import typer
 from wbvla_cli import __version__
 from wbvla_cli.cli import collect as collect_cmd
 from wbvla_cli.cli import evalsim as evalsim_cmd
+from wbvla_cli.cli import lam as lam_cmd
 from wbvla_cli.cli import lmo as lmo_cmd
 from wbvla_cli.cli import robots as robots_cmd
 from wbvla_cli.cli import sim as sim_cmd
@@ -47,6 +48,13 @@ app.command(
     "collect-ego",
     help="Egocentric video (files, a camera, synthetic MuJoCo renders) or AgiBot World into a clip store.",
 )(collect_cmd.collect_ego)
+app.command(
+    "train-lam",
+    help="Train a VQ-VAE latent action model (loco, mani or shared) on clip stores; runs under torchrun.",
+)(lam_cmd.train_lam)
+app.command(
+    "rrg", help="Relative Reconstruction Gain of LAMs against the copy-last-frame baseline, per primitive."
+)(lam_cmd.rrg)
 app.command(
     "train-lmo",
     help="Train the LMO lower-body controller with PPO (rsl-rl); exports ONNX, TorchScript and a sidecar.",

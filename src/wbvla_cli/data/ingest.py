@@ -34,7 +34,9 @@ class IngestOptions:
     intrinsics: tuple[float, float, float, float] | None = None  # source pixels
     label: E.LabelConfig = field(default_factory=E.LabelConfig)
     min_clip_frames: int = 2
-    truncation_tolerance: float = 0.05  # decoded frames may fall this short of the declared count (estimates vary)
+    truncation_tolerance: float = (
+        0.05  # decoded frames may fall this short of the declared count (estimates vary)
+    )
 
 
 @dataclass
