@@ -31,7 +31,8 @@ def test_shapes_and_copy_baseline_at_init():
     assert x_t.shape == (4, 16, 192)
     out = m(x_t, x_tk)
     assert out["codes"].shape == (4, 3) and out["z"].shape == (4, 3, 6)
-    torch.testing.assert_close(out["pred"], x_t)  # the zero-initialised head predicts "no change"
+    # the head starts near zero: the untrained model predicts about "no change" (the copy baseline)
+    assert (out["pred"] - x_t).abs().max() < 0.05 * x_t.abs().max()
     torch.testing.assert_close(bb.unpatch(x_t), f[0].float() / 255)
     assert m.encode(x_t, x_tk).shape == (4, 3) and m.decode(x_t, out["codes"]).shape == x_t.shape
 

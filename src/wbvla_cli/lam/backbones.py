@@ -20,8 +20,15 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
+PIXEL_MEAN, PIXEL_STD = 0.5, 0.25
+
+
 class PatchBackbone(nn.Module):
-    """Non-overlapping p x p pixel patches in [0, 1]; no parameters (the LAM's embedding learns)."""
+    """Non-overlapping p x p pixel patches, standardised ((x - 0.5) / 0.25 for x in [0, 1]); no parameters.
+
+    The scale matters for training, not for RRG (a ratio): on raw [0, 1] pixels the reconstruction error
+    of a 1 s gap is about 0.02, too small against the VQ terms, which then collapse the codebook.
+    """
 
     kind = "patch"
 
@@ -36,7 +43,7 @@ class PatchBackbone(nn.Module):
 
     @torch.no_grad()
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        x = frames.float().div_(255.0)  # (B, H, W, 3)
+        x = frames.float().div_(255.0).sub_(PIXEL_MEAN).div_(PIXEL_STD)  # (B, H, W, 3)
         b, h, w, c = x.shape
         p = self.patch
         x = x.reshape(b, h // p, p, w // p, p, c).permute(0, 1, 3, 2, 4, 5)
@@ -47,7 +54,7 @@ class PatchBackbone(nn.Module):
         b = tokens.shape[0]
         g, p = self.grid, self.patch
         x = tokens.reshape(b, g, g, p, p, 3).permute(0, 1, 3, 2, 4, 5)
-        return x.reshape(b, g * p, g * p, 3)
+        return x.reshape(b, g * p, g * p, 3) * PIXEL_STD + PIXEL_MEAN
 
 
 class Dinov2Backbone(nn.Module):

@@ -34,7 +34,7 @@ class TrainLamConfig:
     minutes: float = 0.0  # stop after this wall-clock budget (0: none)
     codebook_weight: float = 1.0
     commitment_weight: float = 0.25
-    restart_every: int = 100  # dead-code restart period (steps); 0 disables
+    restart_every: int = 25  # dead-code restart period (steps); 0 disables
     log_every: int = 10
     val_every: int = 200
     checkpoint_every: int = 200

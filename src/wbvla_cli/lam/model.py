@@ -10,7 +10,7 @@ Shapes (B batch, N tokens per frame, P token size, L latent tokens, D width, C c
     decoder: tokens(o_t) + projected codes  (B, N + L, D)  full self-attention
              -> o_{t+k} tokens              (B, N, P) = tokens(o_t) + predicted change
 
-The decoder predicts the change from o_t, so that an untrained model starts at the copy-last-frame
+The decoder predicts the change from o_t, so that an untrained model starts near the copy-last-frame
 baseline and RRG measures what the codes add. Loss (``vq_loss``): MSE + w_cb ||sg[z] - c||^2 +
 w_commit ||z - sg[c]||^2. The original VQ-VAE (and UniVLA) put beta = 0.25 on the commitment term; the
 paper's formula writes beta on the codebook term. Both weights are options; the default is the standard form.
@@ -82,13 +82,19 @@ class CrossBlock(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
 
     def forward(self, q: torch.Tensor, kv: torch.Tensor) -> torch.Tensor:
+        # no residual from the queries: they are shared by every sample, and a latent dominated by them
+        # points the same way for every pair and collapses the codebook onto one entry
         k = self.nk(kv)
-        q = q + self.attn(self.nq(q), k, k, need_weights=False)[0]
-        return q + self.mlp(self.n2(q))
+        h = self.attn(self.nq(q), k, k, need_weights=False)[0]
+        return h + self.mlp(self.n2(h))
 
 
 class VectorQuantizer(nn.Module):
-    """Nearest-entry quantisation with usage tracking (for perplexity and dead-code restarts)."""
+    """Nearest-entry quantisation with usage tracking (for perplexity and dead-code restarts).
+
+    The model hands it l2-normalised latents (codes compared by direction, as in ViT-VQGAN): with
+    the small codebooks of LAMs, unnormalised latents collapsed onto one entry on our data.
+    """
 
     def __init__(self, size: int, dim: int):
         super().__init__()
@@ -118,7 +124,7 @@ class LatentActionModel(nn.Module):
         self.encoder = nn.ModuleList(STBlock(D, arch.heads, arch.mlp_ratio) for _ in range(arch.depth))
         self.queries = nn.Parameter(torch.randn(1, arch.latent_tokens, D) * 0.02)
         self.pool = CrossBlock(D, arch.heads, arch.mlp_ratio)
-        self.to_z = nn.Sequential(nn.LayerNorm(D), nn.Linear(D, arch.code_dim))
+        self.to_z = nn.Sequential(nn.LayerNorm(D), nn.Linear(D, arch.code_dim, bias=False))
         self.vq = VectorQuantizer(arch.codebook_size, arch.code_dim)
         self.dec_embed = nn.Linear(arch.token_dim, D)
         self.dec_pos = nn.Parameter(torch.zeros(1, arch.num_tokens, D))
@@ -131,7 +137,9 @@ class LatentActionModel(nn.Module):
         nn.init.trunc_normal_(self.dec_pos, std=0.02)
         nn.init.trunc_normal_(self.time, std=0.02)
         nn.init.trunc_normal_(self.code_pos, std=0.02)
-        nn.init.zeros_(self.head.weight)  # start at the copy-last-frame prediction
+        # start near the copy-last-frame prediction; a zero head would cut the reconstruction gradient to
+        # the codes at the start, and the VQ terms alone collapse every latent onto one entry
+        nn.init.normal_(self.head.weight, std=1e-3)
         nn.init.zeros_(self.head.bias)
 
     def encode_continuous(self, x_t: torch.Tensor, x_tk: torch.Tensor) -> torch.Tensor:
@@ -140,7 +148,10 @@ class LatentActionModel(nn.Module):
         for blk in self.encoder:
             h = blk(h)
         b = h.shape[0]
-        q = self.pool(self.queries.expand(b, -1, -1), h.reshape(b, -1, h.shape[-1]))
+        # the queries read the change between the two encoded frames (plus the later frame), so that the
+        # latent is about the pair's difference rather than what every frame of a room has in common
+        kv = torch.cat([h[:, 1] - h[:, 0], h[:, 1]], dim=1)
+        q = self.pool(self.queries.expand(b, -1, -1), kv)
         return self.to_z(q)  # (B, L, C)
 
     def decode_latent(self, x_t: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
@@ -151,7 +162,7 @@ class LatentActionModel(nn.Module):
         return x_t + self.head(self.out_norm(h[:, L:]))
 
     def forward(self, x_t: torch.Tensor, x_tk: torch.Tensor) -> dict[str, torch.Tensor]:
-        z = self.encode_continuous(x_t, x_tk)
+        z = F.normalize(self.encode_continuous(x_t, x_tk), dim=-1)  # unit latents (see VectorQuantizer)
         q, codes = self.vq(z)
         q_st = z + (q - z).detach()  # straight-through
         pred = self.decode_latent(x_t, q_st)
@@ -160,7 +171,7 @@ class LatentActionModel(nn.Module):
     @torch.no_grad()
     def encode(self, x_t: torch.Tensor, x_tk: torch.Tensor) -> torch.Tensor:
         """Codes (B, L) of the latent action between two frames' tokens."""
-        return self.vq(self.encode_continuous(x_t, x_tk))[1]
+        return self.vq(F.normalize(self.encode_continuous(x_t, x_tk), dim=-1))[1]
 
     @torch.no_grad()
     def decode(self, x_t: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:

@@ -75,7 +75,9 @@ def check(cfg: RrgConfig) -> None:
                         f"store {s.path} holds {s.width}x{s.height} frames; a LAM was trained on {size}x{size}"
                     )
             if not _clip_ids(s, cfg.split):
-                raise ConfigError(f"store {s.path} has no clips in split '{cfg.split}'")
+                raise ConfigError(
+                    f"store {s.path} has no clips in split '{cfg.split}' (--split all evaluates every clip)"
+                )
 
 
 def _clip_ids(store: ClipStore, split: str) -> list[int]:
