@@ -210,6 +210,12 @@ class ClipStore:
             raise IndexError(f"frame {t} outside clip {c.clip_id} of {c.length} frames")
         return self._segment(c.segment)["frames"][c.start + t]
 
+    def read_pair(self, clip: int, t: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frames t and t + k of a clip (two single-frame chunk reads)."""
+        c = self.clips[clip]
+        ds = self._segment(c.segment)["frames"]
+        return ds[c.start + t], ds[c.start + t + k]
+
     def per_frame(self, clip: int, name: str) -> np.ndarray | None:
         """A per-frame array of the clip (``camera_pose``, ``arm_joints``, ``primitive_gt``, ...) or None."""
         c = self.clips[clip]
@@ -295,9 +301,7 @@ class PairSampler:
         return self.index(int(rng.integers(len(self))), float(rng.random()))
 
     def read(self, clip: int, t: int, k: int) -> tuple[np.ndarray, np.ndarray]:
-        c = self.store.clips[clip]
-        ds = self.store._segment(c.segment)["frames"]
-        return ds[c.start + t], ds[c.start + t + k]
+        return self.store.read_pair(clip, t, k)
 
 
 def _decode(a: np.ndarray) -> list[str]:

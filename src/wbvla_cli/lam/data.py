@@ -92,11 +92,9 @@ class PairBatches:
     def read(self, picks: list[tuple[int, int, int, int]]) -> Pairs:
         a, b = [], []
         for si, clip, t, k in picks:
-            s = self.stores[si]
-            c = s.clips[clip]
-            ds = s._segment(c.segment)["frames"]
-            a.append(ds[c.start + t])
-            b.append(ds[c.start + t + k])
+            fa, fb = self.stores[si].read_pair(clip, t, k)
+            a.append(fa)
+            b.append(fb)
         arr = np.array(picks, dtype=np.int64).reshape(-1, 4)
         return Pairs(
             o_t=torch.from_numpy(np.stack(a)),

@@ -144,7 +144,7 @@ def run_rrg(run, cfg: RrgConfig, ui) -> dict[str, Any]:
                     clip = s.clips[c]
                     prims.append(clip.primitive)
                     domains.append(clip.domain)
-                    sources.append(clip.source_kind)
+                    sources.append(f"{clip.domain} / {clip.source_kind}")
             ev = evaluate(backbone, model, stores, pairs, cfg.device)
             prims_a, dom_a = np.array(prims), np.array(domains)
             per_prim = {}
@@ -267,7 +267,7 @@ def _bars(run, results: dict[str, Any]) -> None:
 
 
 def _retrieval(run, name, stores, pairs, codes, sources, top: int = 6, per_source: int = 4) -> None:
-    """Rows: the most used codes; columns: frames o_t of pairs with that code, from each source kind."""
+    """Rows: the most used codes; columns: o_t of pairs with that code, one per clip, from each domain and source."""
     import cv2
 
     if len(codes) == 0:
@@ -308,7 +308,14 @@ def _retrieval(run, name, stores, pairs, codes, sources, top: int = 6, per_sourc
             cv2.LINE_AA,
         )
         for j, kind in enumerate(kinds):
-            idx = [i for i in np.nonzero(inv == ti)[0] if sources[i] == kind][:per_source]
+            idx, seen = [], set()
+            for i in np.nonzero(inv == ti)[0]:  # one frame per clip, so that a row shows several clips
+                key = (pairs[i][0], pairs[i][1])
+                if sources[i] == kind and key not in seen:
+                    seen.add(key)
+                    idx.append(i)
+                if len(idx) == per_source:
+                    break
             for m, i in enumerate(idx):
                 si, c, t, _k = pairs[i]
                 x0 = label_w + j * (per_source * w + 8) + m * w

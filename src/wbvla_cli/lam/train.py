@@ -149,11 +149,9 @@ def evaluate(
         chunk = pairs[i : i + batch]
         a, b = [], []
         for si, clip, t, k in chunk:
-            s = stores[si]
-            c = s.clips[clip]
-            ds = s._segment(c.segment)["frames"]
-            a.append(ds[c.start + t])
-            b.append(ds[c.start + t + k])
+            fa, fb = stores[si].read_pair(clip, t, k)
+            a.append(fa)
+            b.append(fb)
         x_t = backbone(torch.from_numpy(np.stack(a)).to(device))
         x_tk = backbone(torch.from_numpy(np.stack(b)).to(device))
         out = model(x_t, x_tk)
