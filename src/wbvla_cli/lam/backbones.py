@@ -58,18 +58,39 @@ class PatchBackbone(nn.Module):
 
 
 class Dinov2Backbone(nn.Module):
-    """A frozen DINOv2 loaded from a local Hugging Face directory (config.json + weights); never downloaded."""
+    """A frozen DINOv2 from a local directory, never downloaded. Two layouts are read:
+
+    * Hugging Face format (``config.json`` with ``model_type`` dinov2 or dinov2_with_registers, and
+      weights), through ``transformers`` with ``local_files_only=True``;
+    * a torch hub checkout of facebookresearch/dinov2 (``hubconf.py``): the entry point (``dinov2_vits14``
+      unless the directory holds ``<entry>*.pth`` weights naming another) is built with
+      ``pretrained=False`` and the ``.pth`` weights in the directory are loaded into it.
+    """
 
     kind = "dinov2"
 
     def __init__(self, path: str | Path, image_size: int):
         super().__init__()
         path = Path(path)
-        cfg_file = path / "config.json"
         if not path.is_dir():
             raise ConfigError(f"--backbone-path {path}: not a directory")
+        if (path / "hubconf.py").is_file() and not (path / "config.json").is_file():
+            self._load_hub(path)
+        else:
+            self._load_hf(path)
+        self.model.eval().requires_grad_(False)
+        self.side = max(self.patch, (image_size // self.patch) * self.patch)
+        self.grid = self.side // self.patch
+        self.num_tokens = self.grid * self.grid
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def _load_hf(self, path: Path) -> None:
+        cfg_file = path / "config.json"
         if not cfg_file.is_file():
-            raise ConfigError(f"--backbone-path {path} is not a DINOv2 model directory (no config.json)")
+            raise ConfigError(
+                f"--backbone-path {path} is not a DINOv2 model directory (no config.json or hubconf.py)"
+            )
         try:
             model_type = json.loads(cfg_file.read_text()).get("model_type")
         except (OSError, json.JSONDecodeError) as e:
@@ -85,16 +106,38 @@ class Dinov2Backbone(nn.Module):
         except Exception as e:  # transformers raises OSError/ValueError with long messages
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise ConfigError(f"--backbone-path {path}: the DINOv2 weights do not load: {first}") from None
-        self.model.eval().requires_grad_(False)
         cfg = self.model.config
         self.patch = int(cfg.patch_size)
-        self.side = max(self.patch, (image_size // self.patch) * self.patch)
-        self.grid = self.side // self.patch
-        self.num_tokens = self.grid * self.grid
         self.token_dim = int(cfg.hidden_size)
         self.skip = 1 + int(getattr(cfg, "num_register_tokens", 0) or 0)
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.hub = False
+
+    def _load_hub(self, path: Path) -> None:
+        weights = sorted(path.glob("*.pth")) + sorted((path / "checkpoints").glob("*.pth"))
+        if not weights:
+            raise ConfigError(
+                f"--backbone-path {path}: a torch hub checkout needs its .pth weights in the directory"
+            )
+        entry = "dinov2_vits14"
+        for cand in ("dinov2_vitg14", "dinov2_vitl14", "dinov2_vitb14", "dinov2_vits14"):
+            if weights[0].name.startswith(cand):
+                entry = cand + ("_reg" if "_reg" in weights[0].name else "")
+        try:
+            self.model = torch.hub.load(str(path), entry, source="local", pretrained=False)
+            state = torch.load(weights[0], map_location="cpu", weights_only=True)
+            self.model.load_state_dict(state)
+        except Exception as e:  # hubconf errors, missing entry points, key mismatches
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ConfigError(
+                f"--backbone-path {path}: not a loadable DINOv2 hub checkout ({entry}): {first}"
+            ) from None
+        if not hasattr(self.model, "forward_features"):
+            raise ConfigError(f"--backbone-path {path}: {entry} is not a DINOv2 (no forward_features)")
+        ps = self.model.patch_size
+        self.patch = int(ps[0] if isinstance(ps, (tuple, list)) else ps)
+        self.token_dim = int(self.model.embed_dim)
+        self.skip = 0
+        self.hub = True
 
     @torch.no_grad()
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
@@ -104,6 +147,8 @@ class Dinov2Backbone(nn.Module):
                 x, size=(self.side, self.side), mode="bilinear", align_corners=False, antialias=True
             )
         x = (x - self.mean) / self.std
+        if self.hub:
+            return self.model.forward_features(x)["x_norm_patchtokens"]
         out = self.model(pixel_values=x).last_hidden_state
         return out[:, self.skip :]
 
