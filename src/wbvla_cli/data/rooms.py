@@ -35,7 +35,6 @@ class Room:
     camera: str
     fovy_deg: float
     half_extent: tuple[float, float]  # room half-size (x, y), m
-    tables: list[tuple[float, float, float, float]] = field(default_factory=list)  # x, y, yaw, top height
     goal_half: dict[str, tuple[float, float, float]] = field(default_factory=dict)
 
     def mocap(self, body: str) -> int:
@@ -190,7 +189,6 @@ def build_room(
             diffuse=[float(rng.uniform(0.3, 0.7))] * 3,
             castshadow=False,
         )
-    room_tables: list[tuple[float, float, float, float]] = []
     idx = 0
     # the goal of a clip: a table and one manipulable prop per kind, all mocap bodies that a generator
     # moves per clip (a table sunk into the floor shows a lower top; unused bodies are parked below it)
@@ -254,7 +252,6 @@ def build_room(
                 idx,
             )
             idx += 1
-            room_tables.append((x, y, yaw, th))
             add_prop(world, Prop(GOAL_KINDS[int(rng.integers(4))], (x, y), z=th, rgba=(*_rgb(rng), 1.0)), idx)
             idx += 1
         elif r < 0.8:
@@ -276,7 +273,6 @@ def build_room(
         camera="ego",
         fovy_deg=fovy,
         half_extent=(hx, hy),
-        tables=room_tables,
         goal_half=goal_half,
     )
 

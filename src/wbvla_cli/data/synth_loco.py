@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -303,7 +302,3 @@ class LocoGenerator:
         self._renderer = None
         self._room = None
         self._room_id = -1
-
-    def clips(self, indices: Sequence[int]) -> Iterator[SegmentData]:
-        for i in indices:
-            yield self.clip(i)
