@@ -26,7 +26,7 @@ from wbvla_cli import fsutil
 from wbvla_cli.data import primitives as P
 from wbvla_cli.data.ingest import IngestOptions, IngestResult
 from wbvla_cli.data.store import ClipInfo, SourceRecord, StoreWriter
-from wbvla_cli.data.video import VideoError, decode_thread, iter_queue, open_video
+from wbvla_cli.data.video import VideoError, decode_thread, iter_queue, open_video, truncated
 from wbvla_cli.errors import ConfigError
 
 PROPRIO_FILES = ("proprio_stats.h5", "aligned_joints.h5")
@@ -183,10 +183,7 @@ def import_episode(
             if decoded == 0 or not src_index:
                 seg.abort()
                 raise VideoError(f"episode {name}: no frame could be decoded from {ep.video}")
-            if (
-                probe.declared_frames > 0
-                and decoded < probe.declared_frames * (1 - opts.truncation_tolerance) - 2
-            ):
+            if truncated(decoded, probe.declared_frames, opts.truncation_tolerance):
                 seg.abort()
                 raise VideoError(
                     f"episode {name}: {ep.video} is truncated: decoded {decoded} of {probe.declared_frames} frames"

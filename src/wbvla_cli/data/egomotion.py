@@ -143,30 +143,48 @@ def pair_motion(g0: np.ndarray, g1: np.ndarray, K: np.ndarray, cfg: LabelConfig)
     return PairMotion(label, med, rot_px, trans_px, (float(c[0]), float(c[1]), float(c[2])), yaw, len(a))
 
 
+class PairStream:
+    """Pair motions computed as frames arrive: frame i pairs with frame i + step for i a multiple of step.
+
+    Only one grayscale frame is kept, so an hour of video labels in constant memory (ingestion uses it
+    online; :func:`analyse` feeds it a clip).
+    """
+
+    def __init__(self, fps: float, K: np.ndarray | None, cfg: LabelConfig, step: int | None = None):
+        self.cfg = cfg
+        self.step = step if step is not None else max(1, int(round(cfg.pair_seconds * fps)))
+        self.K = K
+        self._prev: tuple[int, np.ndarray] | None = None
+        self.starts: list[int] = []
+        self.motions: list[PairMotion | None] = []
+
+    def push(self, index: int, frame: np.ndarray) -> None:
+        if index % self.step:
+            return
+        g = to_gray(np.asarray(frame))
+        if self.K is None:
+            h, w = g.shape[:2]
+            self.K = default_K(w, h, self.cfg.fovy_deg)
+        if self._prev is not None and self._prev[0] == index - self.step:
+            self.starts.append(index - self.step)
+            self.motions.append(pair_motion(self._prev[1], g, self.K, self.cfg))
+        self._prev = (index, g)
+
+
 def analyse(
     frames: Sequence[np.ndarray], fps: float, K: np.ndarray | None, cfg: LabelConfig = LabelConfig()
 ) -> tuple[list[int], list[PairMotion | None]]:
-    """Pair motions at a stride of ``pair_seconds``: (first frame of each pair, motion or None)."""
+    """Pair motions at a stride of ``pair_seconds``: (first frame of each pair, motion or None).
+
+    A clip shorter than the stride gives one pair, its first and last frames.
+    """
     if len(frames) < 2:
         return [], []
-    h, w = frames[0].shape[:2]
-    K = default_K(w, h, cfg.fovy_deg) if K is None else K
-    step = max(1, int(round(cfg.pair_seconds * fps)))
-    starts = list(range(0, len(frames) - step, step)) or [0]
-    step = min(step, len(frames) - 1)
-    grays: dict[int, np.ndarray] = {}
-
-    def gray(i: int) -> np.ndarray:
-        g = grays.get(i)
-        if g is None:
-            g = grays[i] = to_gray(np.asarray(frames[i]))
-        return g
-
-    out = []
-    for s in starts:
-        out.append(pair_motion(gray(s), gray(s + step), K, cfg))
-        grays.pop(s - step, None)
-    return starts, out
+    step = min(max(1, int(round(cfg.pair_seconds * fps))), len(frames) - 1)
+    stream = PairStream(fps, K, cfg, step=step)
+    for i in range(0, len(frames), step):
+        stream.push(i, frames[i])
+    return stream.starts, stream.motions
 
 
 def vote(motions: Sequence[PairMotion | None]) -> tuple[str, float]:

@@ -22,7 +22,7 @@ from wbvla_cli import fsutil
 from wbvla_cli.data import egomotion as E
 from wbvla_cli.data.labels import LabelRow
 from wbvla_cli.data.store import ClipInfo, SourceRecord, StoreWriter
-from wbvla_cli.data.video import VideoError, decode_thread, iter_queue, open_video
+from wbvla_cli.data.video import VideoError, decode_thread, iter_queue, open_video, truncated
 
 BATCH = 32
 
@@ -50,30 +50,6 @@ class IngestResult:
     seconds: float = 0.0
 
 
-class _OnlineLabeller:
-    """Pair motions over stored frames, computed as frames arrive."""
-
-    def __init__(self, fps: float, K: np.ndarray | None, cfg: E.LabelConfig):
-        self.cfg = cfg
-        self.step = max(1, int(round(cfg.pair_seconds * fps)))
-        self.K = K
-        self.ring: dict[int, np.ndarray] = {}
-        self.starts: list[int] = []
-        self.motions: list[E.PairMotion | None] = []
-
-    def push(self, index: int, frame: np.ndarray) -> None:
-        if index % self.step == 0:
-            g = E.to_gray(frame)
-            if self.K is None:
-                h, w = g.shape[:2]
-                self.K = E.default_K(w, h, self.cfg.fovy_deg)
-            prev = self.ring.pop(index - self.step, None)
-            if prev is not None:
-                self.starts.append(index - self.step)
-                self.motions.append(E.pair_motion(prev, g, self.K, self.cfg))
-            self.ring[index] = g
-
-
 class StreamWriter:
     """Writes one source's frames to a segment and labels them online.
 
@@ -87,7 +63,7 @@ class StreamWriter:
         self.buf: list[np.ndarray] = []
         self.ts: list[float] = []
         self.count = 0
-        self.labeller = _OnlineLabeller(fps, K, label_cfg) if want_labels else None
+        self.labeller = E.PairStream(fps, K, label_cfg) if want_labels else None
         self._q: queue.Queue = queue.Queue(maxsize=4)
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._write_loop, name="wbvla-h5-writer", daemon=True)
@@ -242,7 +218,7 @@ def ingest_video(
                 seg.abort()
                 raise VideoError(f"{path}: no frame could be decoded (unreadable or truncated)")
             declared = probe.declared_frames
-            if declared > 0 and decoded < declared * (1.0 - opts.truncation_tolerance) - 2:
+            if truncated(decoded, declared, opts.truncation_tolerance):
                 seg.abort()
                 raise VideoError(f"{path}: truncated: decoded {decoded} of {declared} frames")
             if sw is None or sw.count == 0:

@@ -124,6 +124,14 @@ def open_video(path: str | os.PathLike[str]) -> tuple[cv2.VideoCapture, VideoPro
     return cap, VideoProbe(p, fps, max(n, 0), w, h, assumed)
 
 
+def truncated(decoded: int, declared: int, tolerance: float) -> bool:
+    """Whether a file decoded more than ``tolerance`` (and 2 frames) short of the frame count it declares.
+
+    Some containers only estimate their count, hence the tolerance; a declared count of 0 means unknown.
+    """
+    return declared > 0 and decoded < declared * (1.0 - tolerance) - 2
+
+
 _END = object()
 
 

@@ -117,14 +117,9 @@ def purity(codes: np.ndarray, labels: np.ndarray) -> float:
     return total / max(len(labels), 1)
 
 
-def _ratio(base: np.ndarray, recon: np.ndarray) -> float:
-    b = float(np.mean(base)) if len(base) else 0.0
-    return (b - float(np.mean(recon))) / b if b > 0 else float("nan")
-
-
 def run_rrg(run, cfg: RrgConfig, ui) -> dict[str, Any]:
     from wbvla_cli.lam.data import eval_pairs
-    from wbvla_cli.lam.train import evaluate, load_lam
+    from wbvla_cli.lam.train import evaluate, load_lam, rrg
 
     stores = [ClipStore(d) for d in cfg.data]
     results: dict[str, Any] = {}
@@ -150,9 +145,9 @@ def run_rrg(run, cfg: RrgConfig, ui) -> dict[str, Any]:
             per_prim = {}
             for p in [q for q in P.PRIMITIVES if q in set(prims)] + sorted(set(prims) - set(P.PRIMITIVES)):
                 m = prims_a == p
-                per_prim[p] = _ratio(ev["base"][m], ev["recon"][m])
+                per_prim[p] = rrg(ev["base"][m], ev["recon"][m])
             per_domain = {
-                d: _ratio(ev["base"][dom_a == d], ev["recon"][dom_a == d])
+                d: rrg(ev["base"][dom_a == d], ev["recon"][dom_a == d])
                 for d in ("loco", "mani")
                 if (dom_a == d).any()
             }
@@ -171,7 +166,7 @@ def run_rrg(run, cfg: RrgConfig, ui) -> dict[str, Any]:
                 "backbone": meta["backbone"],
                 "k_s": k,
                 "pairs": len(pairs),
-                "overall": _ratio(ev["base"], ev["recon"]),
+                "overall": rrg(ev["base"], ev["recon"]),
                 "per_domain": per_domain,
                 "per_primitive": per_prim,
                 "nmi": nmi_v,

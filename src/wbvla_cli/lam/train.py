@@ -16,11 +16,11 @@ Rank 0 alone writes.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import time
-from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -173,9 +173,9 @@ def evaluate(
 
 
 def rrg(base: np.ndarray, recon: np.ndarray) -> float:
-    """(MSE_base - MSE_recon) / MSE_base over a set of pairs (means over pairs)."""
+    """(MSE_base - MSE_recon) / MSE_base over a set of pairs (means over pairs); NaN without pairs."""
     b = float(np.mean(base)) if len(base) else 0.0
-    return (b - float(np.mean(recon))) / b if b > 0 else 0.0
+    return (b - float(np.mean(recon))) / b if b > 0 else float("nan")
 
 
 def val_pairs(
@@ -243,7 +243,9 @@ def train(
     samples = 0
     hist_val: list[tuple[int, float]] = []
     summary: dict[str, Any] = {}
-    progress_cm = ui.progress(f"train-lam {cfg.kind}", cfg.steps) if rank == 0 else _null_progress()
+    progress_cm = (
+        ui.progress(f"train-lam {cfg.kind}", cfg.steps) if rank == 0 else contextlib.nullcontext(_noop)
+    )
     with progress_cm as advance:
         advance(start)
         step = start
@@ -382,12 +384,8 @@ def loss_fn(out, target, cbw, cw):
     return vq_loss(out, target, cbw, cw)
 
 
-class _null_progress:
-    def __enter__(self) -> Callable[[int], None]:
-        return lambda n=1: None
-
-    def __exit__(self, *exc) -> None:
-        return None
+def _noop(n: int = 1) -> None:
+    return None
 
 
 def _curves(run, cfg: TrainLamConfig) -> None:
