@@ -1,5 +1,8 @@
 """Scenes: a robot on a floor with placeable props, compiled into one MuJoCo model.
 
+Wheels (cart, trolley) are fixed low-friction spheres with a higher contact priority than the floor, so
+their friction (0.02) is the one used: MuJoCo otherwise takes the larger of the two geoms' frictions.
+
 Props are primitive geoms (fast to simulate and to render on a CPU). Movable props have a free joint;
 the table is static. Collision bits: the robot's geoms use contype 2 / conaffinity 1 (they touch the
 world and props, never each other), the floor and props contype 1 / conaffinity 3.
@@ -18,7 +21,7 @@ from wbvla_cli.errors import ConfigError
 from wbvla_cli.robots.model import compile_spec, robot_mjspec
 from wbvla_cli.robots.spec import RobotSpec
 
-PROP_KINDS = ("table", "box", "paper_bag", "carton", "basket", "cart")
+PROP_KINDS = ("table", "box", "paper_bag", "carton", "basket", "cart", "trolley")
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,7 @@ _DEFAULTS: dict[
     "carton": ((0.22, 0.28, 0.18), 3.0, (0.6, 0.45, 0.3, 1)),
     "basket": ((0.18, 0.25, 0.1), 1.0, (0.3, 0.5, 0.75, 1)),
     "cart": ((0.35, 0.5, 0.3), 50.0, (0.35, 0.35, 0.4, 1)),
+    "trolley": ((0.3, 0.4, 0.25), 15.0, (0.3, 0.45, 0.4, 1)),  # deck top at 2 z
 }
 
 
@@ -138,12 +142,28 @@ def add_prop(world: mujoco.MjsBody, prop: Prop, index: int) -> str:
                 size=[wheel, 0, 0],
                 pos=[sx * (hx - 0.05), sy * (hy - 0.05), 0],
                 friction=[0.02, 0.001, 0.001],
+                priority=1,
                 rgba=[0.05, 0.05, 0.05, 1],
                 contype=1,
                 conaffinity=3,
                 mass=mass * 0.015,
             )
         b.add_site(name=f"{name}_grasp", pos=[-hx, 0, wheel + handle_h], size=[0.02, 0, 0], group=5)
+        return name
+    if prop.kind == "trolley":  # free: a raised deck on four posts and low-friction wheels
+        wheel = 0.04
+        b = world.add_body(name=name, pos=[x, y, wheel], quat=_quat_yaw(prop.yaw))
+        b.add_freejoint(name=f"{name}_free")
+        deck = 0.02
+        top = 2 * hz - wheel  # deck top in the body frame: 2 hz above the floor
+        _box(b, f"{name}_deck", (hx, hy, deck), (0, 0, top - deck), rgba, mass=mass * 0.7)
+        for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
+            px, py = sx * (hx - 0.03), sy * (hy - 0.03)
+            _box(b, f"{name}_post{i}", (0.015, 0.015, top / 2), (px, py, top / 2), rgba, mass=mass * 0.05)
+            b.add_geom(name=f"{name}_wheel{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[wheel, 0, 0],
+                       pos=[px, py, 0], friction=[0.02, 0.001, 0.001], priority=1, rgba=[0.05, 0.05, 0.05, 1],
+                       contype=1, conaffinity=3, mass=mass * 0.025)  # fmt: skip
+        b.add_site(name=f"{name}_grasp", pos=[0, 0, top], size=[0.02, 0, 0], group=5)
         return name
     # free boxes: box, paper_bag (with handles), carton and basket (open tops)
     b = world.add_body(name=name, pos=[x, y, prop.z + hz + 0.001], quat=_quat_yaw(prop.yaw))

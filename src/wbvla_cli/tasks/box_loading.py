@@ -1,0 +1,120 @@
+"""box-loading (paper Sec. 4.1, App. B.1): squat and grasp a box on a low stand with both hands
+("squat-grasp"); rise, turn to face a trolley and place the box on it ("rise-turn")."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from wbvla_cli.sim.scene import Prop
+from wbvla_cli.tasks import teleop as T
+from wbvla_cli.tasks.base import Task, colour, floor_colour, in_box, outward, scaled, table_colour, wrap
+from wbvla_cli.tasks.world import Layout, TaskWorld
+
+
+class BoxLoading(Task):
+    name = "box-loading"
+    subgoals = ("squat-grasp", "rise-turn")
+    summary = "squat and grasp a box with both hands, rise, turn to face a trolley and place the box on it"
+    variants = {
+        "default": "a cardboard box of paper bags, 2-4 kg, on a 0.43-0.47 m stand; the trolley to the left or right",
+        "containers": "App. C.6: the box holds plastic containers instead (other colour, 4-6 kg, mass off-centre)",
+    }
+
+    def layout(self, rng: np.random.Generator, variant: str, episode: int) -> Layout:
+        stand_h = float(rng.uniform(0.43, 0.47))
+        edge = float(rng.uniform(0.22, 0.25))
+        half = scaled(rng, (0.14, 0.19, 0.11), 0.06)
+        if variant == "containers":
+            word, rgba = colour(rng, ("blue", "green", "white"))
+            mass = float(rng.uniform(4.0, 6.0))
+        else:
+            word, rgba = colour(rng, ("brown", "yellow"))
+            mass = float(rng.uniform(2.0, 4.0))
+        box_xy = (edge + half[0] + float(rng.uniform(0.0, 0.02)), float(rng.uniform(-0.03, 0.03)))
+        side = 1 if rng.random() < 0.5 else -1
+        t_half = (0.32, 0.3, float(rng.uniform(0.24, 0.27)))  # deck top at 2 z: 0.48-0.54 m
+        trolley_xy = (float(rng.uniform(0.0, 0.06)), side * float(rng.uniform(0.95, 1.05)))
+        props = [
+            Prop(
+                "table",
+                (edge + 0.25, 0.0),
+                size=(0.25, 0.32, stand_h / 2),
+                rgba=table_colour(rng),
+                name="stand",
+            ),
+            Prop(
+                "box",
+                box_xy,
+                yaw=float(rng.uniform(-0.05, 0.05)),
+                z=stand_h,
+                size=half,
+                mass=mass,
+                rgba=rgba,
+                name="box",
+            ),  # fmt: skip
+            Prop("trolley", trolley_xy, size=t_half, name="trolley"),
+        ]
+        gx = -0.3 * half[0]  # the side faces' near half: in reach of a squatting robot
+        gp = {"box": {"left": (gx, half[1] + 0.012, 0.0), "right": (gx, -half[1] - 0.012, 0.0)}}
+        where = "left" if side > 0 else "right"
+        return Layout(
+            props=props,
+            start=(float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.02, 0.02)), 0.0),
+            grasp_points=gp,
+            instruction=f"squat and pick up the {word} box with both hands, stand up, turn {where} and put it on the trolley",
+            max_seconds=45.0,
+            info={"stand_top": stand_h, "box_half": half, "trolley_half": t_half, "side": side},
+            floor_rgba=floor_colour(rng),
+        )
+
+    def check(self, world: TaskWorld) -> tuple[bool, bool]:
+        info = world.layout.info
+        p = world.body_pos("box")
+        bottom = p[2] - info["box_half"][2]
+        grasped = world.held_by("box") == {"left", "right"} and bottom > info["stand_top"] + 0.03
+        th = info["trolley_half"]
+        deck = world.body_pos("trolley")[2] - 0.04 + 2 * th[2]
+        placed = (
+            not world.held_by("box")
+            and in_box(world, p, "trolley", th[:2], 0.0)
+            and abs(bottom - deck) < 0.04
+            and float(np.linalg.norm(world.body_vel("box"))) < 0.05
+        )
+        return grasped, placed
+
+    def script(self, world: TaskWorld) -> list:
+        h = world.h_nom
+        info = world.layout.info
+        th = info["trolley_half"]
+        both = ("left", "right")
+        heading = info["side"] * math.pi / 2
+
+        def ahead(w: TaskWorld) -> float:
+            return float(w.to_base(w.body_pos("trolley"))[0] - w.to_base(w.body_pos("box"))[0])
+
+        def down(w: TaskWorld):
+            deck = w.body_pos("trolley")[2] - 0.04 + 2 * th[2]
+            return (0.0, 0.0, deck + 0.02 - (w.body_pos("box")[2] - info["box_half"][2]))
+
+        return [
+            T.Stance(lambda w: h - 0.13),
+            T.Reach(
+                {k: (lambda w, k=k: outward(w, "box", k, 0.10) + np.array([0.0, 0.0, 0.14])) for k in both}
+            ),
+            T.Reach({k: (lambda w, k=k: outward(w, "box", k, 0.09)) for k in both}),
+            T.Reach({k: (lambda w, k=k: w.grasp_point("box", k)) for k in both}, speed=0.12),
+            T.Grip({k: 1.0 for k in both}),
+            T.Carry((0.0, 0.0, 0.06)),
+            T.Stance(lambda w: h),
+            T.Carry((0.0, 0.0, 0.04)),
+            T.Walk("yaw", lambda w: wrap(heading - w.base_yaw), tol=0.03),
+            T.Walk("x", ahead, tol=0.04),
+            T.Carry(down, speed=0.1, timeout=3.0),
+            T.Grip({k: 0.0 for k in both}, hold=False),
+            T.Reach(
+                {k: (lambda w, k=k: outward(w, "box", k, 0.06) + np.array([0.0, 0.0, 0.05])) for k in both}
+            ),
+            T.Wait(1.0),
+        ]

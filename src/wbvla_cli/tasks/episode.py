@@ -1,0 +1,172 @@
+"""One closed-loop episode: a policy at 10 Hz, an executor at 50 Hz, the physics at the robot's timestep.
+
+The protocol of the paper's App. B.3: the subgoals are judged in order; a subgoal succeeds when its
+predicate holds for ``hold_s`` (0.3 s) after the previous one succeeded, and when one fails (time limit,
+a fall, a policy failure) every later one counts as failed. A subgoal's duration is measured from the
+previous subgoal's success (the first from the instruction, t = 0), in simulated seconds.
+
+A policy maps an :class:`Observation` to ``(arm_targets (14), gripper closures (2), command (4))``. An
+action that is not finite, or lies outside the ranges of :func:`check_action`, ends the episode with that
+reason recorded; the evaluation goes on with the next episode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from wbvla_cli.tasks.world import TaskWorld
+
+POLICY_HZ = 10.0
+ARM_TOLERANCE = 0.1  # rad beyond a joint limit that a target may lie before it counts as out of range
+
+
+@dataclass
+class Observation:
+    time: float
+    image: np.ndarray | None  # head camera RGB (H, W, 3) uint8, when the policy or a recorder wants it
+    joint_pos: np.ndarray
+    joint_vel: np.ndarray
+    base_quat: np.ndarray
+    stance_height: float  # pelvis height above the floor (m)
+    instruction: str
+    world: TaskWorld  # privileged: the scripted teleoperator reads it, a learned policy must not
+
+
+@dataclass
+class EpisodeResult:
+    task: str
+    variant: str
+    seed: int
+    episode: int
+    subgoals: dict[str, dict[str, Any]]  # name -> {"success": bool, "duration_s": float | None}
+    success: bool
+    reason: str  # "" on success, else why the first failed subgoal failed
+    sim_seconds: float
+    steps: int
+    instruction: str
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "task": self.task, "variant": self.variant, "seed": self.seed, "episode": self.episode,
+            "success": self.success, "reason": self.reason, "subgoals": self.subgoals,
+            "sim_seconds": round(self.sim_seconds, 3), "steps": self.steps, "instruction": self.instruction,
+        }  # fmt: skip
+
+
+def check_action(
+    world: TaskWorld, arm: np.ndarray, grip: np.ndarray, cmd: np.ndarray, max_drop: float
+) -> str:
+    """'' when the action is valid, else a one-line reason."""
+    arm, grip, cmd = (np.asarray(a, dtype=np.float64).ravel() for a in (arm, grip, cmd))
+    n_arm = world.arms.stop - world.arms.start
+    if arm.shape != (n_arm,) or grip.shape != (2,) or cmd.shape != (4,):
+        return f"action of shape arm {arm.shape}, gripper {grip.shape}, command {cmd.shape}; expected ({n_arm},), (2,), (4,)"
+    if not (np.isfinite(arm).all() and np.isfinite(grip).all() and np.isfinite(cmd).all()):
+        return "the policy output a non-finite action (NaN or inf)"
+    lo, hi = world.q_lower[world.arms], world.q_upper[world.arms]
+    bad = np.flatnonzero((arm < lo - ARM_TOLERANCE) | (arm > hi + ARM_TOLERANCE))
+    if len(bad):
+        j = world.robot.arms[bad[0]]
+        return f"arm target out of range: {j} = {arm[bad[0]]:.3f} rad, limits [{lo[bad[0]]:.2f}, {hi[bad[0]]:.2f}]"
+    if (grip < -0.01).any() or (grip > 1.01).any():
+        return f"gripper closure out of [0, 1]: {grip.round(3).tolist()}"
+    if (np.abs(cmd[:3]) > 1.0 + 1e-6).any():
+        return f"locomotion flags out of [-1, 1]: {cmd[:3].round(3).tolist()}"
+    h_lo, h_hi = world.h_nom - max_drop - 0.01, world.h_nom + 0.01
+    if not h_lo <= cmd[3] <= h_hi:
+        return f"stance height h* = {cmd[3]:.3f} m outside [{h_lo:.3f}, {h_hi:.3f}]"
+    return ""
+
+
+Recorder = Callable[[Observation, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+
+
+def run_episode(
+    task,
+    world: TaskWorld,
+    policy,
+    executor,
+    *,
+    variant: str,
+    seed: int,
+    episode: int,
+    image_size: int = 0,
+    recorder: Recorder | None = None,
+    video: Callable[[TaskWorld], None] | None = None,
+    hold_s: float = 0.3,
+    max_drop: float = 0.15,
+) -> EpisodeResult:
+    """Run one episode to success, failure or the layout's time limit."""
+    executor.reset(world)
+    policy.reset(world, executor)
+    inner = max(1, int(round(1.0 / POLICY_HZ / 0.02)))  # 50 Hz executor steps per policy step
+    names = task.subgoals
+    done: list[float | None] = [None, None]
+    since: float | None = None
+    start_of = 0.0
+    reason = ""
+    steps = 0
+    flags = np.zeros(2, dtype=bool)
+    limit = world.layout.max_seconds
+    while world.time < limit and reason == "" and done[-1] is None:
+        img = world.head_frame(image_size) if image_size and (policy.needs_image or recorder) else None
+        obs = Observation(world.time, img, world.joint_pos, world.joint_vel, world.base_quat,
+                          float(world.base_pos[2]), world.layout.instruction, world)  # fmt: skip
+        try:
+            arm, grip, cmd = policy.act(obs)
+        except Exception as e:  # a policy's own failure fails its episode, not the evaluation
+            reason = f"the policy raised {type(e).__name__}: {e}"
+            break
+        reason = check_action(world, arm, grip, cmd, max_drop)
+        if reason:
+            break
+        arm, grip, cmd = (np.asarray(a, dtype=np.float64).ravel() for a in (arm, grip, cmd))
+        cmd = cmd.copy()
+        cmd[:3] = np.round(cmd[:3])
+        if recorder is not None:
+            recorder(obs, arm, grip, cmd, flags.copy())
+        if video is not None:
+            video(world)
+        world.set_upper_body(arm, grip)
+        for _ in range(inner):
+            executor.step(cmd)
+            world.update_grasps()
+            if not world.finite():
+                reason = "the simulation diverged (NaN state)"
+                break
+            if world.fallen():
+                reason = "the robot fell"
+                break
+            k = 0 if done[0] is None else 1
+            if task.check(world)[k]:
+                since = world.time if since is None else since
+                if world.time - since >= hold_s - 1e-9:
+                    done[k] = since
+                    flags[k] = True
+                    since = None
+                    if k == 1:
+                        break
+            else:
+                since = None
+        steps += 1
+    if reason == "" and done[-1] is None:
+        pending = names[0] if done[0] is None else names[1]
+        reason = f"time limit ({limit:.0f} s) reached before {pending}"
+    subgoals: dict[str, dict[str, Any]] = {}
+    prev = start_of
+    for name, t in zip(names, done, strict=True):
+        if t is not None and (name == names[0] or subgoals[names[0]]["success"]):
+            subgoals[name] = {"success": True, "duration_s": round(t - prev, 3)}
+            prev = t
+        else:
+            subgoals[name] = {"success": False, "duration_s": None}
+    return EpisodeResult(
+        task=task.name, variant=variant, seed=seed, episode=episode, subgoals=subgoals,
+        success=all(s["success"] for s in subgoals.values()), reason=reason, sim_seconds=world.time,
+        steps=steps, instruction=world.layout.instruction,
+    )  # fmt: skip

@@ -1,0 +1,283 @@
+"""The scripted teleoperator: the VR-plus-joystick operator of the paper's data collection, as a program.
+
+Like the human operator it sees the scene (it reads object poses from the world) and closes the loop at
+the policy rate (10 Hz):
+
+- **arms** (the VR half): hand-site targets in the world, moved along straight lines, turned into arm
+  joint targets by differential inverse kinematics on MuJoCo's site Jacobians (damped least squares with a
+  null-space pull toward the default posture). The joint targets integrate the measured task-space error,
+  so PD sag under a load is corrected the way an operator corrects it by watching the hands;
+- **locomotion** (the joystick half): the discrete LMO command (s_x, s_y, s_psi, h*). A flag stays on
+  while the remaining distance (or angle) exceeds what the shaped reference still covers after release.
+
+A task's script is a list of phases (:class:`Reach`, :class:`Grip`, :class:`Walk`, :class:`Stance`,
+:class:`Wait`) run in order; each phase ends on its own condition or its timeout.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from wbvla_cli.tasks.world import HANDS, TaskWorld
+
+Vec = np.ndarray
+Goal = Callable[[TaskWorld], Vec]
+
+
+class ArmIK:
+    """Closed-loop differential IK for both hands' grasp sites over their 7 arm joints each."""
+
+    def __init__(self, world: TaskWorld, gain: float = 0.5, damping: float = 0.04, posture_gain: float = 0.05,
+                 max_step: float = 0.12, windup: float = 0.35):  # fmt: skip
+        self.world = world
+        m, robot = world.model, world.robot
+        arms = list(robot.arms)
+        n = len(arms) // 2
+        self.slices = {h: slice(k * n, (k + 1) * n) for k, h in enumerate(HANDS)}
+        self.dofs = {h: np.array([m.jnt_dofadr[m.joint(j).id] for j in arms[self.slices[h]]]) for h in HANDS}
+        arm_sl = robot.group_slice("arms")
+        self.lo, self.hi = world.q_lower[arm_sl], world.q_upper[arm_sl]
+        self.nominal = world.default[arm_sl].copy()
+        self.q_cmd = world.targets[arm_sl].copy()
+        self.gain, self.damping, self.posture_gain = gain, damping, posture_gain
+        self.max_step, self.windup = max_step, windup
+        self._jac = np.zeros((3, m.nv))
+        self._jacr = np.zeros((3, m.nv))
+        self.hold: dict[str, np.ndarray] = {}  # hand -> site orientation (3x3) kept while carrying
+        self.orient_weight = 0.3  # metres per radian: how much an orientation error counts
+
+    def hold_orientation(self, hands: Sequence[str]) -> None:
+        """Keep these hands' current orientation (a held object then does not swing); others are free."""
+        w = self.world
+        self.hold = {h: w.data.site_xmat[w.hand_site[h]].reshape(3, 3).copy() for h in hands}
+
+    def step(self, goals: dict[str, Vec]) -> None:
+        w = self.world
+        q_now = w.joint_pos[w.arms]
+        for hand, goal in goals.items():
+            sl = self.slices[hand]
+            e = np.asarray(goal) - w.hand_pos(hand)
+            mujoco.mj_jacSite(w.model, w.data, self._jac, self._jacr, w.hand_site[hand])
+            J = self._jac[:, self.dofs[hand]]
+            if hand in self.hold:
+                r_now = w.data.site_xmat[w.hand_site[hand]].reshape(3, 3)
+                r_err = self.hold[hand] @ r_now.T
+                quat = np.zeros(4)
+                mujoco.mju_mat2Quat(quat, r_err.ravel())
+                axis_angle = np.zeros(3)
+                mujoco.mju_quat2Vel(axis_angle, quat, 1.0)
+                e = np.concatenate([e, self.orient_weight * axis_angle])
+                J = np.vstack([J, self.orient_weight * self._jacr[:, self.dofs[hand]]])
+            JJt = J @ J.T + self.damping**2 * np.eye(len(e))
+            dq = J.T @ np.linalg.solve(JJt, self.gain * e)
+            N = np.eye(J.shape[1]) - J.T @ np.linalg.solve(JJt, J)
+            dq += N @ (self.posture_gain * (self.nominal[sl] - self.q_cmd[sl]))
+            peak = np.abs(dq).max()
+            if peak > self.max_step:
+                dq *= self.max_step / peak
+            q = np.clip(self.q_cmd[sl] + dq, self.lo[sl], self.hi[sl])
+            self.q_cmd[sl] = np.clip(q, q_now[sl] - self.windup, q_now[sl] + self.windup)
+
+
+@dataclass
+class TeleopState:
+    """What the operator is commanding right now."""
+
+    arm_targets: Vec
+    closure: Vec
+    command: Vec  # s_x, s_y, s_psi, h*
+
+
+class Phase:
+    timeout: float = 8.0
+
+    def start(self, op: ScriptedTeleop) -> None:
+        self.t0 = op.world.time
+
+    def step(self, op: ScriptedTeleop) -> bool:
+        """Advance one policy step; True when the phase is over."""
+        raise NotImplementedError
+
+    def timed_out(self, op: ScriptedTeleop) -> bool:
+        return op.world.time - self.t0 > self.timeout
+
+
+@dataclass
+class Reach(Phase):
+    """Move hand sites to goals along straight lines (speed m/s), then hold until within tol."""
+
+    goals: dict[str, Goal]
+    speed: float = 0.25
+    tol: float = 0.012
+    timeout: float = 6.0
+    keep_orientation: bool = False
+
+    def start(self, op: ScriptedTeleop) -> None:
+        super().start(op)
+        w = op.world
+        if not self.keep_orientation:
+            op.ik.hold = {}
+        self.p0 = {h: w.hand_pos(h) for h in self.goals}
+        self.p1 = {h: np.asarray(g(w), dtype=np.float64) for h, g in self.goals.items()}
+        dist = max(np.linalg.norm(self.p1[h] - self.p0[h]) for h in self.goals)
+        self.duration = max(dist / self.speed, 0.2)
+
+    def step(self, op: ScriptedTeleop) -> bool:
+        w = op.world
+        s = min((w.time - self.t0 + 0.1) / self.duration, 1.0)
+        s = s * s * (3 - 2 * s)
+        op.ik.step({h: self.p0[h] + s * (self.p1[h] - self.p0[h]) for h in self.goals})
+        done = s >= 1.0 and all(np.linalg.norm(w.hand_pos(h) - self.p1[h]) < self.tol for h in self.goals)
+        return done or self.timed_out(op)
+
+
+@dataclass
+class Grip(Phase):
+    """Set gripper closures (hand -> 0 open .. 1 closed) and wait for the fingers."""
+
+    closure: dict[str, float]
+    wait: float = 0.5
+    hold: bool = True  # keep servoing the hands where they are
+
+    def start(self, op: ScriptedTeleop) -> None:
+        super().start(op)
+        self.hold_at = {h: op.world.hand_pos(h) for h in self.closure}
+
+    def step(self, op: ScriptedTeleop) -> bool:
+        for h, c in self.closure.items():
+            op.state.closure[HANDS.index(h)] = c
+        if self.hold:
+            op.ik.step(self.hold_at)
+        return op.world.time - self.t0 >= self.wait
+
+
+@dataclass
+class Walk(Phase):
+    """Drive one axis (x, y or yaw) until ``error(world)`` (signed, heading frame) is within tol."""
+
+    axis: str
+    error: Callable[[TaskWorld], float]
+    tol: float = 0.03
+    coast: float = 0.05  # what the shaped reference still covers after the flag is released
+    settle: float = 0.6
+    timeout: float = 25.0
+
+    def start(self, op: ScriptedTeleop) -> None:
+        super().start(op)
+        self.k = {"x": 0, "y": 1, "yaw": 2}[self.axis]
+        self.still_since: float | None = None
+
+    def step(self, op: ScriptedTeleop) -> bool:
+        e = float(self.error(op.world))
+        flag = 0.0 if abs(e) <= max(self.tol, self.coast) else math.copysign(1.0, e)
+        op.state.command[:3] = 0.0
+        op.state.command[self.k] = flag
+        if flag == 0.0 and abs(e) <= self.tol + 1e-9:
+            self.still_since = self.still_since if self.still_since is not None else op.world.time
+            if op.world.time - self.still_since >= self.settle:
+                return True
+        else:
+            self.still_since = None
+            if flag == 0.0:  # coasting but short of tol: nudge again once the base has settled
+                if np.linalg.norm(op.executor_speed()) < 0.02:
+                    op.state.command[self.k] = math.copysign(1.0, e)
+        if self.timed_out(op):
+            op.state.command[:3] = 0.0
+            return True
+        return False
+
+
+@dataclass
+class Stance(Phase):
+    """Set the stance height h* (m, pelvis) and wait until the pelvis is there."""
+
+    height: Callable[[TaskWorld], float]
+    tol: float = 0.01
+    timeout: float = 3.0
+
+    def start(self, op: ScriptedTeleop) -> None:
+        super().start(op)
+        self.h = float(self.height(op.world))
+
+    def step(self, op: ScriptedTeleop) -> bool:
+        op.state.command[3] = self.h
+        return abs(op.world.base_pos[2] - self.h) < self.tol or self.timed_out(op)
+
+
+@dataclass
+class Wait(Phase):
+    seconds: float = 0.5
+
+    def step(self, op: ScriptedTeleop) -> bool:
+        return op.world.time - self.t0 >= self.seconds
+
+
+@dataclass
+class Carry(Phase):
+    """Move hands by one world offset (together, so a bimanual grasp stays rigid); ``offset`` may be a
+    function of the world evaluated when the phase starts."""
+
+    offset: Sequence[float] | Callable[[TaskWorld], Sequence[float]]
+    hands: tuple[str, ...] = HANDS
+    speed: float = 0.2
+    tol: float = 0.02
+    timeout: float = 5.0
+    _reach: Reach | None = field(default=None, repr=False)
+
+    def start(self, op: ScriptedTeleop) -> None:
+        super().start(op)
+        off = np.asarray(self.offset(op.world) if callable(self.offset) else self.offset, dtype=np.float64)
+        goals = {h: (lambda w, h=h, p=op.world.hand_pos(h) + off: p) for h in self.hands}
+        op.ik.hold_orientation(self.hands)
+        self._reach = Reach(
+            goals, speed=self.speed, tol=self.tol, timeout=self.timeout, keep_orientation=True
+        )
+        self._reach.start(op)
+
+    def step(self, op: ScriptedTeleop) -> bool:
+        assert self._reach is not None
+        return self._reach.step(op)
+
+
+class ScriptedTeleop:
+    """A policy (10 Hz) that runs a task's script on the privileged world state."""
+
+    name = "scripted"
+    needs_image = False
+
+    def __init__(self, task):
+        self.task = task
+
+    def reset(self, world: TaskWorld, executor) -> None:
+        self.world, self.executor = world, executor
+        self.ik = ArmIK(world)
+        self.state = TeleopState(
+            arm_targets=self.ik.q_cmd, closure=np.zeros(2), command=np.array([0.0, 0.0, 0.0, world.h_nom])
+        )
+        self.phases = list(self.task.script(world))
+        self.index = -1
+        self._next()
+
+    def _next(self) -> None:
+        self.index += 1
+        if self.index < len(self.phases):
+            self.phases[self.index].start(self)
+
+    def executor_speed(self) -> np.ndarray:
+        return np.asarray(getattr(self.executor, "v_ref", np.zeros(3)))
+
+    @property
+    def finished(self) -> bool:
+        return self.index >= len(self.phases)
+
+    def act(self, obs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not self.finished and self.phases[self.index].step(self):
+            self.state.command[:3] = 0.0
+            self._next()
+        s = self.state
+        return self.ik.q_cmd.copy(), s.closure.copy(), s.command.copy()
