@@ -35,9 +35,27 @@ def collect_ego(
     duration: Annotated[float | None, typer.Option("--duration", help="Camera recording length (s).")] = None,
     synthetic: Annotated[
         str | None,
-        typer.Option("--synthetic", help="loco (rooms, head-camera rig) or mani (arms over a table)."),
+        typer.Option(
+            "--synthetic",
+            help="loco (rooms, head-camera rig), mani (arms over a table) or teleop (task demonstrations).",
+        ),
     ] = None,
     clips: Annotated[int | None, typer.Option("--clips", help="Synthetic clips to generate.")] = None,
+    task: Annotated[
+        str | None,
+        typer.Option(
+            "--task", help="--synthetic teleop: bag-packing, box-loading, cart-pushing, pick-place."
+        ),
+    ] = None,
+    episodes: Annotated[
+        int | None, typer.Option("--episodes", help="--synthetic teleop: episodes to record (default 50).")
+    ] = None,
+    variant: Annotated[
+        str | None, typer.Option("--variant", help="--synthetic teleop: the task variant (default: default).")
+    ] = None,
+    executor: Annotated[
+        str | None, typer.Option("--executor", help="--synthetic teleop: kinematic (default) or lmo:RUN.")
+    ] = None,
     agibot: Annotated[Path | None, typer.Option("--agibot", help="An AgiBot World root to import.")] = None,
     inspect: Annotated[
         Path | None, typer.Option("--inspect", help="Summarise a clip store (a store, or a collect-ego run).")
@@ -111,7 +129,12 @@ def collect_ego(
         "camera": camera,
         "duration_s": duration,
         "synthetic": synthetic,
-        "clips": clips,
+        "clips": episodes
+        if episodes is not None
+        else (50 if synthetic == "teleop" and clips is None else clips),
+        "task": task,
+        "variant": variant,
+        "executor": executor,
         "agibot": str(agibot) if agibot is not None else None,
         "fps": fps,
         "size": size,
@@ -125,8 +148,12 @@ def collect_ego(
         "workers": workers,
         "seed": seed,
     }
+    if episodes is not None and clips is not None:
+        raise ConfigError("give --episodes (teleop) or --clips (loco, mani), not both")
+    if synthetic != "teleop" and any(x is not None for x in (task, episodes, variant, executor)):
+        raise ConfigError("--task, --episodes, --variant and --executor go with --synthetic teleop")
     default = {"video": "video", "camera": "camera", "agibot": "agibot"}.get(
-        mode or "", f"synthetic-{synthetic}"
+        mode or "", f"teleop-{task}" if synthetic == "teleop" else f"synthetic-{synthetic}"
     )
     run, cfg, _resumed = c.start_run(
         "collect-ego",
@@ -149,6 +176,7 @@ def collect_ego(
                 "clips": summary["clips"],
                 "frames": summary["frames"],
                 "failed": failed,
+                **({"episodes": summary["episodes"]} if "episodes" in summary else {}),
             }
         )
     else:

@@ -36,8 +36,11 @@ class CollectConfig:
     videos: tuple[str, ...] = ()
     camera: int | None = None
     duration_s: float = 10.0
-    synthetic: str = "loco"  # loco | mani
-    clips: int = 64
+    synthetic: str = "loco"  # loco | mani | teleop
+    clips: int = 64  # synthetic clips; teleop: episodes
+    task: str | None = None  # teleop: the task suite's task, its variant and the locomotion executor
+    variant: str = "default"
+    executor: str = "kinematic"
     agibot: str | None = None
     fps: float = 0.0  # 0: every source frame (synthetic: the generator's 15 fps)
     size: int = 128
@@ -57,8 +60,12 @@ class CollectConfig:
             raise ConfigError(f"unknown mode {self.mode!r}")
         if self.mode == "video" and not self.videos:
             raise ConfigError("give at least one --video")
-        if self.mode == "synthetic" and self.synthetic not in ("loco", "mani"):
-            raise ConfigError(f"--synthetic must be loco or mani (got {self.synthetic!r})")
+        if self.mode == "synthetic" and self.synthetic not in ("loco", "mani", "teleop"):
+            raise ConfigError(f"--synthetic must be loco, mani or teleop (got {self.synthetic!r})")
+        if self.mode == "synthetic" and self.synthetic == "teleop" and not self.task:
+            raise ConfigError(
+                "--synthetic teleop needs --task NAME (see wbvla eval-sim --help for the tasks)"
+            )
         if self.clips < 1:
             raise ConfigError("--clips must be at least 1")
         if self.fps < 0:
@@ -86,6 +93,8 @@ class CollectConfig:
 
     @property
     def domain(self) -> str:
+        if self.mode == "synthetic" and self.synthetic == "teleop":
+            return "task"
         return (
             "mani"
             if self.mode == "agibot" or (self.mode == "synthetic" and self.synthetic == "mani")
@@ -102,6 +111,10 @@ def _make_generator(kind: str, cfg_d: dict, seed: int):
         from wbvla_cli.data.synth_loco import LocoGenerator, LocoSynthConfig
 
         return LocoGenerator(LocoSynthConfig(**cfg_d), seed)
+    if kind == "teleop":
+        from wbvla_cli.tasks.demos import TeleopConfig, TeleopGenerator
+
+        return TeleopGenerator(TeleopConfig(**cfg_d), seed)
     from wbvla_cli.data.synth_mani import ManiGenerator, ManiSynthConfig
 
     return ManiGenerator(ManiSynthConfig(**cfg_d), seed)
@@ -126,6 +139,14 @@ def synth_config(cfg: CollectConfig) -> tuple[str, dict]:
             "size": cfg.size,
             "primitives": tuple(P.normalize(p) for p in cfg.primitives),
         }
+    elif cfg.synthetic == "teleop":
+        d = {
+            "task": cfg.task,
+            "variant": cfg.variant,
+            "executor": cfg.executor,
+            "robot": cfg.robot,
+            "size": cfg.size,
+        }
     else:
         d = {"robot": cfg.robot, "clip_seconds": cfg.clip_seconds or 4.0, "fps": fps, "size": cfg.size}
     return cfg.synthetic, d
@@ -146,7 +167,9 @@ def _commit_synthetic(
     n = len(data.frames)
     intr = tuple(a["intrinsics"]) if a.get("intrinsics") else None
     clip = ClipInfo(
-        clip_id=f"syn-{kind}-s{seed}-{index:06d}",
+        clip_id=f"syn-{kind}-{a['task']}-s{seed}-{index:06d}"
+        if kind == "teleop"
+        else f"syn-{kind}-s{seed}-{index:06d}",
         segment=seg,
         start=0,
         length=n,
@@ -155,7 +178,7 @@ def _commit_synthetic(
         confidence=1.0,
         t_start=0.0,
         t_end=n / float(a["fps"]),
-        domain="mani" if kind == "mani" else "loco",
+        domain=a.get("domain") or ("mani" if kind == "mani" else "loco"),
         instruction=a.get("instruction", ""),
         source_kind="synthetic",
         source=a["generator"],
@@ -239,6 +262,13 @@ def check(cfg: CollectConfig) -> None:
                 raise ConfigError(f"video not found: {v}")
         if not find_videos(list(cfg.videos)):
             raise ConfigError(f"no video files found in {', '.join(cfg.videos)}")
+    if cfg.mode == "synthetic" and cfg.synthetic == "teleop":
+        from wbvla_cli import tasks
+        from wbvla_cli.robots import registry
+        from wbvla_cli.tasks import executors
+
+        tasks.check_variant(tasks.get(cfg.task or ""), cfg.variant)
+        executors.make(cfg.executor, registry.get(cfg.robot))
     if cfg.mode == "synthetic" and cfg.synthetic == "mani":
         from wbvla_cli.robots import registry
 
@@ -264,7 +294,10 @@ def run_collect(run, cfg: CollectConfig, ui) -> tuple[dict, CollectOutcome]:
     out = CollectOutcome()
     opts = cfg.ingest_options()
     if cfg.mode == "synthetic":
-        with ui.progress(f"synthetic {cfg.synthetic} clips", cfg.clips) as adv:
+        what = (
+            f"teleop {cfg.task} episodes" if cfg.synthetic == "teleop" else f"synthetic {cfg.synthetic} clips"
+        )
+        with ui.progress(what, cfg.clips) as adv:
             out.results += generate_synthetic(writer, cfg, adv)
     elif cfg.mode == "video":
         from wbvla_cli.data.labels import read_labels, rows_for
@@ -303,6 +336,19 @@ def run_collect(run, cfg: CollectConfig, ui) -> tuple[dict, CollectOutcome]:
     with ClipStore(store_path) as store:
         summary = store.summary()
         contact_sheet(store, run.path / "contact_sheet.png")
+        if cfg.mode == "synthetic" and cfg.synthetic == "teleop":
+            from wbvla_cli.tasks.demos import episode_table
+
+            episodes = episode_table(store)
+            run.write_json("episodes.json", episodes)
+            summary["episodes"] = {
+                "total": len(episodes),
+                "success": sum(r["success"] for r in episodes),
+                "subgoals": {
+                    k: sum(r["subgoals"][k]["success"] for r in episodes)
+                    for k in (episodes[0]["subgoals"] if episodes else {})
+                },
+            }
     run.write_json("ingest.json", [asdict(r) for r in out.results])
     run.write_json("summary.json", summary)
     return summary, out

@@ -20,8 +20,9 @@ from wbvla_cli.evaluation.protocols import (
     run_coms,
 )
 from wbvla_cli.runs import Run
+from wbvla_cli.tasks.evaluate import TaskEvalConfig
 
-METRICS = ("accuracy", "coms")
+METRICS = ("accuracy", "coms", "tasks")
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,7 @@ class EvalSimConfig:
     device: str = "cpu"
     accuracy: AccuracyConfig = AccuracyConfig()
     coms: ComsConfig = ComsConfig()
+    tasks: TaskEvalConfig = TaskEvalConfig()
 
     def validate(self) -> None:
         if self.metric not in METRICS:

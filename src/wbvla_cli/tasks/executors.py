@@ -127,6 +127,7 @@ class LmoExecutor:
         kind, path = P.resolve(spec)
         if kind != "exported":
             raise ConfigError(f"--executor lmo:{spec}: not a train-lmo run, export directory or policy.json")
+        assert path is not None
         self.ctl = P.ExportedController(path, robot, 1)
         self.name = f"lmo:{self.ctl.name}"
         self.path = path

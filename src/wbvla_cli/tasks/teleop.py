@@ -17,7 +17,7 @@ A task's script is a list of phases (:class:`Reach`, :class:`Grip`, :class:`Walk
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import mujoco
@@ -26,7 +26,7 @@ import numpy as np
 from wbvla_cli.tasks.world import HANDS, TaskWorld
 
 Vec = np.ndarray
-Goal = Callable[[TaskWorld], Vec]
+Goal = Callable[..., Vec]  # world -> a world point
 
 
 class ArmIK:
@@ -111,7 +111,7 @@ class Phase:
 class Reach(Phase):
     """Move hand sites to goals along straight lines (speed m/s), then hold until within tol."""
 
-    goals: dict[str, Goal]
+    goals: Mapping[str, Goal]
     speed: float = 0.25
     tol: float = 0.012
     timeout: float = 6.0
@@ -124,7 +124,7 @@ class Reach(Phase):
             op.ik.hold = {}
         self.p0 = {h: w.hand_pos(h) for h in self.goals}
         self.p1 = {h: np.asarray(g(w), dtype=np.float64) for h, g in self.goals.items()}
-        dist = max(np.linalg.norm(self.p1[h] - self.p0[h]) for h in self.goals)
+        dist = max(float(np.linalg.norm(self.p1[h] - self.p0[h])) for h in self.goals)
         self.duration = max(dist / self.speed, 0.2)
 
     def step(self, op: ScriptedTeleop) -> bool:

@@ -1,0 +1,150 @@
+"""Teleoperated demonstrations: one episode of a task, recorded at the policy rate (10 Hz) into the clip store.
+
+One episode is one segment and one clip (``domain = "task"``, primitive ``manipulate``). Per step, before
+the action is applied: the head RGB frame and
+
+=================  ==========  ====================================================================
+array              shape       meaning
+=================  ==========  ====================================================================
+joint_pos          (T, J)      actuated joint positions (robot.actuated_joints order), rad
+joint_vel          (T, J)      their velocities, rad/s
+base_quat          (T, 4)      pelvis orientation, wxyz (world)
+stance_height      (T,)        pelvis height above the floor, m
+arm_targets        (T, 14)     arm joint targets the operator sent, rad (AgiBot World's arm order)
+gripper            (T, 2)      gripper closure commands, 0 open .. 1 closed
+loco_command       (T, 4)      s_x, s_y, s_psi in {-1, 0, 1} and h* (m)
+subgoal_flags      (T, 2)      uint8: subgoal 1 / 2 achieved before this step
+arm_joints         (T, 14)     measured arm joint positions (what the LAM and AgiBot tooling read)
+=================  ==========  ====================================================================
+
+and per episode (segment attributes): task, variant, seed, episode, success, per-subgoal results, the failure
+reason, the executor, the instruction.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from wbvla_cli.data import primitives as P
+from wbvla_cli.data.store import SegmentData
+
+GENERATOR = "teleop"
+GENERATOR_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TeleopConfig:
+    task: str = "bag-packing"
+    variant: str = "default"
+    executor: str = "kinematic"
+    robot: str = "x2"
+    size: int = 128
+
+
+class TeleopGenerator:
+    """Episodes of the scripted teleoperator (the collect-ego worker interface: ``clip(index)``)."""
+
+    def __init__(self, cfg: TeleopConfig, seed: int):
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        from wbvla_cli import tasks
+        from wbvla_cli.robots import registry
+
+        self.cfg, self.seed = cfg, int(seed)
+        self.task = tasks.get(cfg.task)
+        tasks.check_variant(self.task, cfg.variant)
+        self.robot = registry.get(cfg.robot)
+
+    def clip(self, index: int) -> SegmentData:
+        from wbvla_cli.tasks import executors
+        from wbvla_cli.tasks.episode import POLICY_HZ, run_episode
+        from wbvla_cli.tasks.teleop import ScriptedTeleop
+        from wbvla_cli.tasks.world import TaskWorld
+
+        cfg = self.cfg
+        rng = np.random.default_rng([self.seed, index])
+        layout = self.task.layout(rng, cfg.variant, index)
+        world = TaskWorld(self.robot, layout)
+        rows: dict[str, list] = {k: [] for k in ("frames", "joint_pos", "joint_vel", "base_quat", "stance_height",
+                                                 "arm_targets", "gripper", "loco_command", "subgoal_flags", "arm_joints")}  # fmt: skip
+
+        def record(obs, arm, grip, cmd, flags) -> None:
+            rows["frames"].append(obs.image)
+            rows["joint_pos"].append(obs.joint_pos)
+            rows["joint_vel"].append(obs.joint_vel)
+            rows["base_quat"].append(obs.base_quat)
+            rows["stance_height"].append(obs.stance_height)
+            rows["arm_targets"].append(arm)
+            rows["gripper"].append(grip)
+            rows["loco_command"].append(cmd)
+            rows["subgoal_flags"].append(flags.astype(np.uint8))
+            rows["arm_joints"].append(obs.joint_pos[world.arms])
+
+        try:
+            result = run_episode(self.task, world, ScriptedTeleop(self.task), executors.make(cfg.executor, self.robot),
+                                 variant=cfg.variant, seed=self.seed, episode=index, image_size=cfg.size,
+                                 recorder=record)  # fmt: skip
+        finally:
+            world.close()
+        n = len(rows["frames"])
+        per_frame = {
+            k: np.asarray(v, dtype=np.float32)
+            for k, v in rows.items()
+            if k not in ("frames", "subgoal_flags")
+        }
+        flags: np.ndarray[Any, Any] = np.asarray(rows["subgoal_flags"], dtype=np.uint8).reshape(n, 2)
+        per_frame["subgoal_flags"] = flags
+        intr = self.robot.head_camera.intrinsics(cfg.size, cfg.size)
+        return SegmentData(
+            frames=np.asarray(rows["frames"], dtype=np.uint8),
+            timestamps=np.arange(n) / POLICY_HZ,
+            attrs={
+                "source_kind": "synthetic",
+                "generator": GENERATOR,
+                "generator_version": GENERATOR_VERSION,
+                "seed": self.seed,
+                "index": int(index),
+                "robot": self.robot.name,
+                "primitive": P.MANIPULATE,
+                "domain": "task",
+                "task": self.task.name,
+                "variant": cfg.variant,
+                "executor": cfg.executor,
+                "episode": int(index),
+                "success": bool(result.success),
+                "reason": result.reason,
+                "subgoals": json.dumps(result.subgoals),
+                "instruction": result.instruction,
+                "joint_order": list(self.robot.actuated_joints),
+                "fps": POLICY_HZ,
+                "intrinsics": [float(intr[0, 0]), float(intr[1, 1]), float(intr[0, 2]), float(intr[1, 2])],
+            },  # fmt: skip
+            per_frame=per_frame,
+        )
+
+    def close(self) -> None:
+        pass
+
+
+def episode_table(store) -> list[dict]:
+    """Per teleop episode of a clip store: task, variant, seed, episode, success, subgoals, reason, steps."""
+    import h5py
+
+    rows = []
+    for clip in store.clips:
+        if clip.domain != "task":
+            continue
+        with h5py.File(store.path / "segments" / f"{clip.segment}.h5", "r") as f:
+            a = dict(f.attrs)
+        sub = a.get("subgoals", "{}")
+        rows.append({
+            "clip_id": clip.clip_id, "task": str(a.get("task")), "variant": str(a.get("variant")),
+            "seed": int(a.get("seed", 0)), "episode": int(a.get("episode", 0)), "success": bool(a.get("success")),
+            "subgoals": json.loads(sub) if isinstance(sub, str) else sub, "reason": str(a.get("reason", "")),
+            "steps": int(clip.length),
+        })  # fmt: skip
+    return rows

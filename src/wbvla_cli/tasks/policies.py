@@ -1,0 +1,83 @@
+"""Policies for the task suite, behind one interface (``reset(world, executor)``, ``act(obs)``, ``needs_image``).
+
+- ``scripted``: the scripted teleoperator (:mod:`wbvla_cli.tasks.teleop`), privileged;
+- ``python:MODULE:FACTORY``: any object built by ``FACTORY(task, robot)``, for methods outside wbvla;
+- a run directory: a VLA of the ``finetune`` stage, for the robot evaluated.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+from wbvla_cli.errors import ConfigError
+
+POLICY_STAGES = ("finetune",)
+
+
+def describe(spec: str) -> str:
+    return "scripted" if spec == "scripted" else spec
+
+
+def check(spec: str, robot_name: str) -> None:
+    """Refuse a policy that cannot run on ``robot_name`` before anything starts."""
+    if spec == "scripted" or spec.startswith("python:"):
+        if spec.startswith("python:"):
+            _factory(spec)
+        return
+    p = Path(spec)
+    if not p.exists():
+        from wbvla_cli.config import suggest
+
+        if "/" not in spec:
+            raise ConfigError(
+                f"unknown policy '{spec}'{suggest(spec, ('scripted',))}; policies: scripted, python:MODULE:FACTORY, a finetune run"
+            )
+        raise ConfigError(f"--policy {spec}: not found")
+    from wbvla_cli.runs import RunInfo
+
+    run = RunInfo.load(p)
+    robot = run.config.get("robot")
+    if isinstance(robot, dict):
+        robot = robot.get("name")
+    if robot is not None and str(robot) != robot_name:
+        raise ConfigError(
+            f"--policy {p}: a policy of robot '{robot}', the task suite runs robot '{robot_name}'"
+        )
+    if run.stage not in POLICY_STAGES:
+        raise ConfigError(
+            f"--policy {p}: a {run.stage} run, not a policy; task policies are scripted, "
+            "python:MODULE:FACTORY or a finetune run"
+        )
+    raise ConfigError(f"--policy {p}: this wbvla cannot load {run.stage} runs yet")
+
+
+def _factory(spec: str):
+    parts = spec.split(":")
+    if len(parts) != 3 or not parts[1] or not parts[2]:
+        raise ConfigError(f"--policy {spec}: expected python:MODULE:FACTORY")
+    try:
+        mod = importlib.import_module(parts[1])
+    except ImportError as e:
+        raise ConfigError(f"--policy {spec}: cannot import {parts[1]} ({e})") from None
+    f = getattr(mod, parts[2], None)
+    if not callable(f):
+        raise ConfigError(f"--policy {spec}: {parts[1]} has no callable {parts[2]}")
+    return f
+
+
+def make(spec: str, task, robot):
+    if spec == "scripted":
+        from wbvla_cli.tasks.teleop import ScriptedTeleop
+
+        return ScriptedTeleop(task)
+    if spec.startswith("python:"):
+        pol = _factory(spec)(task, robot)
+        for attr in ("reset", "act"):
+            if not callable(getattr(pol, attr, None)):
+                raise ConfigError(f"--policy {spec}: the policy has no {attr}() method")
+        if not hasattr(pol, "needs_image"):
+            pol.needs_image = True
+        return pol
+    check(spec, robot.name)
+    raise AssertionError("unreachable")  # pragma: no cover

@@ -1,0 +1,189 @@
+"""`eval-sim --metric tasks` and `collect-ego --synthetic teleop` through the real CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from tests.conftest import assert_one_line_error, run_cli
+from wbvla_cli.data.store import ClipStore
+from wbvla_cli.robots import registry
+
+
+def _json(p: subprocess.CompletedProcess) -> dict:
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads(p.stdout)
+
+
+@pytest.fixture(scope="module")
+def lmo_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    p = run_cli(
+        "train-lmo",
+        "--iterations",
+        "1",
+        "--num-envs",
+        "16",
+        "--threads",
+        "1",
+        "--json",
+        "--runs-root",
+        str(root),
+    )
+    return Path(_json(p)["run_dir"])
+
+
+def test_eval_tasks_writes_the_table_episodes_and_watchable_videos(tmp_path):
+    out = _json(run_cli("eval-sim", "--metric", "tasks", "--task", "cart-pushing", "--episodes", "2", "--json",
+                        "--runs-root", str(tmp_path)))  # fmt: skip
+    cells = out["tasks"]["cart-pushing"]
+    assert set(cells) == {"grab-handle", "push-ahead"}
+    for c in cells.values():
+        assert c["episodes"] == 2 and c["success"] == 2 and c["mean_duration_s"] > 0
+    assert out["avg_score"] == 1.0
+    run = Path(out["run_dir"])
+    assert "| scripted | 2/2 | 2/2 | 100.0% |" in (run / "table.md").read_text()
+    lines = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
+    assert [r["episode"] for r in lines] == [0, 1] and all(r["success"] for r in lines)
+    assert (run / "tasks.png").stat().st_size > 1000 and (run / "durations.md").is_file()
+    import imageio_ffmpeg
+
+    videos = sorted((run / "videos" / "scripted").glob("*.mp4"))
+    assert [v.name for v in videos] == ["cart-pushing-000.mp4"]  # --videos defaults to one episode per task
+    reader = imageio_ffmpeg.read_frames(str(videos[0]))
+    meta = next(reader)
+    frames = [np.frombuffer(f, np.uint8) for f in reader]
+    assert meta["size"] == (560, 240) and len(frames) == lines[0]["steps"] + 1
+    assert np.std(frames[len(frames) // 2]) > 10  # an image, not a blank
+
+
+def test_a_policy_that_outputs_nan_fails_its_episodes_and_the_evaluation_goes_on(tmp_path):
+    (tmp_path / "nanpolicy.py").write_text(
+        "import numpy as np\n"
+        "class P:\n"
+        "    needs_image = True\n"
+        "    def reset(self, world, executor): self.n = len(world.default[world.arms]); self.h = world.h_nom\n"
+        "    def act(self, obs):\n"
+        "        assert obs.image is not None and obs.image.shape == (32, 32, 3)\n"
+        "        return np.full(self.n, np.nan), np.zeros(2), np.array([0., 0., 0., self.h])\n"
+        "def make(task, robot): return P()\n"
+    )
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    p = subprocess.run([sys.executable, "-m", "wbvla_cli", "eval-sim", "--metric", "tasks", "--task", "all",
+                        "--episodes", "1", "--videos", "0", "--policy", "python:nanpolicy:make", "--policy", "scripted",
+                        "--json", "--runs-root", str(tmp_path / "runs"), "--config", str(_size_config(tmp_path))],
+                       capture_output=True, text=True, env=env, timeout=600)  # fmt: skip
+    out = _json(p)
+    assert out["avg_score"] == 0.0 and out["policies"]["scripted"]["avg_score"] == 1.0
+    lines = [json.loads(x) for x in (Path(out["run_dir"]) / "episodes.jsonl").read_text().splitlines()]
+    bad = [r for r in lines if r["policy"] == "nanpolicy:make"]
+    assert len(bad) == 4 and all("non-finite" in r["reason"] for r in bad)
+
+
+def _size_config(tmp_path: Path) -> Path:
+    cfg = tmp_path / "small.json"
+    cfg.write_text(json.dumps({"tasks": {"size": 32}}))
+    return cfg
+
+
+def test_lmo_executor_runs_a_trained_controller_on_the_full_physics(tmp_path, lmo_run):
+    out = _json(run_cli("eval-sim", "--metric", "tasks", "--task", "cart-pushing", "--episodes", "1", "--videos",
+                        "0", "--executor", f"lmo:{lmo_run}", "--json", "--runs-root", str(tmp_path)))  # fmt: skip
+    line = json.loads((Path(out["run_dir"]) / "episodes.jsonl").read_text().splitlines()[0])
+    assert line["executor"] == "lmo:lmo"
+    # a one-iteration controller cannot balance: the episode ends on the fall, with the reason recorded
+    assert not line["success"] and line["reason"] == "the robot fell"
+
+
+def test_teleop_demonstrations_store(tmp_path):
+    out = _json(run_cli("collect-ego", "--synthetic", "teleop", "--task", "cart-pushing", "--episodes", "2",
+                        "--size", "48", "--workers", "1", "--json", "--runs-root", str(tmp_path)))  # fmt: skip
+    assert out["clips"] == 2 and out["episodes"] == {
+        "total": 2,
+        "success": 2,
+        "subgoals": {"grab-handle": 2, "push-ahead": 2},
+    }
+    with ClipStore(out["store"]) as store:
+        assert {c.domain for c in store.clips} == {"task"}
+        assert all("cart" in c.instruction for c in store.clips)
+        c = store.clips[0]
+        T = c.length
+        assert store.frames(0).shape == (T, 48, 48, 3) and c.fps == 10.0
+        shapes = {k: store.per_frame(0, k).shape for k in ("joint_pos", "joint_vel", "base_quat", "stance_height",
+                  "arm_targets", "gripper", "loco_command", "subgoal_flags", "arm_joints")}  # fmt: skip
+        J = len(registry.get("x2").actuated_joints)
+        assert shapes == {"joint_pos": (T, J), "joint_vel": (T, J), "base_quat": (T, 4), "stance_height": (T,),
+                          "arm_targets": (T, 14), "gripper": (T, 2), "loco_command": (T, 4),
+                          "subgoal_flags": (T, 2), "arm_joints": (T, 14)}  # fmt: skip
+        cmd = store.per_frame(0, "loco_command")
+        assert (
+            set(np.unique(cmd[:, :3])) <= {-1.0, 0.0, 1.0} and (cmd[:, 0] == 1).sum() > 20
+        )  # it pushed ahead
+        flags = store.per_frame(0, "subgoal_flags")
+        assert (
+            flags[0].tolist() == [0, 0] and flags[:, 0].max() == 1
+        )  # the first subgoal is reached on the way
+        with h5py.File(Path(out["store"]) / "segments" / f"{c.segment}.h5", "r") as f:
+            a = f.attrs
+            assert a["task"] == "cart-pushing" and a["variant"] == "default" and bool(a["success"])
+            assert json.loads(a["subgoals"])["push-ahead"]["success"] is True
+    rows = json.loads((Path(out["run_dir"]) / "episodes.json").read_text())
+    assert [r["episode"] for r in rows] == [0, 1]
+
+
+def test_bad_input(tmp_path, lmo_run):
+    root = str(tmp_path / "runs")
+    p = run_cli("eval-sim", "--metric", "tasks", "--task", "box-lodaing", "--runs-root", root)
+    assert_one_line_error(p, "unknown task", "box-loading")
+    p = run_cli(
+        "eval-sim", "--metric", "tasks", "--task", "pick-place", "--variant", "height-30", "--runs-root", root
+    )
+    assert_one_line_error(p, "no variant", "height-25")
+    p = run_cli(
+        "eval-sim", "--metric", "tasks", "--executor", "lmo:" + str(tmp_path / "none"), "--runs-root", root
+    )
+    assert_one_line_error(p, "not found")
+    p = run_cli("eval-sim", "--metric", "tasks", "--executor", "walker", "--runs-root", root)
+    assert_one_line_error(p, "unknown executor")
+    p = run_cli(
+        "eval-sim", "--metric", "tasks", "--executor", f"lmo:{lmo_run}", "--robot", "g1", "--runs-root", root
+    )
+    assert p.returncode != 0 and "Traceback" not in p.stderr
+    other = tmp_path / "g1_run"
+    shutil.copytree(lmo_run, other, ignore=shutil.ignore_patterns("tensorboard", "checkpoints"))
+    cfg = json.loads((other / "config.json").read_text())
+    cfg["robot"] = "g1"
+    (other / "config.json").write_text(json.dumps(cfg))
+    p = run_cli("eval-sim", "--metric", "tasks", "--policy", str(other), "--runs-root", root)
+    assert_one_line_error(p, "robot 'g1'")
+    p = run_cli("eval-sim", "--metric", "tasks", "--policy", str(lmo_run), "--runs-root", root)
+    assert_one_line_error(p, "train-lmo run, not a policy")
+    p = run_cli("eval-sim", "--metric", "tasks", "--policy", "python:nosuchmodule:make", "--runs-root", root)
+    assert_one_line_error(p, "cannot import")
+    p = run_cli("eval-sim", "--metric", "accuracy", "--task", "cart-pushing", "--runs-root", root)
+    assert_one_line_error(p, "--metric tasks")
+    p = run_cli("collect-ego", "--synthetic", "teleop", "--runs-root", root)
+    assert_one_line_error(p, "--task")
+    p = run_cli(
+        "collect-ego",
+        "--synthetic",
+        "teleop",
+        "--task",
+        "cart-pushing",
+        "--variant",
+        "load-6okg",
+        "--runs-root",
+        root,
+    )
+    assert_one_line_error(p, "no variant", "load-60kg")
+    p = run_cli("collect-ego", "--synthetic", "loco", "--task", "cart-pushing", "--runs-root", root)
+    assert_one_line_error(p, "--synthetic teleop")
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").rglob("COMPLETE"))
