@@ -44,6 +44,8 @@ demo: install
 	$(BIN)/wbvla train-lmo --robot x2 --stages 1,2 --iterations 3 --num-envs 128 --arm-motion $(RUNS)/arm_motion_x2.h5 --runs-root $(RUNS) --name demo
 	$(BIN)/wbvla eval-sim --metric accuracy --policy stand --policy "$$(ls -d $(RUNS)/train-lmo/*-demo* | tail -n 1)" --trials 2 --runs-root $(RUNS) --name demo
 	$(BIN)/wbvla eval-sim --metric coms --policy stand --policy "$$(ls -d $(RUNS)/train-lmo/*-demo* | tail -n 1)" --trials 2 --arm-motion $(RUNS)/arm_motion_x2.h5 --runs-root $(RUNS) --name demo
+	$(BIN)/wbvla collect-ego --synthetic teleop --task cart-pushing --episodes 2 --runs-root $(RUNS) --name demo
+	$(BIN)/wbvla eval-sim --metric tasks --task all --episodes 1 --runs-root $(RUNS) --name demo-tasks
 	@echo "demo runs written under $(RUNS)/"
 
 test: install-dev
@@ -58,6 +60,7 @@ typecheck: install-dev
 
 bench: install-dev
 	$(BIN)/python benchmarks/sim_throughput.py --robot x2 --json
+	$(BIN)/python benchmarks/teleop_demos.py --json
 	$(BIN)/python benchmarks/lmo_env.py --json
 	$(BIN)/python benchmarks/policy_latency.py --json
 	$(BIN)/python benchmarks/ingest.py --json

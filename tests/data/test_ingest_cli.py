@@ -159,7 +159,7 @@ def test_missing_camera_and_bad_options_are_one_line(cli, tmp_path):
     assert not (tmp_path / "r").exists()
     assert_one_line_error(cli("collect-ego", "--runs-root", str(tmp_path / "r")), "give one of")
     assert_one_line_error(
-        cli("collect-ego", "--synthetic", "fly", "--runs-root", str(tmp_path / "r")), "loco or mani"
+        cli("collect-ego", "--synthetic", "fly", "--runs-root", str(tmp_path / "r")), "loco, mani or teleop"
     )
     assert_one_line_error(
         cli("collect-ego", "--video", str(tmp_path / "none"), "--runs-root", str(tmp_path / "r")),

@@ -186,7 +186,8 @@ def test_compute_sums_weighted_dt_scaled_terms_and_skips_zero_weights():
 
 def test_paper_table_weights():
     w1, w2 = R.stage_weights(1), R.stage_weights(2)
-    assert set(w1) == set(R.TERMS)
+    # the paper's table covers every term but the gait clock's two (a wbvla addition, off by default)
+    assert set(w1) | set(R.GAIT_WEIGHTS) == set(R.TERMS) and not set(w1) & set(R.GAIT_WEIGHTS)
     assert (w1["track_lin_x"], w2["track_lin_x"]) == (1.5, 1.8)
     assert (w1["lin_vel_z"], w2["lin_vel_z"]) == (-0.5, -0.75)
     assert (w1["stand_still"], w2["stand_still"]) == (-0.05, -0.1)

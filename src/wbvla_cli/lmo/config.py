@@ -13,7 +13,7 @@ from typing import Any
 from wbvla_cli.config import require, suggest
 from wbvla_cli.errors import ConfigError
 from wbvla_cli.lmo.commands import CommandConfig, ShapingConfig
-from wbvla_cli.lmo.rewards import PAPER_WEIGHTS, TERMS, RewardParams
+from wbvla_cli.lmo.rewards import GAIT_WEIGHTS, PAPER_WEIGHTS, TERMS, RewardParams
 
 
 @dataclass(frozen=True)
@@ -131,6 +131,10 @@ class LmoEnvConfig:
     episode_s: float = 20.0
     action_scale: float = 0.25
     history: int = 5
+    # the gait clock (a wbvla addition for sample efficiency, docs/lmo.md): period of one stride, the share
+    # of it each foot is in stance; 0 disables the clock, its observation and its two reward terms
+    gait_period_s: float = 0.0
+    gait_stance: float = 0.6
     ang_vel_scale: float = 0.25
     joint_vel_scale: float = 0.05
     qd_limit: float = 20.0
@@ -154,6 +158,11 @@ class LmoEnvConfig:
         require(self.history >= 1, "history must be >= 1")
         require(self.episode_s > 0, "episode_s must be > 0")
         require(self.action_scale > 0, "action_scale must be > 0")
+        require(
+            self.gait_period_s == 0 or 0.3 <= self.gait_period_s <= 2.0,
+            "gait_period_s must be 0 or in [0.3, 2]",
+        )
+        require(0.3 <= self.gait_stance <= 0.9, "gait_stance must lie in [0.3, 0.9]")
         for k in self.reward_weights:
             if k not in TERMS:
                 raise ConfigError(f"unknown reward term '{k}'{suggest(k, TERMS)}")
@@ -172,6 +181,8 @@ class LmoEnvConfig:
 
     def weights(self) -> dict[str, float]:
         w = {k: v[self.stage - 1] for k, v in PAPER_WEIGHTS.items()}
+        if self.gait_period_s > 0:
+            w.update({k: v[self.stage - 1] for k, v in GAIT_WEIGHTS.items()})
         w.update(self.reward_weights)
         return w
 

@@ -171,7 +171,10 @@ class LmoEnv(VecEnv):
         self.air_time = np.zeros((self.num_envs, 2))
         self.v_ref = np.zeros((self.num_envs, 3))
         self.h_ref = np.full(self.num_envs, self.h_nom)
-        self.frame_dim = 4 + 6 + 2 * n_obs_j + L
+        self.gait_on = cfg.gait_period_s > 0
+        self.phase = self.rng.uniform(0.0, 1.0, self.num_envs)  # gait clock, strides
+        self.stance_ref = np.ones((self.num_envs, 2), dtype=bool)
+        self.frame_dim = 4 + (2 if self.gait_on else 0) + 6 + 2 * n_obs_j + L
         self.obs_hist = np.zeros((self.num_envs, cfg.history, self.frame_dim), dtype=np.float32)
         self.ep_sums: dict[str, np.ndarray] = {k: np.zeros(self.num_envs) for k in self.weights}
         self.nan_resets = 0
@@ -253,6 +256,10 @@ class LmoEnv(VecEnv):
         speed = np.linalg.norm(st["lin_vel"][:, :2], axis=1) + np.abs(st["ang_vel"][:, 2])
         _, j_dir = self.segments.step(flags, st["yaw"], speed)
         moving = np.any(flags != 0, axis=1)
+        if self.gait_on:
+            self.phase = (self.phase + self.dt / cfg.gait_period_s) % 1.0
+            legs_phase = np.stack([self.phase, (self.phase + 0.5) % 1.0], axis=1)
+            self.stance_ref = np.where(moving[:, None], legs_phase < cfg.gait_stance, True)
 
         # ---- feet
         contact = st["contact"]
@@ -277,6 +284,7 @@ class LmoEnv(VecEnv):
             action_prev2=self.actions_prev2, foot_contact=contact, first_contact=first, air_time=air_at_touchdown,
             foot_z=st["foot_z"], foot_vel=foot_vel, foot_force=st["foot_force"], foot_corner_z=st["corner_z"],
             foot_y=st["foot_y"], foot_toe_heel_y=st["toe_heel_y"], knee_y=st["knee_y"], j_dir=j_dir,
+            stance_ref=self.stance_ref if self.gait_on else None,
         )  # fmt: skip
         reward, terms = R.compute(rs, cfg.reward_params, self.weights)
         self.qd_prev = st["qd_leg"]
@@ -434,6 +442,7 @@ class LmoEnv(VecEnv):
             )
         self.push_phase[ids] = self.rng.integers(0, self.push_steps, n)
         self.commands.reset(ids)
+        self.phase[ids] = self.rng.uniform(0.0, 1.0, n)
         self.shaper.reset(ids, np.full(n, self.h_nom))
         self.segments.reset(ids)
         if self.arm_gen is not None:
@@ -493,9 +502,10 @@ class LmoEnv(VecEnv):
             if reset_ids.size:
                 self.imu_delay.reset(reset_ids, r["imu"][reset_ids])
                 self.joint_delay.reset(reset_ids, r["joints"][reset_ids])
-        frame = np.concatenate(
-            [self.commands.observation, self.imu_delay.get(), self.joint_delay.get(), self.actions], axis=1
-        )
+        parts = [self.commands.observation]
+        if self.gait_on:
+            parts.append(self.gait_clock())
+        frame = np.concatenate(parts + [self.imu_delay.get(), self.joint_delay.get(), self.actions], axis=1)
         self.obs_hist[:, 1:] = self.obs_hist[:, :-1]
         self.obs_hist[:, 0] = frame
         rid = np.arange(self.num_envs) if fresh else reset_ids
@@ -521,6 +531,12 @@ class LmoEnv(VecEnv):
             },
             batch_size=[n],
         )
+
+    def gait_clock(self) -> np.ndarray:
+        """(N, 2) sin and cos of the stride phase while a flag is on, zeros while standing."""
+        moving = np.any(self.commands.flags != 0, axis=1)[:, None]
+        ang = 2 * math.pi * self.phase[:, None]
+        return np.concatenate([np.sin(ang), np.cos(ang)], axis=1) * moving
 
     def _log(self, st, flags, v_ref, done, time_out, fell, broken) -> dict[str, Any]:
         log: dict[str, Any] = {}
@@ -578,10 +594,12 @@ class LmoEnv(VecEnv):
         except ConfigError:
             return None
         Jo = len(self.obs_joints)
-        # frame: u(4) | w(3) g(3) | q(Jo) qd(Jo) | a(L)
-        perm = list(range(4 + 6))
-        sign = [1.0, -1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0]
-        off = 10
+        # frame: u(4) | clock(2, when on) | w(3) g(3) | q(Jo) qd(Jo) | a(L)
+        # mirroring swaps the legs, i.e. shifts the stride phase by half a period: the clock changes sign
+        clock = 2 if self.gait_on else 0
+        perm = list(range(4 + clock + 6))
+        sign = [1.0, -1.0, -1.0, 1.0] + [-1.0] * clock + [-1.0, 1.0, -1.0, 1.0, -1.0, 1.0]
+        off = 10 + clock
         perm += [off + int(p) for p in jp]
         sign += list(js)
         perm += [off + Jo + int(p) for p in jp]
@@ -605,8 +623,14 @@ class LmoEnv(VecEnv):
             if self.cfg.commands.mode == "discrete"
             else ["v_x", "v_y", "w_z", "h_star"]
         )
+        clock = (
+            [{"name": "gait_clock", "size": 2, "fields": ["sin", "cos"], "scale": 1.0,
+              "period_s": self.cfg.gait_period_s, "stance": self.cfg.gait_stance, "zero_when_still": True}]
+            if self.gait_on else []
+        )  # fmt: skip
         return [
             {"name": "command", "size": 4, "fields": cmd, "scale": 1.0},
+            *clock,
             {"name": "base_ang_vel", "size": 3, "scale": self.cfg.ang_vel_scale, "frame": "base"},
             {"name": "projected_gravity", "size": 3, "scale": 1.0, "frame": "base"},
             {"name": "joint_pos_minus_default", "size": Jo, "scale": 1.0},

@@ -74,6 +74,7 @@ class RewardState:
     foot_toe_heel_y: np.ndarray  # (N, 2, 2) lateral toe and heel positions, base frame
     knee_y: np.ndarray  # (N, 2) lateral knee position, base frame
     j_dir: np.ndarray  # (N,) J_dir charged this step (0 when no segment ended)
+    stance_ref: np.ndarray | None = None  # (N, 2) bool: the gait clock's expected contact (None: no clock)
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,7 @@ class RewardParams:
     knee_d_min_m: float = 0.16
     contact_force_n: float = 500.0
     stumble_ratio: float = 3.0
+    swing_height_m: float = 0.08  # gait clock: the sole height a swing foot should reach
 
 
 S = RewardState
@@ -194,6 +196,21 @@ def no_fly(s: S, p: P) -> np.ndarray:
     return (single & s.moving).astype(np.float64)
 
 
+def gait_contact(s: S, p: P) -> np.ndarray:
+    """Feet whose contact matches the gait clock's phase (both feet down while no flag is on): 0, 1 or 2."""
+    if s.stance_ref is None:
+        return np.zeros(len(s.base_height))
+    return np.sum(s.foot_contact == s.stance_ref, axis=1).astype(np.float64)
+
+
+def swing_height(s: S, p: P) -> np.ndarray:
+    """Squared miss of the swing height by feet the clock has in swing, while moving."""
+    if s.stance_ref is None:
+        return np.zeros(len(s.base_height))
+    swing = ~s.stance_ref & s.moving[:, None]
+    return np.sum((s.foot_z - p.swing_height_m) ** 2 * swing, axis=1)
+
+
 def foot_slip(s: S, p: P) -> np.ndarray:
     speed = np.linalg.norm(s.foot_vel[:, :, :2], axis=2)
     return np.sum(speed * s.foot_contact, axis=1)
@@ -258,7 +275,7 @@ TERMS: dict[str, Callable[[S, P], np.ndarray]] = {
         orientation, hip_deviation, ankle_deviation, knee_deviation, dof_acc, dof_pos_limits, dof_vel,
         dof_vel_limits, torque_limits,
         feet_air_time, foot_clearance, feet_spacing, knee_spacing, feet_ground_parallel, feet_parallel, no_fly,
-        foot_slip, foot_stumble,
+        foot_slip, foot_stumble, gait_contact, swing_height,
         action_rate, action_smoothness, joint_power, torques, feet_contact_forces, contact_momentum,
         action_vanish, roll_action_zero,
         stand_still, joint_tracking_error, direction,
@@ -303,8 +320,13 @@ PAPER_WEIGHTS: dict[str, tuple[float, float]] = {
     "joint_tracking_error": (-0.1, -0.1),
     "direction": (0.0, -1.0),
 }
-if set(PAPER_WEIGHTS) != set(TERMS):  # pragma: no cover - a module invariant, checked at import
-    raise RuntimeError("PAPER_WEIGHTS and TERMS name different reward terms")
+# wbvla's additions for the gait clock (not in the paper's table; on when LmoEnvConfig.gait_period_s > 0)
+GAIT_WEIGHTS: dict[str, tuple[float, float]] = {
+    "gait_contact": (0.6, 0.6),
+    "swing_height": (-20.0, -20.0),
+}
+if set(PAPER_WEIGHTS) | set(GAIT_WEIGHTS) != set(TERMS):  # pragma: no cover - a module invariant
+    raise RuntimeError("PAPER_WEIGHTS, GAIT_WEIGHTS and TERMS name different reward terms")
 
 
 def stage_weights(stage: int) -> dict[str, float]:

@@ -54,7 +54,10 @@ class PolicyRunner:
         sizes = {f["name"]: f for f in obs["frame"]}
         self.ang_scale = float(sizes["base_ang_vel"]["scale"])
         self.vel_scale = float(sizes["joint_vel"]["scale"])
-        expect = 4 + 6 + 2 * len(self.obs_idx) + len(self.act_idx)
+        clock = sizes.get("gait_clock")
+        self.gait_period = float(clock["period_s"]) if clock else 0.0
+        self.control_dt = 1.0 / float(meta.get("control_rate_hz", 50.0))
+        expect = 4 + (2 if clock else 0) + 6 + 2 * len(self.obs_idx) + len(self.act_idx)
         if expect != self.frame_dim:
             raise ConfigError(
                 f"policy sidecar {policy.dir}: frame layout does not add up ({expect} != {self.frame_dim})"
@@ -62,20 +65,28 @@ class PolicyRunner:
         self.mode = meta["command_space"]["mode"]
         self.n = num_envs
         self.prev_action = np.zeros((num_envs, len(self.act_idx)))
+        self.phase = np.zeros(num_envs)
         self.hist = np.zeros((num_envs, self.history, self.frame_dim), dtype=np.float32)
         self._fresh = np.ones(num_envs, dtype=bool)
 
     def reset(self, ids: np.ndarray | None = None) -> None:
         ids = np.arange(self.n) if ids is None else ids
         self.prev_action[ids] = 0.0
+        self.phase[ids] = 0.0
         self._fresh[ids] = True
 
     def frame(self, state: RobotState, command: np.ndarray) -> np.ndarray:
         """One observation frame (n, F); ``command`` (n, 4) is u_t in the sidecar's command fields."""
         jo = self.obs_idx
+        parts = [command]
+        if self.gait_period > 0:  # the training env's clock: sin, cos of the stride phase, zeros while still
+            still = 0.5 if self.mode == "discrete" else 1e-3
+            moving = np.any(np.abs(command[:, :3]) > still, axis=1)[:, None]
+            ang = 2 * np.pi * self.phase[:, None]
+            parts.append(np.concatenate([np.sin(ang), np.cos(ang)], axis=1) * moving)
         return np.concatenate(
             [
-                command,
+                *parts,
                 state.ang_vel * self.ang_scale,
                 state.gravity,
                 state.joint_pos[:, jo] - self.default[jo],
@@ -86,6 +97,8 @@ class PolicyRunner:
         ).astype(np.float32)
 
     def observe(self, state: RobotState, command: np.ndarray) -> np.ndarray:
+        if self.gait_period > 0:
+            self.phase = (self.phase + self.control_dt / self.gait_period) % 1.0
         f = self.frame(state, command)
         self.hist[:, 1:] = self.hist[:, :-1]
         self.hist[:, 0] = f

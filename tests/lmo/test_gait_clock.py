@@ -1,0 +1,97 @@
+"""The gait clock (a wbvla addition, off by default): observation, mirror, reward terms, and the runtime's copy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from wbvla_cli.lmo import rewards as R
+from wbvla_cli.lmo.config import PPOConfig, TrainLmoConfig
+from wbvla_cli.lmo.env import LmoEnv
+from wbvla_cli.lmo.export import ExportedPolicy, export_policy
+from wbvla_cli.lmo.runtime import PolicyRunner, RobotState
+from wbvla_cli.lmo.train import make_runner
+
+
+def _env(period: float, n: int = 4) -> LmoEnv:
+    return LmoEnv(TrainLmoConfig(num_envs=n, threads=1, stage1={"gait_period_s": period}).env_config(1))
+
+
+def test_the_clock_adds_two_observation_dims_and_two_terms_only_when_on():
+    off, on = _env(0.0), _env(0.8)
+    assert on.frame_dim == off.frame_dim + 2
+    assert sum(f["size"] for f in on.observation_layout()) == on.frame_dim
+    assert [f["name"] for f in on.observation_layout()][:2] == ["command", "gait_clock"]
+    assert {"gait_contact", "swing_height"} <= set(on.weights) and not {"gait_contact", "swing_height"} & set(
+        off.weights
+    )
+
+
+def test_clock_runs_while_moving_and_is_zero_while_still():
+    env = _env(0.8, n=2)
+    env.commands.flags[0] = [1.0, 0.0, 0.0]
+    env.commands.flags[1] = [0.0, 0.0, 0.0]
+    p0 = env.phase.copy()
+    env.step(torch.zeros(2, env.num_actions))
+    assert np.allclose((env.phase - p0) % 1.0, 0.02 / 0.8)
+    clock = env.gait_clock()
+    assert np.all(clock[1] == 0.0)
+    assert np.allclose(clock[0], [math.sin(2 * math.pi * env.phase[0]), math.cos(2 * math.pi * env.phase[0])])
+
+
+def test_mirroring_negates_the_clock():
+    env = _env(0.8)
+    m = env.mirror
+    assert m is not None
+    # frame layout: command (4) then the clock (2)
+    assert list(m.policy_perm[4:6]) == [4, 5] and list(m.policy_sign[4:6]) == [-1.0, -1.0]
+    # an involution, as the symmetry augmentation needs
+    perm, sign = m.policy_perm, m.policy_sign
+    x = np.random.default_rng(0).normal(size=len(perm))
+    y = (x[perm] * sign)[perm] * sign
+    assert np.allclose(x, y)
+
+
+def _state(contact, stance, moving, foot_z):
+    n = len(contact)
+    z = np.zeros((n, 3))
+    return R.RewardState(dt=0.02, lin_vel=z, ang_vel=z, gravity=z, v_ref=z, base_height=np.zeros(n), h_ref=np.zeros(n),
+                         moving=np.array(moving), q=None, qd=None, qd_prev=None, q_default=None, q_target=None,
+                         q_lower=None, q_upper=None, qd_limit=None, tau=None, tau_limit=None, kp=None, knee_ref=None,
+                         knee_idx=None, hip_idx=None, ankle_idx=None, roll_idx=None, action=None, action_prev=None,
+                         action_prev2=None, foot_contact=np.array(contact), first_contact=None, air_time=None,
+                         foot_z=np.array(foot_z), foot_vel=None, foot_force=None, foot_corner_z=None, foot_y=None,
+                         foot_toe_heel_y=None, knee_y=None, j_dir=None, stance_ref=np.array(stance))  # fmt: skip
+
+
+def test_gait_terms_by_hand():
+    s = _state(contact=[[True, False], [True, True]], stance=[[True, False], [True, False]], moving=[True, True],
+               foot_z=[[0.0, 0.05], [0.0, 0.0]])  # fmt: skip
+    p = R.RewardParams()
+    assert R.gait_contact(s, p).tolist() == [2.0, 1.0]
+    # the swing foot of env 0 is 3 cm short of 8 cm, env 1's swing foot is still on the ground (8 cm short)
+    assert np.allclose(R.swing_height(s, p), [0.03**2, 0.08**2])
+    s.moving = np.array([False, False])
+    assert np.allclose(R.swing_height(s, p), [0.0, 0.0])
+
+
+def test_the_runtime_builds_the_same_clock_as_the_env(tmp_path):
+    env = _env(0.8, n=2)
+    runner, _ = make_runner(env, PPOConfig(), tmp_path / "tb", lambda *a: None, "cpu")
+    export_policy(runner, env, tmp_path / "exp", "lmo", 1)
+    pol = ExportedPolicy(tmp_path / "exp")
+    rt = PolicyRunner(pol, env.robot, 2)
+    J = len(env.robot.actuated_joints)
+    st = RobotState(
+        np.zeros((2, 3)), np.tile([0.0, 0.0, -1.0], (2, 1)), np.tile(env.default, (2, 1)), np.zeros((2, J))
+    )
+    cmd = np.array([[1.0, 0.0, 0.0, env.h_nom], [0.0, 0.0, 0.0, env.h_nom]])
+    targets = np.tile(env.default, (2, 1))
+    for _ in range(10):
+        rt.act(st, cmd, targets)
+    f = rt.hist[:, 0]
+    ang = 2 * math.pi * 10 * 0.02 / 0.8
+    assert np.allclose(f[0, 4:6], [math.sin(ang), math.cos(ang)], atol=1e-6)
+    assert np.all(f[1, 4:6] == 0.0)
