@@ -54,6 +54,7 @@ def test_eval_tasks_writes_the_table_episodes_and_watchable_videos(tmp_path):
     lines = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
     assert [r["episode"] for r in lines] == [0, 1] and all(r["success"] for r in lines)
     assert (run / "tasks.png").stat().st_size > 1000 and (run / "durations.md").is_file()
+    assert (run / "keyframes.png").stat().st_size > 10000
     import imageio_ffmpeg
 
     videos = sorted((run / "videos" / "scripted").glob("*.mp4"))

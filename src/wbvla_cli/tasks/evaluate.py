@@ -8,6 +8,7 @@ the same scenes. Writes into the run directory::
     episodes.jsonl           one line per episode: policy, task, variant, seed, subgoals, reason
     results.json             the summary (the --json object, per policy)
     tasks.png                success rate per subgoal, one bar per policy
+    keyframes.png            six frames of each task's first recorded episode (head and third-person view)
     videos/<policy>/<task>-<k>.mp4   the first episodes: head camera beside a third-person camera
 """
 
@@ -127,6 +128,7 @@ def run_tasks(run, cfg: TaskEvalConfig, policy_specs: list[str], robot, seed: in
     lines: list[str] = []
     total = len(policy_specs) * len(names) * cfg.episodes
     executor = executors.make(cfg.executor, robot)
+    sheet_rows: list[tuple[str, np.ndarray]] = []
     with ui.progress("eval-sim tasks (episodes)", total) as advance:
         for spec in policy_specs:
             pname = _policy_name(spec, set(per_policy))
@@ -149,6 +151,8 @@ def run_tasks(run, cfg: TaskEvalConfig, policy_specs: list[str], robot, seed: in
                         world.close()
                     results.append(r)
                     lines.append(json.dumps({"policy": pname, "executor": executor.name, **r.to_json()}))
+                    if frames and k == 0:
+                        sheet_rows.append((f"{pname}: {name}", np.asarray(frames)))
                     if frames:
                         rel = f"videos/{pname}/{name}-{k:03d}.mp4"
                         (run.path / rel).parent.mkdir(parents=True, exist_ok=True)
@@ -170,6 +174,9 @@ def run_tasks(run, cfg: TaskEvalConfig, policy_specs: list[str], robot, seed: in
         )
     with run.artifact("tasks.png") as tmp:
         plot(tmp, per_policy, names)
+    if sheet_rows:
+        with run.artifact("keyframes.png") as tmp:
+            keyframes(tmp, sheet_rows)
     summary = {"robot": robot.name, "executor": cfg.executor, "variant": cfg.variant, "episodes": cfg.episodes,
                "seed": seed, "policies": per_policy}  # fmt: skip
     run.write_json("results.json", summary)
@@ -227,3 +234,18 @@ def plot(path, per_policy: dict[str, Any], names: list[str]) -> None:
     fig.tight_layout()
     fig.savefig(path, format="png", dpi=110)
     plt.close(fig)
+
+
+def keyframes(path, rows: list[tuple[str, np.ndarray]], per_row: int = 6) -> None:
+    """One row per recorded episode: ``per_row`` evenly spaced video frames, labelled."""
+    import cv2
+
+    strips = []
+    for label, frames in rows:
+        idx = np.linspace(0, len(frames) - 1, per_row).round().astype(int)
+        strip = np.concatenate([cv2.resize(frames[i], (280, 120)) for i in idx], axis=1)
+        band = np.full((22, strip.shape[1], 3), 255, dtype=np.uint8)
+        cv2.putText(band, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (20, 20, 20), 1, cv2.LINE_AA)
+        strips.append(np.concatenate([band, strip], axis=0))
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(np.concatenate(strips, axis=0), cv2.COLOR_RGB2BGR))
+    path.write_bytes(buf.tobytes())

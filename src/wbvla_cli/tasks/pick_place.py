@@ -158,7 +158,7 @@ class PickPlace(Task):
         return [
             T.Reach({k: (lambda w, k=k: ready[k](w)) for k in ("left", "right")}),
             T.Walk("yaw", lambda w: wrap(0.0 - w.base_yaw), tol=0.03),
-            T.Walk("y", lambda w: rel(w, "bag", 1) + 0.25, tol=0.02),
+            T.Walk("y", lambda w: rel(w, "bag", 1) + 0.25, tol=0.03),
             T.Walk("x", lambda w: rel(w, "bag", 0) - 0.30, tol=0.03),
             T.Stance(lambda w: h - drop),
             T.Reach({"right": lambda w: up(w, "right")}),

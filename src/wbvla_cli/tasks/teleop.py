@@ -166,11 +166,13 @@ class Walk(Phase):
     coast: float = 0.05  # what the shaped reference still covers after the flag is released
     settle: float = 0.6
     timeout: float = 25.0
+    max_nudges: int = 3
 
     def start(self, op: ScriptedTeleop) -> None:
         super().start(op)
         self.k = {"x": 0, "y": 1, "yaw": 2}[self.axis]
         self.still_since: float | None = None
+        self.nudges = 0
 
     def step(self, op: ScriptedTeleop) -> bool:
         e = float(self.error(op.world))
@@ -183,9 +185,12 @@ class Walk(Phase):
                 return True
         else:
             self.still_since = None
-            if flag == 0.0:  # coasting but short of tol: nudge again once the base has settled
-                if np.linalg.norm(op.executor_speed()) < 0.02:
-                    op.state.command[self.k] = math.copysign(1.0, e)
+            if flag == 0.0 and np.linalg.norm(op.executor_speed()) < 0.02:
+                # settled short of tol: nudge again; a tap covers a few cm, so after max_nudges accept
+                if self.nudges >= self.max_nudges:
+                    return True
+                self.nudges += 1
+                op.state.command[self.k] = math.copysign(1.0, e)
         if self.timed_out(op):
             op.state.command[:3] = 0.0
             return True
