@@ -3,7 +3,8 @@
 ``Controller.act(sim, command, targets) -> (targets, ok)`` writes leg (or all) PD targets for n envs given the
 protocol's command (n, 4) = (v_x, v_y, w_z, h*) as commanded velocities; each controller maps it to its own
 command space (an LMO policy gets the matching discrete flags). Built-in: ``stand`` (PD hold of the default
-pose, ignoring commands). Exported: a ``train-lmo`` run directory, an export directory or its ``policy.json``.
+pose, ignoring commands). Exported: a shipped reference controller by name (``x2-lmo``, ``x2-velocity``),
+a ``train-lmo`` run directory, an export directory or its ``policy.json``.
 """
 
 from __future__ import annotations
@@ -75,9 +76,15 @@ class ExportedController:
 
 
 def resolve(spec: str) -> tuple[str, Path | None]:
-    """'stand' -> ('stand', None); a run or export directory or a policy.json -> ('exported', dir)."""
+    """'stand' -> ('stand', None); a shipped reference controller's name (x2-lmo, x2-velocity), a run or
+    export directory or a policy.json -> ('exported', dir)."""
+    from wbvla_cli import policies as shipped
+
     if spec in BUILTIN:
         return spec, None
+    ref = shipped.path(spec)
+    if ref is not None:
+        return "exported", ref
     p = Path(spec)
     if p.is_file() and p.suffix == ".json":
         return "exported", p.parent
@@ -94,8 +101,9 @@ def resolve(spec: str) -> tuple[str, Path | None]:
     from wbvla_cli.config import suggest
 
     if not p.exists() and "/" not in spec and not spec.endswith(".json"):
+        names = BUILTIN + shipped.available()
         raise ConfigError(
-            f"unknown policy '{spec}'{suggest(spec, BUILTIN)}; built-in: {', '.join(BUILTIN)}, or a path"
+            f"unknown policy '{spec}'{suggest(spec, names)}; built-in: {', '.join(names)}, or a path"
         )
     raise ConfigError(f"--policy {p}: not found")
 
@@ -106,4 +114,8 @@ def load(spec: str, robot, num_envs: int):
         return StandController(robot, num_envs)
     assert path is not None
     ctl = ExportedController(path, robot, num_envs)
+    from wbvla_cli import policies as shipped
+
+    if spec in shipped.SHIPPED:
+        ctl.name = spec  # tables name a reference controller as the user did
     return ctl
