@@ -180,3 +180,13 @@ def test_unknown_task_and_variant_name_the_choices():
         tasks.get("bag-pakcing")
     with pytest.raises(ConfigError, match="no variant 'height-30'.*height-25"):
         tasks.check_variant(tasks.get("pick-place"), "height-30")
+
+
+def test_a_robot_without_grippers_or_grasp_sites_is_refused(robot):
+    import dataclasses
+
+    from wbvla_cli.tasks.world import check_robot
+
+    check_robot(robot)
+    with pytest.raises(ConfigError, match="needs two 7-joint arms with grippers"):
+        check_robot(dataclasses.replace(robot, grippers=()))

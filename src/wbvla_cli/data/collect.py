@@ -267,7 +267,10 @@ def check(cfg: CollectConfig) -> None:
         from wbvla_cli.robots import registry
         from wbvla_cli.tasks import executors
 
+        from wbvla_cli.tasks.world import check_robot
+
         tasks.check_variant(tasks.get(cfg.task or ""), cfg.variant)
+        check_robot(registry.get(cfg.robot))
         executors.make(cfg.executor, registry.get(cfg.robot))
     if cfg.mode == "synthetic" and cfg.synthetic == "mani":
         from wbvla_cli.robots import registry

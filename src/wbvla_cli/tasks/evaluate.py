@@ -56,8 +56,11 @@ def prepare(cfg: TaskEvalConfig, policy_specs: list[str], robot_name: str):
     """Everything that can fail on bad input: tasks, variants, policies and the executor."""
     from wbvla_cli.robots import registry
 
+    from wbvla_cli.tasks.world import check_robot
+
     cfg.validate()
     robot = registry.get(robot_name)
+    check_robot(robot)
     for spec in policy_specs:
         policies.check(spec, robot.name)
     executors.make(

@@ -56,6 +56,20 @@ def _lookat_xyaxes(offset: np.ndarray) -> list[float]:
     return [*x.tolist(), *y.tolist()]
 
 
+def check_robot(robot: RobotSpec) -> None:
+    """Refuse a robot the task suite cannot run: it needs two 7-joint arms with grippers and grasp sites."""
+    from wbvla_cli.robots.model import robot_mjspec
+
+    sites = {s.name for s in robot_mjspec(robot).sites}
+    missing = [f"{h}_grasp" for h in HANDS if f"{h}_grasp" not in sites]
+    if len(robot.arms) != 14 or len(robot.grippers) != 2 or missing:
+        raise ConfigError(
+            f"robot '{robot.name}': the task suite needs two 7-joint arms with grippers and sites left_grasp and "
+            f"right_grasp (it has {len(robot.arms)} arm joints, {len(robot.grippers)} grippers"
+            + (f", no {', '.join(missing)})" if missing else ")")
+        )
+
+
 class TaskWorld:
     """A compiled episode world with one MjData. Joint vectors are in ``robot.actuated_joints`` order."""
 
