@@ -266,7 +266,6 @@ def check(cfg: CollectConfig) -> None:
         from wbvla_cli import tasks
         from wbvla_cli.robots import registry
         from wbvla_cli.tasks import executors
-
         from wbvla_cli.tasks.world import check_robot
 
         tasks.check_variant(tasks.get(cfg.task or ""), cfg.variant)

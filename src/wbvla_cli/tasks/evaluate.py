@@ -55,7 +55,6 @@ class TaskEvalConfig:
 def prepare(cfg: TaskEvalConfig, policy_specs: list[str], robot_name: str):
     """Everything that can fail on bad input: tasks, variants, policies and the executor."""
     from wbvla_cli.robots import registry
-
     from wbvla_cli.tasks.world import check_robot
 
     cfg.validate()
