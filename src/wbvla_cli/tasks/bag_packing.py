@@ -12,9 +12,10 @@ from wbvla_cli.tasks.base import (
     clear_above,
     colour,
     floor_colour,
-    in_box,
     outward,
+    released_in,
     scaled,
+    start_near_origin,
     table_colour,
 )
 from wbvla_cli.tasks.world import Layout, TaskWorld
@@ -72,7 +73,7 @@ class BagPacking(Task):
         where = "left" if side > 0 else "right"
         return Layout(
             props=props,
-            start=(float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.02, 0.02)), 0.0),
+            start=start_near_origin(rng),
             grasp_points=gp,
             instruction=f"pick up the {word} paper bag with both hands, step {where} to the carton, squat and put the bag in it",
             max_seconds=45.0,
@@ -86,12 +87,7 @@ class BagPacking(Task):
         bottom = p[2] - info["bag_half"][2]
         grasped = world.held_by("bag") == {"left", "right"} and bottom > info["table_top"] + 0.04
         ch = info["carton_half"]
-        placed = (
-            not world.held_by("bag")
-            and in_box(world, p, "carton", ch[:2], 0.01)
-            and bottom < 2 * ch[2] - 0.02
-            and float(np.linalg.norm(world.body_vel("bag"))) < 0.05
-        )
+        placed = released_in(world, "bag", "carton", ch[:2], 0.01) and bottom < 2 * ch[2] - 0.02
         return grasped, placed
 
     def script(self, world: TaskWorld) -> list:

@@ -108,3 +108,21 @@ def in_base(x: float, y: float, z: float):
         return np.array([p[0] + c * x - s * y, p[1] + s * x + c * y, z])
 
     return goal
+
+
+def start_near_origin(rng: np.random.Generator, jitter: float = 0.02) -> tuple[float, float, float]:
+    """The robot's start: the origin facing +x, jittered by up to ``jitter`` metres."""
+    return (float(rng.uniform(-jitter, jitter)), float(rng.uniform(-jitter, jitter)), 0.0)
+
+
+def released_in(
+    world: TaskWorld, obj: str, container: str, half_xy: Sequence[float], margin: float = 0.0
+) -> bool:
+    """An object let go of, inside a container's footprint and at rest (< 5 cm/s): the place predicates'
+    common part (each task adds its height condition)."""
+    p = world.body_pos(obj)
+    return (
+        not world.held_by(obj)
+        and in_box(world, p, container, half_xy, margin)
+        and float(np.linalg.norm(world.body_vel(obj))) < 0.05
+    )

@@ -9,7 +9,17 @@ import numpy as np
 
 from wbvla_cli.sim.scene import Prop
 from wbvla_cli.tasks import teleop as T
-from wbvla_cli.tasks.base import Task, colour, floor_colour, in_box, outward, scaled, table_colour, wrap
+from wbvla_cli.tasks.base import (
+    Task,
+    colour,
+    floor_colour,
+    outward,
+    released_in,
+    scaled,
+    start_near_origin,
+    table_colour,
+    wrap,
+)
 from wbvla_cli.tasks.world import Layout, TaskWorld
 
 
@@ -61,7 +71,7 @@ class BoxLoading(Task):
         where = "left" if side > 0 else "right"
         return Layout(
             props=props,
-            start=(float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.02, 0.02)), 0.0),
+            start=start_near_origin(rng),
             grasp_points=gp,
             instruction=f"squat and pick up the {word} box with both hands, stand up, turn {where} and put it on the trolley",
             max_seconds=45.0,
@@ -76,12 +86,7 @@ class BoxLoading(Task):
         grasped = world.held_by("box") == {"left", "right"} and bottom > info["stand_top"] + 0.03
         th = info["trolley_half"]
         deck = world.body_pos("trolley")[2] - 0.04 + 2 * th[2]
-        placed = (
-            not world.held_by("box")
-            and in_box(world, p, "trolley", th[:2], 0.0)
-            and abs(bottom - deck) < 0.04
-            and float(np.linalg.norm(world.body_vel("box"))) < 0.05
-        )
+        placed = released_in(world, "box", "trolley", th[:2]) and abs(bottom - deck) < 0.04
         return grasped, placed
 
     def script(self, world: TaskWorld) -> list:

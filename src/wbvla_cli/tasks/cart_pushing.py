@@ -10,7 +10,7 @@ import numpy as np
 
 from wbvla_cli.sim.scene import Prop
 from wbvla_cli.tasks import teleop as T
-from wbvla_cli.tasks.base import Task, colour, floor_colour, wrap
+from wbvla_cli.tasks.base import Task, colour, floor_colour, start_near_origin, wrap
 from wbvla_cli.tasks.world import Layout, TaskWorld
 
 PUSH_M = 2.0
@@ -41,7 +41,7 @@ class CartPushing(Task):
         gp = {"cart": {"left": (-hx, 0.25, z), "right": (-hx, -0.25, z)}}
         return Layout(
             props=props,
-            start=(float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.02, 0.02)), 0.0),
+            start=start_near_origin(rng),
             grasp_points=gp,
             instruction=f"grab the handle of the {word} cart with both hands and push it forward",
             max_seconds=40.0,

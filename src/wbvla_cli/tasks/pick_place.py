@@ -22,7 +22,7 @@ from wbvla_cli.tasks.base import (
     colour,
     floor_colour,
     in_base,
-    in_box,
+    released_in,
     scaled,
     table_colour,
     wrap,
@@ -132,12 +132,7 @@ class PickPlace(Task):
         bottom = p[2] - info["bag_half"][2]
         grasped = "right" in world.held_by("bag") and bottom > info["table_top"] + 0.03
         bh = info["basket_half"]
-        placed = (
-            not world.held_by("bag")
-            and in_box(world, p, "basket", bh[:2], 0.0)
-            and bottom < 2 * bh[2]
-            and float(np.linalg.norm(world.body_vel("bag"))) < 0.05
-        )
+        placed = released_in(world, "bag", "basket", bh[:2]) and bottom < 2 * bh[2]
         return grasped, placed
 
     def script(self, world: TaskWorld) -> list:

@@ -1,0 +1,78 @@
+"""Ship a trained controller as a named reference policy (how x2-lmo and x2-velocity got into the package).
+
+    python examples/ship_reference_policy.py runs/train-lmo/<run> x2-lmo
+
+Copies the run's final export (policy.onnx, policy.pt, policy.json) into src/wbvla_cli/policies/<name>/ with a
+training.json record (robot, controller, stages, iterations, environment steps, wall time and CPU hours, the
+resolved config), and the run itself without its TensorBoard files into reference/train-lmo/<name>/, so that a
+later run can continue from it (``wbvla train-lmo --init reference/train-lmo/<name> --stage 2``).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def record(run: Path) -> dict:
+    cfg = json.loads((run / "config.json").read_text())
+    man = json.loads((run / "manifest.json").read_text())
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x.strip()]
+    steps = len(rows) * int(cfg["num_envs"]) * int(cfg["ppo"]["num_steps_per_env"])  # one row per PPO iteration
+    wall = sum(float(r.get("collect_s", 0.0)) + float(r.get("learn_s", 0.0)) for r in rows)
+    threads = int(cfg.get("threads", 1))
+    return {
+        "robot": cfg["robot"],
+        "controller": cfg["controller"],
+        "stages": cfg["stages"],
+        "iterations": {"stage1": cfg["iterations"], "stage2": cfg.get("iterations_stage2") or cfg["iterations"]},
+        "num_envs": cfg["num_envs"],
+        "env_steps": steps,
+        "train_wall_s": round(wall, 1),
+        "threads": threads,
+        "cpu_hours": round(wall * threads / 3600, 3),
+        "git_commit": man.get("git_commit"),
+        "started": man.get("started"),
+        "config": cfg,
+        "final_metrics": rows[-1] if rows else {},
+    }
+
+
+def main() -> None:
+    run, name = Path(sys.argv[1]), sys.argv[2]
+    cfg = json.loads((run / "config.json").read_text())
+    last = max(cfg["stages"])
+    export = run / f"stage{last}"
+    dst = REPO / "src" / "wbvla_cli" / "policies" / name
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in ("policy.onnx", "policy.pt", "policy.json"):
+        shutil.copy2(export / f, dst / f)
+    (dst / "training.json").write_text(json.dumps(record(run), indent=2) + "\n")
+    ref = REPO / "reference" / "train-lmo" / name
+    if ref.exists():
+        shutil.rmtree(ref)
+    shutil.copytree(run, ref, ignore=shutil.ignore_patterns("tensorboard", "checkpoint.pt", "checkpoints"))
+    # the manifest names this machine's paths: keep the command as a user would type it
+    man = json.loads((ref / "manifest.json").read_text())
+    argv = list(man.get("argv", []))
+    if argv:
+        argv[0] = Path(argv[0]).name
+        if "--runs-root" in argv:
+            argv[argv.index("--runs-root") + 1] = "runs"
+    man["argv"] = argv
+    man.get("host", {}).pop("hostname", None)
+    (ref / "manifest.json").write_text(json.dumps(man, indent=2) + "\n")
+    from wbvla_cli import fsutil
+
+    marker = json.loads((ref / "COMPLETE").read_text())
+    marker["manifest_sha256"] = fsutil.sha256_file(ref / "manifest.json")
+    (ref / "COMPLETE").write_text(json.dumps(marker) + "\n")
+    print(json.dumps({"policy": str(dst.relative_to(REPO)), "run": str(ref.relative_to(REPO))}))
+
+
+if __name__ == "__main__":
+    main()
