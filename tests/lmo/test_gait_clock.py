@@ -95,3 +95,47 @@ def test_the_runtime_builds_the_same_clock_as_the_env(tmp_path):
     ang = 2 * math.pi * 10 * 0.02 / 0.8
     assert np.allclose(f[0, 4:6], [math.sin(ang), math.cos(ang)], atol=1e-6)
     assert np.all(f[1, 4:6] == 0.0)
+
+
+def test_the_stepping_reference_lifts_the_swing_foot_with_a_level_sole():
+    from wbvla_cli.lmo.runtime import GaitReference
+    from wbvla_cli.robots import registry
+
+    robot = registry.get("x2")
+    ref = GaitReference.for_robot(robot, 0.6, 0.6)
+    legs = list(robot.legs)
+    mid_left_swing = np.array([0.8, 0.8])  # left leg halfway through its swing [0.6, 1.0)
+    out = ref(mid_left_swing, np.array([True, False]))
+    assert abs(out[0, legs.index("left_knee")] - 0.6) < 1e-12
+    assert (
+        abs(out[0, legs.index("left_hip_pitch")] + 0.3) < 1e-12
+        and abs(out[0, legs.index("left_ankle_pitch")] + 0.3) < 1e-12
+    )
+    assert np.all(
+        out[0, [i for i, n in enumerate(legs) if n.startswith("right")]] == 0.0
+    )  # the right leg stands
+    assert np.all(out[1] == 0.0)  # no flag, no stepping
+    # half a stride later the right leg swings the same way
+    out2 = ref(np.array([0.3]), np.array([True]))
+    assert abs(out2[0, legs.index("right_knee")] - 0.6) < 1e-12 and out2[0, legs.index("left_knee")] == 0.0
+
+
+def test_env_and_runtime_add_the_same_stepping_reference(tmp_path):
+    env = LmoEnv(
+        TrainLmoConfig(
+            num_envs=2, threads=1, stage1={"gait_period_s": 0.8, "gait_reference_rad": 0.6}
+        ).env_config(1)
+    )
+    runner, _ = make_runner(env, PPOConfig(), tmp_path / "tb", lambda *a: None, "cpu")
+    export_policy(runner, env, tmp_path / "exp", "lmo", 1)
+    rt = PolicyRunner(ExportedPolicy(tmp_path / "exp"), env.robot, 1)
+    assert rt.gait_ref is not None
+    rt.phase[:] = 0.8 - 0.02 / 0.8  # observe() advances it to mid left swing
+    J = len(env.robot.actuated_joints)
+    st = RobotState(np.zeros((1, 3)), np.array([[0.0, 0.0, -1.0]]), env.default[None], np.zeros((1, J)))
+    targets = env.default[None].copy()
+    rt.act(st, np.array([[1.0, 0.0, 0.0, env.h_nom]]), targets)
+    legs = env.robot.group_slice("legs")
+    residual = targets[0, legs] - env.default[legs] - rt.scale * rt.prev_action[0]
+    expected = env.gait_ref(np.array([0.8]), np.array([True]))[0]
+    assert np.allclose(residual, expected, atol=1e-9)

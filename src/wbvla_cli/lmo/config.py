@@ -135,6 +135,10 @@ class LmoEnvConfig:
     # of it each foot is in stance; 0 disables the clock, its observation and its two reward terms
     gait_period_s: float = 0.0
     gait_stance: float = 0.6
+    # a stepping reference added to the leg PD targets while a flag is on (needs the clock): the swing leg's
+    # knee flexes by up to this many radians (hip and ankle pitch by half of it each, keeping the sole level);
+    # the policy's actions are residuals about it. 0: none
+    gait_reference_rad: float = 0.0
     ang_vel_scale: float = 0.25
     joint_vel_scale: float = 0.05
     qd_limit: float = 20.0
@@ -163,6 +167,11 @@ class LmoEnvConfig:
             "gait_period_s must be 0 or in [0.3, 2]",
         )
         require(0.3 <= self.gait_stance <= 0.9, "gait_stance must lie in [0.3, 0.9]")
+        require(0.0 <= self.gait_reference_rad <= 1.2, "gait_reference_rad must lie in [0, 1.2]")
+        require(
+            self.gait_reference_rad == 0 or self.gait_period_s > 0,
+            "gait_reference_rad needs gait_period_s > 0",
+        )
         for k in self.reward_weights:
             if k not in TERMS:
                 raise ConfigError(f"unknown reward term '{k}'{suggest(k, TERMS)}")

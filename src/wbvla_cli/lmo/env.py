@@ -38,6 +38,7 @@ from wbvla_cli.lmo.arm_motion import (
 )
 from wbvla_cli.lmo.commands import CommandSampler, ReferenceShaper, SegmentTracker
 from wbvla_cli.lmo.config import LmoEnvConfig
+from wbvla_cli.lmo.runtime import GaitReference
 from wbvla_cli.lmo.symmetry import Mirror, joint_mirror
 from wbvla_cli.robots import registry
 from wbvla_cli.robots.posture import squat_pose
@@ -175,6 +176,11 @@ class LmoEnv(VecEnv):
         self.phase = self.rng.uniform(0.0, 1.0, self.num_envs)  # gait clock, strides
         self.stance_ref = np.ones((self.num_envs, 2), dtype=bool)
         self.frame_dim = 4 + (2 if self.gait_on else 0) + 6 + 2 * n_obs_j + L
+        self.gait_ref = (
+            GaitReference.for_robot(robot, cfg.gait_reference_rad, cfg.gait_stance)
+            if cfg.gait_reference_rad > 0
+            else None
+        )
         self.obs_hist = np.zeros((self.num_envs, cfg.history, self.frame_dim), dtype=np.float32)
         self.ep_sums: dict[str, np.ndarray] = {k: np.zeros(self.num_envs) for k in self.weights}
         self.nan_resets = 0
@@ -208,6 +214,8 @@ class LmoEnv(VecEnv):
         self.actions[:] = a
         targets = np.tile(self.default, (self.num_envs, 1))
         targets[:, self.legs] = self.default_leg + cfg.action_scale * a
+        if self.gait_ref is not None:  # the stepping reference of the phase and flags the policy observed
+            targets[:, self.legs] += self.gait_ref(self.phase, np.any(self.commands.flags != 0, axis=1))
         if self.arm_gen is not None:
             targets[:, self.arms] = self.arm_gen.step()
         if self.dr_cfg.enabled and self.dr_cfg.torque_injection > 0:
@@ -625,7 +633,8 @@ class LmoEnv(VecEnv):
         )
         clock = (
             [{"name": "gait_clock", "size": 2, "fields": ["sin", "cos"], "scale": 1.0,
-              "period_s": self.cfg.gait_period_s, "stance": self.cfg.gait_stance, "zero_when_still": True}]
+              "period_s": self.cfg.gait_period_s, "stance": self.cfg.gait_stance, "zero_when_still": True,
+              "reference_rad": self.cfg.gait_reference_rad}]
             if self.gait_on else []
         )  # fmt: skip
         return [

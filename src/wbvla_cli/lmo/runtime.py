@@ -16,6 +16,47 @@ import numpy as np
 from wbvla_cli.errors import ConfigError
 
 
+class GaitReference:
+    """The stepping reference of the gait clock: while moving, the swing leg (left in [stance, 1) of the stride,
+    right half a stride later) flexes its knee by ``amp * sin(pi u)`` (u: progress through the swing) and its
+    hip and ankle pitch by half of that each, the other way, so the sole stays level. (N,) phases -> (N, L)."""
+
+    def __init__(self, idx: np.ndarray, amp: float, stance: float, n_legs: int):
+        self.idx, self.amp, self.stance, self.n = (
+            idx,
+            float(amp),
+            float(stance),
+            n_legs,
+        )  # idx (2, 3): hip, knee, ankle
+
+    @classmethod
+    def for_robot(cls, robot, amp: float, stance: float) -> GaitReference:
+        legs = list(robot.legs)
+        rows = []
+        for side in ("left", "right"):
+            row = []
+            for j in ("hip_pitch", "knee", "ankle_pitch"):
+                hit = [i for i, n in enumerate(legs) if n.startswith(side) and n.endswith(j)]
+                if len(hit) != 1:
+                    raise ConfigError(
+                        f"robot '{robot.name}': the gait reference needs one '{side}*{j}' leg joint"
+                    )
+                row.append(hit[0])
+            rows.append(row)
+        return cls(np.array(rows), amp, stance, len(legs))
+
+    def __call__(self, phase: np.ndarray, moving: np.ndarray) -> np.ndarray:
+        out = np.zeros((len(phase), self.n))
+        for k, offset in enumerate((0.0, 0.5)):
+            u = ((phase + offset) % 1.0 - self.stance) / (1.0 - self.stance)
+            lift = np.where((u >= 0) & moving, self.amp * np.sin(np.pi * np.clip(u, 0, 1)), 0.0)
+            hip, knee, ankle = self.idx[k]
+            out[:, knee] += lift
+            out[:, hip] -= 0.5 * lift
+            out[:, ankle] -= 0.5 * lift
+        return out
+
+
 @dataclass
 class RobotState:
     """Proprioception for n robots: base angular velocity and projected gravity in the base frame (n, 3),
@@ -56,6 +97,15 @@ class PolicyRunner:
         self.vel_scale = float(sizes["joint_vel"]["scale"])
         clock = sizes.get("gait_clock")
         self.gait_period = float(clock["period_s"]) if clock else 0.0
+        self.gait_ref = None
+        if clock and float(clock.get("reference_rad", 0.0)) > 0:
+            ref = GaitReference.for_robot(robot, float(clock["reference_rad"]), float(clock["stance"]))
+            leg_pos = {j: i for i, j in enumerate(robot.legs)}
+            if [leg_pos.get(j) for j in meta["action"]["joints"]] != list(range(len(robot.legs))):
+                raise ConfigError(
+                    f"policy {policy.dir}: a gait reference needs the actions to be the legs in order"
+                )
+            self.gait_ref = ref
         self.control_dt = 1.0 / float(meta.get("control_rate_hz", 50.0))
         expect = 4 + (2 if clock else 0) + 6 + 2 * len(self.obs_idx) + len(self.act_idx)
         if expect != self.frame_dim:
@@ -117,4 +167,9 @@ class PolicyRunner:
         a = np.where(ok[:, None], a, 0.0)
         self.prev_action[:] = a
         targets[:, self.act_idx] = self.default[self.act_idx] + self.scale * a
+        if self.gait_ref is not None:
+            still = 0.5 if self.mode == "discrete" else 1e-3
+            targets[:, self.act_idx] += self.gait_ref(
+                self.phase, np.any(np.abs(command[:, :3]) > still, axis=1)
+            )
         return targets, ok
