@@ -22,14 +22,19 @@ def record(run: Path) -> dict:
     cfg = json.loads((run / "config.json").read_text())
     man = json.loads((run / "manifest.json").read_text())
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x.strip()]
-    steps = len(rows) * int(cfg["num_envs"]) * int(cfg["ppo"]["num_steps_per_env"])  # one row per PPO iteration
+    steps = (
+        len(rows) * int(cfg["num_envs"]) * int(cfg["ppo"]["num_steps_per_env"])
+    )  # one row per PPO iteration
     wall = sum(float(r.get("collect_s", 0.0)) + float(r.get("learn_s", 0.0)) for r in rows)
     threads = int(cfg.get("threads", 1))
     return {
         "robot": cfg["robot"],
         "controller": cfg["controller"],
         "stages": cfg["stages"],
-        "iterations": {"stage1": cfg["iterations"], "stage2": cfg.get("iterations_stage2") or cfg["iterations"]},
+        "iterations": {
+            "stage1": cfg["iterations"],
+            "stage2": cfg.get("iterations_stage2") or cfg["iterations"],
+        },
         "num_envs": cfg["num_envs"],
         "env_steps": steps,
         "train_wall_s": round(wall, 1),
