@@ -71,6 +71,10 @@ def main() -> None:
     man["argv"] = argv
     man.get("host", {}).pop("hostname", None)
     (ref / "manifest.json").write_text(json.dumps(man, indent=2) + "\n")
+    for f in ("manifest.json", "summary.json"):  # outputs named by absolute path: make them run-relative
+        p = ref / f
+        if p.is_file():
+            p.write_text(p.read_text().replace(str(run.resolve()) + "/", "").replace(str(run) + "/", ""))
     from wbvla_cli import fsutil
 
     marker = json.loads((ref / "COMPLETE").read_text())
