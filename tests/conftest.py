@@ -48,3 +48,25 @@ def builtin_robots() -> list[str]:
     from wbvla_cli.robots import g1, registry
 
     return [n for n in registry.names() if n != "g1" or g1.available()]
+
+
+@pytest.fixture(scope="session")
+def tiny_lmo_run(tmp_path_factory) -> Path:
+    """A complete one-iteration train-lmo run of the default robot (an exported, untrained controller)."""
+    import json
+
+    root = tmp_path_factory.mktemp("lmo_runs")
+    p = run_cli(
+        "train-lmo",
+        "--iterations",
+        "1",
+        "--num-envs",
+        "16",
+        "--threads",
+        "1",
+        "--json",
+        "--runs-root",
+        str(root),
+    )
+    assert p.returncode == 0, p.stderr[-2000:]
+    return Path(json.loads(p.stdout)["run_dir"])

@@ -56,23 +56,9 @@ def test_coms_reports_each_posture_with_falls_counted(tmp_path):
     assert (Path(out["run_dir"]) / "com_traces.png").is_file()
 
 
-@pytest.fixture(scope="module")
-def trained_run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("runs")
-    p = run_cli(
-        "train-lmo",
-        "--iterations",
-        "1",
-        "--num-envs",
-        "16",
-        "--threads",
-        "1",
-        "--json",
-        "--runs-root",
-        str(root),
-    )
-    assert p.returncode == 0, p.stderr[-2000:]
-    return Path(json.loads(p.stdout)["run_dir"])
+@pytest.fixture
+def trained_run(tiny_lmo_run):
+    return tiny_lmo_run
 
 
 def test_exported_policy_beside_stand_in_one_table(tmp_path, trained_run):

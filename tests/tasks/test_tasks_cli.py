@@ -23,22 +23,9 @@ def _json(p: subprocess.CompletedProcess) -> dict:
     return json.loads(p.stdout)
 
 
-@pytest.fixture(scope="module")
-def lmo_run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("runs")
-    p = run_cli(
-        "train-lmo",
-        "--iterations",
-        "1",
-        "--num-envs",
-        "16",
-        "--threads",
-        "1",
-        "--json",
-        "--runs-root",
-        str(root),
-    )
-    return Path(_json(p)["run_dir"])
+@pytest.fixture
+def lmo_run(tiny_lmo_run):
+    return tiny_lmo_run
 
 
 def test_eval_tasks_writes_the_table_episodes_and_watchable_videos(tmp_path):
