@@ -29,7 +29,7 @@ class BoxLoading(Task):
     summary = "squat and grasp a box with both hands, rise, turn to face a trolley and place the box on it"
     variants = {
         "default": "a cardboard box of paper bags, 2-4 kg, on a 0.43-0.47 m stand; the trolley to the left or right",
-        "containers": "App. C.6: the box holds plastic containers instead (other colour, 4-6 kg, mass off-centre)",
+        "containers": "App. C.6: the box holds plastic containers instead (other colour, 4-6 kg)",
     }
 
     def layout(self, rng: np.random.Generator, variant: str, episode: int) -> Layout:

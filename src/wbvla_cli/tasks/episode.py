@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from wbvla_cli.tasks.executors import MAX_DROP
 from wbvla_cli.tasks.world import TaskWorld
 
 POLICY_HZ = 10.0
@@ -99,7 +100,7 @@ def run_episode(
     recorder: Recorder | None = None,
     video: Callable[[TaskWorld], None] | None = None,
     hold_s: float = 0.3,
-    max_drop: float = 0.15,
+    max_drop: float = MAX_DROP,
 ) -> EpisodeResult:
     """Run one episode to success, failure or the layout's time limit."""
     executor.reset(world)
@@ -108,7 +109,6 @@ def run_episode(
     names = task.subgoals
     done: list[float | None] = [None, None]
     since: float | None = None
-    start_of = 0.0
     reason = ""
     steps = 0
     flags = np.zeros(2, dtype=bool)
@@ -158,7 +158,7 @@ def run_episode(
         pending = names[0] if done[0] is None else names[1]
         reason = f"time limit ({limit:.0f} s) reached before {pending}"
     subgoals: dict[str, dict[str, Any]] = {}
-    prev = start_of
+    prev = 0.0  # the instruction is issued at t = 0
     for name, t in zip(names, done, strict=True):
         if t is not None and (name == names[0] or subgoals[names[0]]["success"]):
             subgoals[name] = {"success": True, "duration_s": round(t - prev, 3)}

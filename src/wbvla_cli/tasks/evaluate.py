@@ -47,9 +47,7 @@ class TaskEvalConfig:
         if not 16 <= self.size <= 1024:
             raise ConfigError("--size must be in [16, 1024]")
         for name in self.task_names():
-            task = T.get(name)
-            if self.variant != "default" or self.task != "all":
-                T.check_variant(task, self.variant)
+            T.check_variant(T.get(name), self.variant)  # every task has "default"
 
 
 def prepare(cfg: TaskEvalConfig, policy_specs: list[str], robot_name: str):
@@ -68,7 +66,7 @@ def prepare(cfg: TaskEvalConfig, policy_specs: list[str], robot_name: str):
     return robot
 
 
-def _video_frames(world: TaskWorld, size: int, frames: list[np.ndarray]) -> None:
+def _video_frames(world: TaskWorld, frames: list[np.ndarray]) -> None:
     import cv2
 
     head = world.render(world.robot.head_camera.name, 240, 240)
@@ -138,18 +136,18 @@ def run_tasks(run, cfg: TaskEvalConfig, policy_specs: list[str], robot, seed: in
             for name in names:
                 task = T.get(name)
                 policy = policies.make(spec, task, robot)
-                variant = cfg.variant if cfg.variant in task.variants else "default"
+                variant = cfg.variant
                 for k in range(cfg.episodes):
                     layout = task.layout(np.random.default_rng([seed, k]), variant, k)
                     world = TaskWorld(robot, layout)
                     frames: list[np.ndarray] = []
-                    video = (lambda w, f=frames: _video_frames(w, cfg.size, f)) if k < cfg.videos else None
+                    video = (lambda w, f=frames: _video_frames(w, f)) if k < cfg.videos else None
                     try:
                         r = run_episode(task, world, policy, executor, variant=variant, seed=seed, episode=k,
                                         image_size=cfg.size, video=video)  # fmt: skip
                     finally:
                         if frames:
-                            _video_frames(world, cfg.size, frames)
+                            _video_frames(world, frames)
                         world.close()
                     results.append(r)
                     lines.append(json.dumps({"policy": pname, "executor": executor.name, **r.to_json()}))

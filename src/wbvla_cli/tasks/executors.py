@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 
 from wbvla_cli.errors import ConfigError
@@ -71,8 +72,6 @@ class KinematicExecutor:
         self.v_ref = np.zeros(3)
         self._write(self._legs_at(self.h_ref), np.zeros(3), 0.0, np.zeros(self.poses.shape[1]))
         world.data.qvel[:] = 0.0
-        import mujoco
-
         mujoco.mj_forward(world.model, world.data)
 
     def _legs_at(self, h: float) -> np.ndarray:
@@ -113,8 +112,6 @@ class KinematicExecutor:
             legs_prev = legs
             w.physics_step()
         self._write(legs_prev, v_world, wz, np.zeros_like(legs_prev))
-        import mujoco
-
         mujoco.mj_forward(w.model, w.data)
 
 
@@ -133,15 +130,16 @@ class LmoExecutor:
 
         self.name = f"lmo:{spec}" if spec in shipped.SHIPPED else f"lmo:{self.ctl.name}"
         self.path = path
+        # checked here, before any run directory exists: the task world steps at the robot's timestep
+        self.decimation = max(1, int(round(CONTROL_DT / robot.timestep)))
+        if abs(self.ctl.physics_dt - robot.timestep) > 1e-12 or self.ctl.decimation != self.decimation:
+            raise ConfigError(
+                f"--executor lmo:{path}: trained at {self.ctl.physics_dt} s x {self.ctl.decimation}, "
+                f"the task simulator runs {robot.timestep} s x {self.decimation}"
+            )
 
     def reset(self, world) -> None:
         self.world = world
-        self.decimation = max(1, int(round(CONTROL_DT / world.dt)))
-        if abs(self.ctl.physics_dt - world.dt) > 1e-12 or self.ctl.decimation != self.decimation:
-            raise ConfigError(
-                f"--executor lmo:{self.path}: trained at {self.ctl.physics_dt} s x {self.ctl.decimation}, "
-                f"the task simulator runs {world.dt} s x {self.decimation}"
-            )
         self.ctl.reset()
         self.legs = world.robot.group_slice("legs")
         self.v_ref = np.zeros(3)

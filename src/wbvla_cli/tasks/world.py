@@ -129,7 +129,6 @@ class TaskWorld:
         self.default = robot.default_vector()
         self.targets = self.default.copy()  # PD targets, actuated order
         self.closure = np.zeros(2)
-        self.time = 0.0
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         self.reset()
 
@@ -137,15 +136,13 @@ class TaskWorld:
     def reset(self) -> None:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        q = standing_qpos(self.scene)
+        q = standing_qpos(self.scene)  # the props at their layout poses, the robot standing at the origin
         b = self.scene.base_qpos_adr
+        self.h_nom = float(q[b + 2])
         x, y, yaw = self.layout.start
-        q_props = m.qpos0.copy()
-        q_props[b : b + 7] = q[b : b + 7]
-        q_props[self.scene.qpos_adr] = q[self.scene.qpos_adr]
-        q_props[b : b + 2] = [x, y]
-        q_props[b + 3 : b + 7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-        d.qpos[:] = q_props
+        q[b : b + 2] = [x, y]
+        q[b + 3 : b + 7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        d.qpos[:] = q
         self._set_gripper_joints_open(d)
         self.targets = self.default.copy()
         self.targets[self.grippers] = self.grip_open
@@ -153,9 +150,7 @@ class TaskWorld:
         for eid in self.weld_id.values():
             d.eq_active[eid] = 0
         self.closure[:] = 0.0
-        self.time = 0.0
         mujoco.mj_forward(m, d)
-        self.h_nom = float(q[b + 2])
 
     def _set_gripper_joints_open(self, d: mujoco.MjData) -> None:
         m = self.model
@@ -164,6 +159,11 @@ class TaskWorld:
             mirror = f"{j}_mirror"
             if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, mirror) >= 0:
                 d.qpos[m.jnt_qposadr[m.joint(mirror).id]] = self.grip_open[k]
+
+    @property
+    def time(self) -> float:
+        """Simulated seconds since reset (MuJoCo's clock)."""
+        return float(self.data.time)
 
     @property
     def joint_pos(self) -> np.ndarray:
@@ -260,7 +260,6 @@ class TaskWorld:
     def physics_step(self) -> None:
         self.data.ctrl[:] = self.targets
         mujoco.mj_step(self.model, self.data)
-        self.time += self.dt
 
     def finite(self) -> bool:
         d = self.data
