@@ -67,7 +67,7 @@ class CollectConfig:
                 "--synthetic teleop needs --task NAME (see wbvla eval-sim --help for the tasks)"
             )
         if self.clips < 1:
-            raise ConfigError("--clips must be at least 1")
+            raise ConfigError(f"--{'episodes' if self.synthetic == 'teleop' else 'clips'} must be at least 1")
         if self.fps < 0:
             raise ConfigError("--fps must be >= 0 (0 keeps every frame)")
         if self.size < 0 or (0 < self.size < 16) or self.size > 2048:

@@ -121,7 +121,10 @@ class LmoExecutor:
     def __init__(self, spec: str, robot):
         from wbvla_cli.evaluation import policies as P
 
-        kind, path = P.resolve(spec)
+        try:
+            kind, path = P.resolve(spec)
+        except ConfigError as e:
+            raise ConfigError(f"--executor lmo:{spec}: {str(e).removeprefix(f'--policy {spec}: ')}") from None
         if kind != "exported":
             raise ConfigError(f"--executor lmo:{spec}: not a train-lmo run, export directory or policy.json")
         assert path is not None
