@@ -75,11 +75,14 @@ def sidecar(env, controller: str, stage: int) -> dict[str, Any]:
 def export_onnx(policy, path: Path) -> None:
     """One self-contained ONNX file (opset 18, input ``obs`` (B, D), output ``actions`` (B, L), B dynamic)
     from rsl-rl's export wrapper of the actor (normaliser + MLP + deterministic output)."""
+    import inspect
     import warnings
 
     import torch
 
-    model = policy.as_onnx(verbose=False).to("cpu").eval()
+    # rsl-rl-lib 5.5.1 takes a verbose flag here, 5.5.2 none
+    kw = {"verbose": False} if "verbose" in inspect.signature(policy.as_onnx).parameters else {}
+    model = policy.as_onnx(**kw).to("cpu").eval()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         torch.onnx.export(
