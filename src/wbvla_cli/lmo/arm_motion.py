@@ -235,7 +235,7 @@ class ClipPlayer:
         rate_jitter: float = 0.25,
         noise_std: float = 0.05,
         speed: float = 1.0,
-        amplitude: float = 1.0,
+        amplitude: float | tuple[float, float] = 1.0,
     ):
         self.lib, self.dt, self.rng = lib, control_dt, rng
         self.data = np.concatenate(lib.clips, axis=0)  # (F, A)
@@ -244,8 +244,11 @@ class ClipPlayer:
         self.durations = (lens - 1) / lib.fps
         self.default = np.asarray(default, dtype=np.float64)
         self.segment_s, self.rate, self.jitter, self.noise = segment_s, rate, rate_jitter, noise_std
-        self.speed, self.amplitude = speed, amplitude
+        # amplitude: one scale, or a range drawn per segment
+        self.speed = speed
+        self.amp_range = (float(amplitude), float(amplitude)) if np.isscalar(amplitude) else tuple(amplitude)
         n = num_envs
+        self.amplitude = np.full((n, 1), self.amp_range[0])
         self.clip = np.zeros(n, dtype=np.int64)
         self.t0 = np.zeros(n)
         self.omega = np.zeros(n)
@@ -265,6 +268,8 @@ class ClipPlayer:
         self.t0[ids] = self.rng.uniform(0.0, 1.0, size=n) * (dur - L)
         self.omega[ids] = 0.0
         self.gamma[ids] = self.rng.uniform(*self.rate, size=n)
+        if self.amp_range[1] > self.amp_range[0]:
+            self.amplitude[ids, 0] = self.rng.uniform(*self.amp_range, size=n)
 
     def positions(self, ids: np.ndarray | None = None) -> np.ndarray:
         """Noise-free clip positions at the current warp (n, A), amplitude-scaled about the default."""
@@ -278,7 +283,7 @@ class ClipPlayer:
         a = np.minimum(self.starts[self.clip[ids]] + i0, last)
         b = np.minimum(a + 1, last)
         q = self.data[a] * (1 - frac) + self.data[b] * frac
-        return self.default + self.amplitude * (q - self.default)
+        return self.default + self.amplitude[ids] * (q - self.default)
 
     def step(self) -> np.ndarray:
         n = len(self.clip)

@@ -110,6 +110,7 @@ class ArmConfig:
     rate: tuple[float, float] = (0.8, 1.5)
     rate_jitter: float = 0.25
     noise_std: float = 0.05
+    amplitude: tuple[float, float] = (1.0, 1.0)  # clips: scale about the default pose, drawn per segment
 
     def validate(self) -> None:
         require(
@@ -117,6 +118,10 @@ class ArmConfig:
             f"arms.mode must be random, clips or default (got {self.mode!r})",
         )
         require(self.interval_s > 0, "arms.interval_s must be > 0")
+        require(
+            0.0 < self.amplitude[0] <= self.amplitude[1] <= 3.0,
+            f"arms.amplitude must be a range low <= high in (0, 3] (got {list(self.amplitude)})",
+        )
         require(0.0 <= self.curriculum_start <= 1.0, "arms.curriculum_start must lie in [0, 1]")
 
 

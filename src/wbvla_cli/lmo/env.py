@@ -140,7 +140,8 @@ class LmoEnv(VecEnv):
             self.clip_library = lib
             a = cfg.arms
             self.arm_gen = ClipPlayer(lib, self.num_envs, self.dt, self.rng, arm_default, segment_s=a.segment_s,
-                                           rate=a.rate, rate_jitter=a.rate_jitter, noise_std=a.noise_std)  # fmt: skip
+                                           rate=a.rate, rate_jitter=a.rate_jitter, noise_std=a.noise_std,
+                                      amplitude=tuple(a.amplitude))  # fmt: skip
         elif cfg.arms.mode == "random":
             gen = RandomArmTargets(self.num_envs, self.dt, self.rng, arm_default, self.q_lower[self.arms],
                                    self.q_upper[self.arms], cfg.arms.interval_s)  # fmt: skip
