@@ -122,7 +122,9 @@ def test_player_noise_amplitude_and_speed():
     base = ClipPlayer(lib, 8, 0.02, np.random.default_rng(2), np.full(14, 0.5), noise_std=0.0)
     np.testing.assert_allclose(amp.positions() - 0.5, 1.5 * (base.positions() - 0.5))
     # a range: one scale per segment, drawn in it, redrawn when the segment rolls over
-    wide = ClipPlayer(lib, 256, 0.02, np.random.default_rng(3), np.zeros(14), noise_std=0.0, amplitude=(1.0, 1.6))
+    wide = ClipPlayer(
+        lib, 256, 0.02, np.random.default_rng(3), np.zeros(14), noise_std=0.0, amplitude=(1.0, 1.6)
+    )
     a = wide.amplitude[:, 0].copy()
     assert (a >= 1.0).all() and (a <= 1.6).all() and a.std() > 0.1
     f = (wide.t0 + wide.omega) * lib.fps
@@ -157,4 +159,6 @@ def test_bad_arm_amplitude_ranges_are_refused(amp):
     from wbvla_cli.lmo.config import TrainLmoConfig
 
     with pytest.raises(ConfigError, match="arms.amplitude"):
-        TrainLmoConfig(num_envs=2, threads=1, stage2={"arms": {"amplitude": list(amp)}}).env_config(2).validate()
+        TrainLmoConfig(num_envs=2, threads=1, stage2={"arms": {"amplitude": list(amp)}}).env_config(
+            2
+        ).validate()

@@ -139,3 +139,106 @@ def test_env_and_runtime_add_the_same_stepping_reference(tmp_path):
     residual = targets[0, legs] - env.default[legs] - rt.scale * rt.prev_action[0]
     expected = env.gait_ref(np.array([0.8]), np.array([True]))[0]
     assert np.allclose(residual, expected, atol=1e-9)
+
+
+def _foot_poses(model, qpos):
+    import mujoco
+
+    d = mujoco.MjData(model)
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(model, d)
+    out = []
+    for side in ("left", "right"):
+        b = model.body(f"{side}_foot").id
+        R = d.xmat[b].reshape(3, 3)
+        out.append((d.xpos[b].copy(), math.atan2(R[1, 0], R[0, 0]), R[2, 2]))
+    return out
+
+
+def test_the_sweep_carries_each_foot_along_the_command_with_a_level_sole():
+    from wbvla_cli.lmo.runtime import GaitReference
+    from wbvla_cli.robots import registry
+    from wbvla_cli.sim.batched import BatchedSim
+    from wbvla_cli.sim.scene import build_scene
+
+    robot = registry.get("x2")
+    scene = build_scene(robot)
+    m = scene.model
+    q0 = BatchedSim(scene, 1, threads=1).standing_qpos()
+    adr = np.array([m.jnt_qposadr[m.joint(j).id] for j in robot.legs])
+    ref = GaitReference.for_robot(robot, 0.6, 0.6, (0.12, 0.12, 0.075))
+    rest = _foot_poses(m, q0)
+
+    def feet(phase, direction):
+        q = q0.copy()
+        q[adr] += ref(np.array([phase]), np.array([True]), np.array([direction], float))[0]
+        return _foot_poses(m, q)
+
+    # phase 0: the left foot touches down (ahead), the right one is 40% into its stance
+    for axis, direction in enumerate(([1, 0, 0], [0, 1, 0], [0, 0, 1])):
+        for sign in (1.0, -1.0):
+            d = sign * np.array(direction, float)
+            (pl, yl, ul), (pr, yr, ur) = feet(0.0, d)
+            (pl2, yl2, _), _ = feet(0.6, d)  # the left foot lifts off, behind
+            if axis < 2:
+                assert sign * (pl[axis] - rest[0][0][axis]) > 0.06  # about 0.072 m ahead along the command
+                assert sign * (pl2[axis] - rest[0][0][axis]) < -0.06
+            else:
+                assert sign * (yl - rest[0][1]) > 0.06 and sign * (yl2 - rest[0][1]) < -0.06
+            assert ul > 0.999 and ur > 0.999  # soles level within 2.6 degrees
+    # still, or no direction: the lift only
+    lift = ref(np.array([0.8]), np.array([True]))
+    assert np.allclose(ref(np.array([0.8]), np.array([True]), np.zeros((1, 3))), lift)
+    assert np.all(ref(np.array([0.8]), np.array([False]), np.ones((1, 3))) == 0.0)
+
+
+def test_the_sweep_is_mirror_symmetric():
+    from wbvla_cli.lmo.runtime import GaitReference
+    from wbvla_cli.lmo.symmetry import joint_mirror
+    from wbvla_cli.robots import registry
+    from wbvla_cli.sim.scene import build_scene
+
+    robot = registry.get("x2")
+    perm, sign = joint_mirror(build_scene(robot).model, robot.legs)
+    ref = GaitReference.for_robot(robot, 0.6, 0.6, (0.12, 0.12, 0.075))
+    rng = np.random.default_rng(0)
+    phase = rng.uniform(0, 1, 64)
+    d = rng.uniform(-1, 1, (64, 3))
+    out = ref(phase, np.ones(64, bool), d)
+    mirrored = ref((phase + 0.5) % 1.0, np.ones(64, bool), d * [1.0, -1.0, -1.0])
+    assert np.allclose(mirrored, out[:, perm] * sign, atol=1e-12)
+
+
+def test_env_and_runtime_add_the_same_sweep_in_both_command_modes(tmp_path):
+    for mode, controller in (("discrete", "lmo"), ("velocity", "velocity")):
+        stage = {"gait_period_s": 0.8, "gait_reference_rad": 0.6, "gait_sweep_rad": [0.12, 0.12, 0.075]}
+        env = LmoEnv(TrainLmoConfig(controller=controller, num_envs=2, threads=1, stage1=stage).env_config(1))
+        runner, _ = make_runner(env, PPOConfig(), tmp_path / f"tb-{mode}", lambda *a: None, "cpu")
+        export_policy(runner, env, tmp_path / f"exp-{mode}", controller, 1)
+        rt = PolicyRunner(ExportedPolicy(tmp_path / f"exp-{mode}"), env.robot, 1)
+        rt.phase[:] = 0.1 - 0.02 / 0.8
+        env.commands.flags[:] = [1.0, -1.0, 0.0]
+        env.commands.v_goal[:] = [0.3, 0.15, 0.0]
+        u = env.commands.observation[:1]
+        J = len(env.robot.actuated_joints)
+        st = RobotState(np.zeros((1, 3)), np.array([[0.0, 0.0, -1.0]]), env.default[None], np.zeros((1, J)))
+        targets = env.default[None].copy()
+        rt.act(st, u, targets)
+        legs = env.robot.group_slice("legs")
+        residual = targets[0, legs] - env.default[legs] - rt.scale * rt.prev_action[0]
+        direction = env.gait_ref.direction(u, mode, np.asarray(env.cfg.commands.cruise))
+        assert np.allclose(direction, [[1.0, -1.0, 0.0]] if mode == "discrete" else [[1.0, -0.5, 0.0]])
+        expected = env.gait_ref(np.array([0.1]), np.array([True]), direction)[0]
+        assert np.allclose(residual, expected, atol=1e-9)
+        assert np.abs(expected).max() > 0.05
+
+
+def test_a_sweep_needs_the_lift_and_sane_amplitudes():
+    import pytest
+
+    from wbvla_cli.errors import ConfigError
+
+    for bad in ({"gait_period_s": 0.8, "gait_sweep_rad": [0.1, 0.1, 0.1]},
+                {"gait_period_s": 0.8, "gait_reference_rad": 0.6, "gait_sweep_rad": [0.1, 0.9, 0.1]}):  # fmt: skip
+        with pytest.raises(ConfigError, match="gait_sweep_rad"):
+            TrainLmoConfig(num_envs=2, threads=1, stage1=bad).env_config(1).validate()

@@ -144,6 +144,10 @@ class LmoEnvConfig:
     # knee flexes by up to this many radians (hip and ankle pitch by half of it each, keeping the sole level);
     # the policy's actions are residuals about it. 0: none
     gait_reference_rad: float = 0.0
+    # the reference's directional sweep (hip pitch, roll, yaw amplitudes in rad at the cruise command): the
+    # feet travel with the command, as far as the stance foot moves against the body at the cruise speed
+    # (docs/lmo.md); (0, 0, 0): lift only
+    gait_sweep_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     ang_vel_scale: float = 0.25
     joint_vel_scale: float = 0.05
     qd_limit: float = 20.0
@@ -173,6 +177,14 @@ class LmoEnvConfig:
         )
         require(0.3 <= self.gait_stance <= 0.9, "gait_stance must lie in [0.3, 0.9]")
         require(0.0 <= self.gait_reference_rad <= 1.2, "gait_reference_rad must lie in [0, 1.2]")
+        require(
+            len(self.gait_sweep_rad) == 3 and all(0.0 <= x <= 0.5 for x in self.gait_sweep_rad),
+            "gait_sweep_rad must be three amplitudes in [0, 0.5] (hip pitch, roll, yaw)",
+        )
+        require(
+            not any(self.gait_sweep_rad) or self.gait_reference_rad > 0,
+            "gait_sweep_rad needs gait_reference_rad > 0",
+        )
         require(
             self.gait_reference_rad == 0 or self.gait_period_s > 0,
             "gait_reference_rad needs gait_period_s > 0",

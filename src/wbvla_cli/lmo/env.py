@@ -178,7 +178,7 @@ class LmoEnv(VecEnv):
         self.stance_ref = np.ones((self.num_envs, 2), dtype=bool)
         self.frame_dim = 4 + (2 if self.gait_on else 0) + 6 + 2 * n_obs_j + L
         self.gait_ref = (
-            GaitReference.for_robot(robot, cfg.gait_reference_rad, cfg.gait_stance)
+            GaitReference.for_robot(robot, cfg.gait_reference_rad, cfg.gait_stance, cfg.gait_sweep_rad)
             if cfg.gait_reference_rad > 0
             else None
         )
@@ -216,7 +216,11 @@ class LmoEnv(VecEnv):
         targets = np.tile(self.default, (self.num_envs, 1))
         targets[:, self.legs] = self.default_leg + cfg.action_scale * a
         if self.gait_ref is not None:  # the stepping reference of the phase and flags the policy observed
-            targets[:, self.legs] += self.gait_ref(self.phase, np.any(self.commands.flags != 0, axis=1))
+            u = self.commands.observation
+            direction = self.gait_ref.direction(u, cfg.commands.mode, np.asarray(cfg.commands.cruise))
+            targets[:, self.legs] += self.gait_ref(
+                self.phase, np.any(self.commands.flags != 0, axis=1), direction
+            )
         if self.arm_gen is not None:
             targets[:, self.arms] = self.arm_gen.step()
         if self.dr_cfg.enabled and self.dr_cfg.torque_injection > 0:
@@ -635,7 +639,8 @@ class LmoEnv(VecEnv):
         clock = (
             [{"name": "gait_clock", "size": 2, "fields": ["sin", "cos"], "scale": 1.0,
               "period_s": self.cfg.gait_period_s, "stance": self.cfg.gait_stance, "zero_when_still": True,
-              "reference_rad": self.cfg.gait_reference_rad}]
+              "reference_rad": self.cfg.gait_reference_rad, "sweep_rad": list(self.cfg.gait_sweep_rad),
+              "sweep_speed": list(self.cfg.commands.cruise)}]
             if self.gait_on else []
         )  # fmt: skip
         return [

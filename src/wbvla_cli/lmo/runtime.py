@@ -17,44 +17,78 @@ from wbvla_cli.errors import ConfigError
 
 
 class GaitReference:
-    """The stepping reference of the gait clock: while moving, the swing leg (left in [stance, 1) of the stride,
-    right half a stride later) flexes its knee by ``amp * sin(pi u)`` (u: progress through the swing) and its
-    hip and ankle pitch by half of that each, the other way, so the sole stays level. (N,) phases -> (N, L)."""
+    """The stepping reference of the gait clock, added to the leg PD targets while moving. (N,) phases -> (N, L).
 
-    def __init__(self, idx: np.ndarray, amp: float, stance: float, n_legs: int):
-        self.idx, self.amp, self.stance, self.n = (
-            idx,
-            float(amp),
-            float(stance),
-            n_legs,
-        )  # idx (2, 3): hip, knee, ankle
+    Lift: the swing leg (left in [stance, 1) of the stride, right half a stride later) flexes its knee by
+    ``amp * sin(pi u)`` (u: progress through the swing) and its hip and ankle pitch by half of that each, the
+    other way, so the sole stays level.
+
+    Sweep (optional, ``sweep`` = hip pitch, hip roll, hip yaw amplitudes in rad at a unit direction): the foot
+    of each leg travels with the commanded direction (N, 3) in [-1, 1] (x, y, yaw): from behind to ahead
+    (``-cos(pi u)``) through the swing, and back, linearly, through the stance, so that the stance foot moves
+    against the body as it would at the commanded speed. Ankle pitch and roll cancel the hip's pitch and roll
+    so the sole stays level. The pattern is mirror-symmetric: mirroring swaps the legs, shifts the phase by
+    half a stride and flips y and yaw."""
+
+    def __init__(self, idx: np.ndarray, amp: float, stance: float, n_legs: int, sweep=(0.0, 0.0, 0.0)):
+        # idx (2, 6): hip pitch, knee, ankle pitch, hip roll, hip yaw, ankle roll per side
+        self.idx, self.amp, self.stance, self.n = idx, float(amp), float(stance), n_legs
+        self.sweep = np.asarray(sweep, dtype=np.float64).reshape(3)
 
     @classmethod
-    def for_robot(cls, robot, amp: float, stance: float) -> GaitReference:
+    def for_robot(cls, robot, amp: float, stance: float, sweep=(0.0, 0.0, 0.0)) -> GaitReference:
         legs = list(robot.legs)
         rows = []
+        need = ("hip_pitch", "knee", "ankle_pitch", "hip_roll", "hip_yaw", "ankle_roll")
+        swept = np.any(np.asarray(sweep) != 0)
         for side in ("left", "right"):
             row = []
-            for j in ("hip_pitch", "knee", "ankle_pitch"):
-                hit = [i for i, n in enumerate(legs) if n.startswith(side) and n.endswith(j)]
-                if len(hit) != 1:
+            for k, j in enumerate(need):
+                hit = [
+                    i
+                    for i, n in enumerate(legs)
+                    if n.startswith(side) and n.removesuffix("_joint").endswith(j)
+                ]
+                if len(hit) != 1 and (k < 3 or swept):
                     raise ConfigError(
                         f"robot '{robot.name}': the gait reference needs one '{side}*{j}' leg joint"
                     )
-                row.append(hit[0])
+                row.append(hit[0] if len(hit) == 1 else -1)
             rows.append(row)
-        return cls(np.array(rows), amp, stance, len(legs))
+        return cls(np.array(rows), amp, stance, len(legs), sweep)
 
-    def __call__(self, phase: np.ndarray, moving: np.ndarray) -> np.ndarray:
+    def __call__(
+        self, phase: np.ndarray, moving: np.ndarray, direction: np.ndarray | None = None
+    ) -> np.ndarray:
         out = np.zeros((len(phase), self.n))
+        sweep = direction is not None and bool(np.any(self.sweep != 0))
         for k, offset in enumerate((0.0, 0.5)):
-            u = ((phase + offset) % 1.0 - self.stance) / (1.0 - self.stance)
+            p = (phase + offset) % 1.0
+            u = (p - self.stance) / (1.0 - self.stance)
             lift = np.where((u >= 0) & moving, self.amp * np.sin(np.pi * np.clip(u, 0, 1)), 0.0)
-            hip, knee, ankle = self.idx[k]
+            hip, knee, ankle, roll, yaw, aroll = self.idx[k]
             out[:, knee] += lift
             out[:, hip] -= 0.5 * lift
             out[:, ankle] -= 0.5 * lift
+            if sweep:
+                # foot position along the direction: +1 ahead (touchdown) ... -1 behind (lift-off)
+                s = np.where(u >= 0, -np.cos(np.pi * np.clip(u, 0, 1)), 1.0 - 2.0 * p / self.stance)
+                s = s * moving
+                d = np.clip(direction, -1.0, 1.0)
+                pitch = -self.sweep[0] * s * d[:, 0]  # + hip pitch moves the foot backward
+                out[:, hip] += pitch
+                out[:, ankle] -= pitch
+                r = self.sweep[1] * s * d[:, 1]  # + hip roll moves the foot to the left
+                out[:, roll] += r
+                out[:, aroll] -= r
+                out[:, yaw] += self.sweep[2] * s * d[:, 2]
         return out
+
+    def direction(self, command: np.ndarray, mode: str, speed: np.ndarray) -> np.ndarray:
+        """The sweep direction of a command u_t (N, >=3): the flags themselves (discrete) or the velocities
+        over the sweep's reference speed (velocity), in [-1, 1]."""
+        c = np.asarray(command, dtype=np.float64)[:, :3]
+        return np.clip(c if mode == "discrete" else c / np.asarray(speed, dtype=np.float64), -1.0, 1.0)
 
 
 @dataclass
@@ -99,7 +133,13 @@ class PolicyRunner:
         self.gait_period = float(clock["period_s"]) if clock else 0.0
         self.gait_ref = None
         if clock and float(clock.get("reference_rad", 0.0)) > 0:
-            ref = GaitReference.for_robot(robot, float(clock["reference_rad"]), float(clock["stance"]))
+            ref = GaitReference.for_robot(
+                robot,
+                float(clock["reference_rad"]),
+                float(clock["stance"]),
+                clock.get("sweep_rad", (0, 0, 0)),
+            )
+            self.sweep_speed = np.asarray(clock.get("sweep_speed", (0.3, 0.3, 0.3)), dtype=np.float64)
             leg_pos = {j: i for i, j in enumerate(robot.legs)}
             if [leg_pos.get(j) for j in meta["action"]["joints"]] != list(range(len(robot.legs))):
                 raise ConfigError(
@@ -169,7 +209,7 @@ class PolicyRunner:
         targets[:, self.act_idx] = self.default[self.act_idx] + self.scale * a
         if self.gait_ref is not None:
             still = 0.5 if self.mode == "discrete" else 1e-3
-            targets[:, self.act_idx] += self.gait_ref(
-                self.phase, np.any(np.abs(command[:, :3]) > still, axis=1)
-            )
+            moving = np.any(np.abs(command[:, :3]) > still, axis=1)
+            direction = self.gait_ref.direction(command, self.mode, self.sweep_speed)
+            targets[:, self.act_idx] += self.gait_ref(self.phase, moving, direction)
         return targets, ok
