@@ -1,11 +1,14 @@
 """Ship a trained controller as a named reference policy (how x2-lmo and x2-velocity got into the package).
 
-    python examples/ship_reference_policy.py runs/train-lmo/<run> x2-lmo
+    python examples/ship_reference_policy.py runs/train-lmo/<run> x2-lmo [REFERENCE_NAME]
 
 Copies the run's final export (policy.onnx, policy.pt, policy.json) into src/wbvla_cli/policies/<name>/ with a
 training.json record (robot, controller, stages, iterations, environment steps, wall time and CPU hours, the
-resolved config), and the run itself without its TensorBoard files into reference/train-lmo/<name>/, so that a
-later run can continue from it (``wbvla train-lmo --init reference/train-lmo/<name> --stage 2``).
+resolved config), and the run itself without its TensorBoard files into reference/train-lmo/<name>/ (or
+<REFERENCE_NAME>/), so that a later run can continue from it (``wbvla train-lmo --init reference/train-lmo/<name> --stage 2``).
+
+A run that started from another (``--init``) is recorded with the chain of runs before it (``legs``, oldest
+first, read from their own directories) and the totals over the chain (``total_env_steps``, ``total_cpu_hours``).
 """
 
 from __future__ import annotations
@@ -32,8 +35,8 @@ def record(run: Path) -> dict:
         "controller": cfg["controller"],
         "stages": cfg["stages"],
         "iterations": {
-            "stage1": cfg["iterations"],
-            "stage2": cfg.get("iterations_stage2") or cfg["iterations"],
+            f"stage{k}": (cfg.get("iterations_stage2") or cfg["iterations"]) if k == 2 else cfg["iterations"]
+            for k in cfg["stages"]
         },
         "num_envs": cfg["num_envs"],
         "env_steps": steps,
@@ -47,6 +50,20 @@ def record(run: Path) -> dict:
     }
 
 
+def chain(run: Path) -> list[dict]:
+    """The run's legs, oldest first: the runs it was --init'ed from, then itself."""
+    legs = []
+    cur: Path | None = run
+    while cur is not None:
+        rec = record(cur)
+        rec.pop("config")
+        rec["run"] = str(cur.resolve().relative_to(REPO)) if cur.resolve().is_relative_to(REPO) else cur.name
+        legs.append(rec)
+        init = json.loads((cur / "config.json").read_text()).get("init")
+        cur = (REPO / init) if init and (REPO / init / "config.json").is_file() else None
+    return legs[::-1]
+
+
 def main() -> None:
     run, name = Path(sys.argv[1]), sys.argv[2]
     cfg = json.loads((run / "config.json").read_text())
@@ -56,8 +73,14 @@ def main() -> None:
     dst.mkdir(parents=True, exist_ok=True)
     for f in ("policy.onnx", "policy.pt", "policy.json"):
         shutil.copy2(export / f, dst / f)
-    (dst / "training.json").write_text(json.dumps(record(run), indent=2) + "\n")
-    ref = REPO / "reference" / "train-lmo" / name
+    rec = record(run)
+    legs = chain(run)
+    if len(legs) > 1:
+        rec["legs"] = legs
+        rec["total_env_steps"] = sum(x["env_steps"] for x in legs)
+        rec["total_cpu_hours"] = round(sum(x["cpu_hours"] for x in legs), 3)
+    (dst / "training.json").write_text(json.dumps(rec, indent=2) + "\n")
+    ref = REPO / "reference" / "train-lmo" / (sys.argv[3] if len(sys.argv) > 3 else name)
     if ref.exists():
         shutil.rmtree(ref)
     shutil.copytree(run, ref, ignore=shutil.ignore_patterns("tensorboard", "checkpoint.pt", "checkpoints"))
