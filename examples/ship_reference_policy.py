@@ -74,13 +74,14 @@ def main() -> None:
     for f in ("policy.onnx", "policy.pt", "policy.json"):
         shutil.copy2(export / f, dst / f)
     rec = record(run)
+    ref = REPO / "reference" / "train-lmo" / (sys.argv[3] if len(sys.argv) > 3 else name)
     legs = chain(run)
+    legs[-1]["run"] = str(ref.relative_to(REPO))  # where this run is kept from now on
     if len(legs) > 1:
         rec["legs"] = legs
         rec["total_env_steps"] = sum(x["env_steps"] for x in legs)
         rec["total_cpu_hours"] = round(sum(x["cpu_hours"] for x in legs), 3)
     (dst / "training.json").write_text(json.dumps(rec, indent=2) + "\n")
-    ref = REPO / "reference" / "train-lmo" / (sys.argv[3] if len(sys.argv) > 3 else name)
     if ref.exists():
         shutil.rmtree(ref)
     shutil.copytree(run, ref, ignore=shutil.ignore_patterns("tensorboard", "checkpoint.pt", "checkpoints"))

@@ -18,13 +18,17 @@ def test_both_reference_controllers_ship_with_a_training_record():
         assert kind == "exported" and path is not None
         pol = ExportedPolicy(path)
         assert pol.meta["robot"] == "x2" and pol.meta["command_space"]["mode"] == mode
-        assert any(f["name"] == "gait_clock" for f in pol.meta["observation"]["frame"])
+        clock = next(f for f in pol.meta["observation"]["frame"] if f["name"] == "gait_clock")
+        assert clock["reference_rad"] > 0 and min(clock["sweep_rad"]) > 0  # the stepping reference with its sweep
         rec = json.loads((path / "training.json").read_text())
-        assert rec["env_steps"] > 1_000_000 and rec["cpu_hours"] > 0 and rec["stages"] == [1, 2]
+        legs = rec.get("legs", [rec])  # a run continued from another records the chain, oldest first
+        assert legs[-1]["env_steps"] == rec["env_steps"] and [1, 2] in [leg["stages"] for leg in legs]
+        assert rec.get("total_env_steps", rec["env_steps"]) == sum(leg["env_steps"] for leg in legs) > 1_000_000
+        assert all(leg["cpu_hours"] > 0 for leg in legs)
         assert sum(f.stat().st_size for f in path.iterdir()) < 5_000_000  # small files
-    # both trained with the same budget
+    # both trained with the same budget, leg by leg
     a, b = (json.loads((P.resolve(n)[1] / "training.json").read_text()) for n in ("x2-lmo", "x2-velocity"))
-    assert a["env_steps"] == b["env_steps"]
+    assert [leg["env_steps"] for leg in a.get("legs", [a])] == [leg["env_steps"] for leg in b.get("legs", [b])]
 
 
 def test_reference_controllers_by_name_in_eval_sim(tmp_path):
@@ -35,6 +39,9 @@ def test_reference_controllers_by_name_in_eval_sim(tmp_path):
     assert set(out["policies"]) == {"x2-lmo", "x2-velocity"}
     for cells in out["policies"].values():
         assert all(c["falls"] == 0 for c in cells.values())
+        # they walk and turn: a controller that stands still scores 1.5 m and 1.5 rad here
+        assert cells["forward_backward"]["pos_err_mean"] < 1.0 and cells["left_right"]["pos_err_mean"] < 1.2
+        assert cells["turning"]["yaw_err_mean"] < 1.0
 
 
 def test_reference_controller_as_the_task_executor(tmp_path):
