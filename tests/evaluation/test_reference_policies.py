@@ -19,16 +19,19 @@ def test_both_reference_controllers_ship_with_a_training_record():
         pol = ExportedPolicy(path)
         assert pol.meta["robot"] == "x2" and pol.meta["command_space"]["mode"] == mode
         clock = next(f for f in pol.meta["observation"]["frame"] if f["name"] == "gait_clock")
-        assert clock["reference_rad"] > 0 and min(clock["sweep_rad"]) > 0  # the stepping reference with its sweep
+        # the stepping reference with its sweep
+        assert clock["reference_rad"] > 0 and min(clock["sweep_rad"]) > 0
         rec = json.loads((path / "training.json").read_text())
         legs = rec.get("legs", [rec])  # a run continued from another records the chain, oldest first
         assert legs[-1]["env_steps"] == rec["env_steps"] and [1, 2] in [leg["stages"] for leg in legs]
-        assert rec.get("total_env_steps", rec["env_steps"]) == sum(leg["env_steps"] for leg in legs) > 1_000_000
+        total = rec.get("total_env_steps", rec["env_steps"])
+        assert total == sum(leg["env_steps"] for leg in legs) > 1_000_000
         assert all(leg["cpu_hours"] > 0 for leg in legs)
         assert sum(f.stat().st_size for f in path.iterdir()) < 5_000_000  # small files
     # both trained with the same budget, leg by leg
     a, b = (json.loads((P.resolve(n)[1] / "training.json").read_text()) for n in ("x2-lmo", "x2-velocity"))
-    assert [leg["env_steps"] for leg in a.get("legs", [a])] == [leg["env_steps"] for leg in b.get("legs", [b])]
+    steps = [[leg["env_steps"] for leg in r.get("legs", [r])] for r in (a, b)]
+    assert steps[0] == steps[1]
 
 
 def test_reference_controllers_by_name_in_eval_sim(tmp_path):

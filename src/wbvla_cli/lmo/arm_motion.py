@@ -246,7 +246,8 @@ class ClipPlayer:
         self.segment_s, self.rate, self.jitter, self.noise = segment_s, rate, rate_jitter, noise_std
         # amplitude: one scale, or a range drawn per segment
         self.speed = speed
-        self.amp_range = (float(amplitude), float(amplitude)) if np.isscalar(amplitude) else tuple(amplitude)
+        lo, hi = (amplitude, amplitude) if isinstance(amplitude, (int, float)) else amplitude
+        self.amp_range: tuple[float, float] = (float(lo), float(hi))
         n = num_envs
         self.amplitude = np.full((n, 1), self.amp_range[0])
         self.clip = np.zeros(n, dtype=np.int64)

@@ -141,7 +141,7 @@ class LmoEnv(VecEnv):
             a = cfg.arms
             self.arm_gen = ClipPlayer(lib, self.num_envs, self.dt, self.rng, arm_default, segment_s=a.segment_s,
                                            rate=a.rate, rate_jitter=a.rate_jitter, noise_std=a.noise_std,
-                                      amplitude=tuple(a.amplitude))  # fmt: skip
+                                      amplitude=(a.amplitude[0], a.amplitude[1]))  # fmt: skip
         elif cfg.arms.mode == "random":
             gen = RandomArmTargets(self.num_envs, self.dt, self.rng, arm_default, self.q_lower[self.arms],
                                    self.q_upper[self.arms], cfg.arms.interval_s)  # fmt: skip

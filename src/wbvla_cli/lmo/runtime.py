@@ -61,7 +61,7 @@ class GaitReference:
         self, phase: np.ndarray, moving: np.ndarray, direction: np.ndarray | None = None
     ) -> np.ndarray:
         out = np.zeros((len(phase), self.n))
-        sweep = direction is not None and bool(np.any(self.sweep != 0))
+        d = None if direction is None or not np.any(self.sweep != 0) else np.clip(direction, -1.0, 1.0)
         for k, offset in enumerate((0.0, 0.5)):
             p = (phase + offset) % 1.0
             u = (p - self.stance) / (1.0 - self.stance)
@@ -70,11 +70,10 @@ class GaitReference:
             out[:, knee] += lift
             out[:, hip] -= 0.5 * lift
             out[:, ankle] -= 0.5 * lift
-            if sweep:
+            if d is not None:
                 # foot position along the direction: +1 ahead (touchdown) ... -1 behind (lift-off)
                 s = np.where(u >= 0, -np.cos(np.pi * np.clip(u, 0, 1)), 1.0 - 2.0 * p / self.stance)
                 s = s * moving
-                d = np.clip(direction, -1.0, 1.0)
                 pitch = -self.sweep[0] * s * d[:, 0]  # + hip pitch moves the foot backward
                 out[:, hip] += pitch
                 out[:, ankle] -= pitch
