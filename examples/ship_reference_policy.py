@@ -50,17 +50,15 @@ def record(run: Path) -> dict:
     }
 
 
-def chain(run: Path) -> list[dict]:
-    """The run's legs, oldest first: the runs it was --init'ed from, then itself."""
+def earlier_legs(rec: dict) -> list[dict]:
+    """The runs a run (its record) was --init'ed from, oldest first, each recorded without its config."""
     legs = []
-    cur: Path | None = run
-    while cur is not None:
-        rec = record(cur)
-        rec.pop("config")
-        rec["run"] = str(cur.resolve().relative_to(REPO)) if cur.resolve().is_relative_to(REPO) else cur.name
-        legs.append(rec)
-        init = json.loads((cur / "config.json").read_text()).get("init")
-        cur = (REPO / init) if init and (REPO / init / "config.json").is_file() else None
+    init = rec["config"].get("init")
+    while init and (REPO / init / "config.json").is_file():
+        leg = record(REPO / init)
+        leg["run"] = init
+        legs.append(leg)
+        init = leg.pop("config").get("init")
     return legs[::-1]
 
 
@@ -75,8 +73,11 @@ def main() -> None:
         shutil.copy2(export / f, dst / f)
     rec = record(run)
     ref = REPO / "reference" / "train-lmo" / (sys.argv[3] if len(sys.argv) > 3 else name)
-    legs = chain(run)
-    legs[-1]["run"] = str(ref.relative_to(REPO))  # where this run is kept from now on
+    this = {k: v for k, v in rec.items() if k != "config"}
+    legs = [
+        *earlier_legs(rec),
+        {**this, "run": str(ref.relative_to(REPO))},
+    ]  # where this run is kept from now on
     if len(legs) > 1:
         rec["legs"] = legs
         rec["total_env_steps"] = sum(x["env_steps"] for x in legs)

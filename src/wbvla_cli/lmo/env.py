@@ -182,6 +182,9 @@ class LmoEnv(VecEnv):
             if cfg.gait_reference_rad > 0
             else None
         )
+        self.sweep_speed = np.asarray(
+            cfg.commands.cruise, dtype=np.float64
+        )  # unit sweep direction (velocity)
         self.obs_hist = np.zeros((self.num_envs, cfg.history, self.frame_dim), dtype=np.float32)
         self.ep_sums: dict[str, np.ndarray] = {k: np.zeros(self.num_envs) for k in self.weights}
         self.nan_resets = 0
@@ -217,7 +220,7 @@ class LmoEnv(VecEnv):
         targets[:, self.legs] = self.default_leg + cfg.action_scale * a
         if self.gait_ref is not None:  # the stepping reference of the phase and flags the policy observed
             u = self.commands.observation
-            direction = self.gait_ref.direction(u, cfg.commands.mode, np.asarray(cfg.commands.cruise))
+            direction = self.gait_ref.direction(u, cfg.commands.mode, self.sweep_speed)
             targets[:, self.legs] += self.gait_ref(
                 self.phase, np.any(self.commands.flags != 0, axis=1), direction
             )
