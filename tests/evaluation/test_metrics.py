@@ -87,7 +87,7 @@ def test_push_reaches_the_torso_in_the_simulator():
 
 
 def test_lmo_controllers_get_discrete_flags_and_velocity_controllers_velocities():
-    from wbvla_cli.evaluation.policies import ExportedController
+    from wbvla_cli.lmo.controllers import ExportedController
 
     cmd = np.array([[0.3, 0.0, 0.0, 0.7], [0.0, -0.3, 0.0, 0.7], [0.0, 0.0, 0.3, 0.6]])
     lmo = ExportedController.__new__(ExportedController)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from tests.conftest import run_cli
 from wbvla_cli import policies
-from wbvla_cli.evaluation import policies as P
+from wbvla_cli.lmo import controllers as P
 from wbvla_cli.lmo.export import ExportedPolicy
 
 

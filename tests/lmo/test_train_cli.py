@@ -84,8 +84,8 @@ def test_train_lmo_g1(tmp_path):
 def test_stages_chain_and_init(tmp_path):
     out = _train(tmp_path, "--stages", "1,2", "--arm-motion", str(_clip_file(tmp_path)))
     run, side = _check_run(out, "x2", "lmo", stages=(1, 2))
-    s1 = torch.load(run / "stage1" / "model.pt", weights_only=False)
-    s2 = torch.load(run / "stage2" / "model.pt", weights_only=False)
+    s1 = torch.load(run / "stage1" / "model.pt", weights_only=True)
+    s2 = torch.load(run / "stage2" / "model.pt", weights_only=True)
     # stage 2 starts from stage 1: its weights moved only by two PPO updates
     w1 = s1["actor_state_dict"]["mlp.0.weight"]
     w2 = s2["actor_state_dict"]["mlp.0.weight"]
@@ -193,7 +193,7 @@ def test_kill_and_resume_continues_from_the_checkpoint(tmp_path):
             proc.kill()
     run = ck.parents[1]
     assert not (run / "COMPLETE").exists()
-    done_before = torch.load(ck, weights_only=False)["iter"]
+    done_before = torch.load(ck, weights_only=True)["iter"]
     assert done_before >= 3 and done_before % 3 == 0
     p = run_cli("train-lmo", "--resume", str(run), "--json")
     assert p.returncode == 0, p.stderr[-2000:]
@@ -212,9 +212,15 @@ def test_init_checks_stage_robot_and_controller(tmp_path):
     from wbvla_cli.lmo.train import check_init
     from wbvla_cli.runs import RunInfo
 
-    cfg = TrainLmoConfig(stages=(2,))
+    from wbvla_cli.lmo.stage import TrainLmoStage
+    from wbvla_cli.runs import Run
+
+    sim_run = Run.create(tmp_path, "sim", "not-lmo", {"robot": "x2"})
+    sim_run.finish({})
+    with pytest.raises(RunError, match="--init .* is a 'sim' run; expected a 'train-lmo' run"):
+        TrainLmoStage().check(TrainLmoConfig(stages=(2,), init=str(sim_run.path)))
+    cfg = TrainLmoConfig(stages=(2,), init="elsewhere")
     for manifest, config, fragment in (
-        ({"stage": "sim"}, {"robot": "x2", "controller": "lmo"}, "expected a 'train-lmo' run"),
         ({"stage": "train-lmo"}, {"robot": "g1", "controller": "lmo"}, "robot 'g1'"),
         ({"stage": "train-lmo"}, {"robot": "x2", "controller": "velocity"}, "controller 'velocity'"),
         ({"stage": "train-lmo"}, {"robot": "x2", "controller": "lmo", "stages": [1]}, "no stage1/model.pt"),

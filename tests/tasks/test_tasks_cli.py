@@ -58,7 +58,7 @@ def test_a_policy_that_outputs_nan_fails_its_episodes_and_the_evaluation_goes_on
         "import numpy as np\n"
         "class P:\n"
         "    needs_image = True\n"
-        "    def reset(self, world, executor): self.n = len(world.default[world.arms]); self.h = world.h_nom\n"
+        "    def reset(self, start): self.n = len(start.arm_joints); self.h = start.stance_height\n"
         "    def act(self, obs):\n"
         "        assert obs.image is not None and obs.image.shape == (32, 32, 3)\n"
         "        return np.full(self.n, np.nan), np.zeros(2), np.array([0., 0., 0., self.h])\n"

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from wbvla_cli import tasks
+from wbvla_cli.contracts import WholeBodyAction
 from wbvla_cli.errors import ConfigError
 from wbvla_cli.lmo.commands import ReferenceShaper, ShapingConfig
 from wbvla_cli.robots import registry
@@ -127,17 +128,17 @@ class _Hold:
     def __init__(self, bad=None):
         self.bad = bad
 
-    def reset(self, world, executor):
-        self.world = world
+    def reset(self, start):
+        self.start = start
 
     def act(self, obs):
-        w = self.world
-        arm = w.default[w.arms].copy()
+        assert not hasattr(obs, "world")  # a learned policy sees what a robot has, not the simulator
+        arm = self.start.arm_default.copy()
         if self.bad == "nan" and obs.time > 1.0:
             arm[0] = float("nan")
         if self.bad == "range":
             arm[3] = 9.0
-        return arm, np.zeros(2), np.array([0.0, 0.0, 0.0, w.h_nom])
+        return WholeBodyAction(arm, np.zeros(2), np.array([0.0, 0.0, 0.0, self.start.stance_height]))
 
 
 def _run(robot, task, policy):

@@ -61,17 +61,45 @@ app.command(
 )(lmo_cmd.train_lmo)
 app.command(
     "eval-sim",
-    help="Evaluate controllers with the paper's MuJoCo protocols: locomotion accuracy or CoM sway.",
+    help="Evaluate with the paper's MuJoCo protocols: locomotion accuracy or CoM sway of controllers "
+    "(--metric accuracy|coms), or closed-loop task success of task policies (--metric tasks).",
 )(evalsim_cmd.eval_sim)
 app.command("arm-motion", help="Write the built-in arm-motion clip library in the aligned_joints.h5 layout.")(
     lmo_cmd.arm_motion
 )
 
 
+# the subcommands whose repeatable options take several values after one flag (a shell glob)
+_MULTI_VALUE = {
+    name: getattr(fn, "multi_value_flags", set())
+    for name, fn in (
+        ("collect-ego", collect_cmd.collect_ego),
+        ("train-lam", lam_cmd.train_lam),
+        ("rrg", lam_cmd.rrg),
+        ("train-lmo", lmo_cmd.train_lmo),
+        ("eval-sim", evalsim_cmd.eval_sim),
+        ("sim", sim_cmd.sim),
+    )  # fmt: skip
+}
+
+
+def _expand(argv: list[str]) -> list[str]:
+    """``wbvla collect-ego --video a.mp4 b.mp4`` -> one ``--video`` per value (see expand_multi_values)."""
+    from wbvla_cli.cli.common import expand_multi_values
+
+    for i, tok in enumerate(argv):
+        if tok in _MULTI_VALUE:
+            return argv[: i + 1] + expand_multi_values(argv[i + 1 :], _MULTI_VALUE[tok])
+        if not tok.startswith("-"):
+            break
+    return argv
+
+
 def main(argv: list[str] | None = None) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
+    args = _expand(list(sys.argv[1:] if argv is None else argv))
     try:
-        rc = app(args=argv, prog_name="wbvla", standalone_mode=False)
+        rc = app(args=args, prog_name="wbvla", standalone_mode=False)
     except WbvlaError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(e.exit_code)

@@ -23,6 +23,7 @@ import h5py
 import numpy as np
 
 from wbvla_cli import fsutil
+from wbvla_cli.contracts import ARM_DOF
 from wbvla_cli.data import primitives as P
 from wbvla_cli.data.ingest import IngestOptions, IngestResult
 from wbvla_cli.data.store import ClipInfo, SourceRecord, StoreWriter
@@ -109,7 +110,7 @@ def _joints(path: Path) -> np.ndarray:
             q = np.asarray(f[JOINT_KEY][:], dtype=np.float32)
     except OSError as e:
         raise VideoError(f"{path}: not a readable HDF5 file ({e})") from None
-    if q.ndim != 2 or q.shape[1] != 14:
+    if q.ndim != 2 or q.shape[1] != ARM_DOF:
         raise VideoError(f"{path}: {JOINT_KEY} has shape {q.shape}, expected (T, 14)")
     if not np.isfinite(q).all():
         raise VideoError(f"{path}: {JOINT_KEY} holds NaN or infinite values")

@@ -15,6 +15,7 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,10 +23,12 @@ from typing import Any
 import numpy as np
 
 from wbvla_cli.data import egomotion as E
+from wbvla_cli.data import generators
 from wbvla_cli.data import primitives as P
 from wbvla_cli.data.ingest import IngestOptions, IngestResult, capture_camera, ingest_video
 from wbvla_cli.data.store import ClipInfo, ClipStore, SegmentData, SourceRecord, StoreWriter
 from wbvla_cli.errors import ConfigError
+from wbvla_cli.stage import Context, Result, Stage
 
 STORE_DIR = "store"
 
@@ -93,37 +96,21 @@ class CollectConfig:
 
     @property
     def domain(self) -> str:
-        if self.mode == "synthetic" and self.synthetic == "teleop":
-            return "task"
-        return (
-            "mani"
-            if self.mode == "agibot" or (self.mode == "synthetic" and self.synthetic == "mani")
-            else "loco"
-        )
+        if self.mode == "synthetic":
+            from wbvla_cli.data import generators
+
+            return generators.get(self.synthetic).domain
+        return "mani" if self.mode == "agibot" else "loco"
 
 
 # ----------------------------------------------------------------------- synthetic generation (workers)
 _GEN: Any = None
 
 
-def _make_generator(kind: str, cfg_d: dict, seed: int):
-    if kind == "loco":
-        from wbvla_cli.data.synth_loco import LocoGenerator, LocoSynthConfig
-
-        return LocoGenerator(LocoSynthConfig(**cfg_d), seed)
-    if kind == "teleop":
-        from wbvla_cli.tasks.demos import TeleopConfig, TeleopGenerator
-
-        return TeleopGenerator(TeleopConfig(**cfg_d), seed)
-    from wbvla_cli.data.synth_mani import ManiGenerator, ManiSynthConfig
-
-    return ManiGenerator(ManiSynthConfig(**cfg_d), seed)
-
-
-def _worker_init(kind: str, cfg_d: dict, seed: int) -> None:
+def _worker_init(generator: str, cfg_d: dict, seed: int) -> None:
     global _GEN
     os.environ.setdefault("MUJOCO_GL", "egl")
-    _GEN = _make_generator(kind, cfg_d, seed)
+    _GEN = generators.build(generator, cfg_d, seed)
 
 
 def _worker_clips(indices: list[int]) -> list[tuple[int, SegmentData]]:
@@ -131,25 +118,7 @@ def _worker_clips(indices: list[int]) -> list[tuple[int, SegmentData]]:
 
 
 def synth_config(cfg: CollectConfig) -> tuple[str, dict]:
-    fps = cfg.fps if cfg.fps > 0 else 15.0
-    if cfg.synthetic == "loco":
-        d = {
-            "clip_seconds": cfg.clip_seconds or 3.0,
-            "fps": fps,
-            "size": cfg.size,
-            "primitives": tuple(P.normalize(p) for p in cfg.primitives),
-        }
-    elif cfg.synthetic == "teleop":
-        d = {
-            "task": cfg.task,
-            "variant": cfg.variant,
-            "executor": cfg.executor,
-            "robot": cfg.robot,
-            "size": cfg.size,
-        }
-    else:
-        d = {"robot": cfg.robot, "clip_seconds": cfg.clip_seconds or 4.0, "fps": fps, "size": cfg.size}
-    return cfg.synthetic, d
+    return cfg.synthetic, generators.get(cfg.synthetic).settings(cfg)
 
 
 def _synth_key(kind: str, cfg_d: dict, seed: int, index: int) -> str:
@@ -211,8 +180,9 @@ def generate_synthetic(writer: StoreWriter, cfg: CollectConfig, progress=None) -
     per = 8  # consecutive clips share a room (its model and renderer)
     chunks = [todo[i : i + per] for i in range(0, len(todo), per)]
     frames = 0
+    generator = generators.get(kind).generator
     if workers == 1:
-        _worker_init(kind, cfg_d, cfg.seed)
+        _worker_init(generator, cfg_d, cfg.seed)
         for ch in chunks:
             for i, data in _worker_clips(ch):
                 frames += _commit_synthetic(writer, kind, cfg_d, cfg.seed, i, data)
@@ -222,7 +192,7 @@ def generate_synthetic(writer: StoreWriter, cfg: CollectConfig, progress=None) -
         # spawn, not fork: a parent that already holds a GL context or threads would hang forked workers
         ctx = mp.get_context("spawn")
         with cf.ProcessPoolExecutor(
-            workers, mp_context=ctx, initializer=_worker_init, initargs=(kind, cfg_d, cfg.seed)
+            workers, mp_context=ctx, initializer=_worker_init, initargs=(generator, cfg_d, cfg.seed)
         ) as ex:
             for fut in [ex.submit(_worker_clips, ch) for ch in chunks]:
                 for i, data in fut.result():
@@ -262,23 +232,10 @@ def check(cfg: CollectConfig) -> None:
                 raise ConfigError(f"video not found: {v}")
         if not find_videos(list(cfg.videos)):
             raise ConfigError(f"no video files found in {', '.join(cfg.videos)}")
-    if cfg.mode == "synthetic" and cfg.synthetic == "teleop":
-        from wbvla_cli import tasks
-        from wbvla_cli.robots import registry
-        from wbvla_cli.tasks import executors
-        from wbvla_cli.tasks.world import check_robot
-
-        tasks.check_variant(tasks.get(cfg.task or ""), cfg.variant)
-        check_robot(registry.get(cfg.robot))
-        executors.make(cfg.executor, registry.get(cfg.robot))
-    if cfg.mode == "synthetic" and cfg.synthetic == "mani":
-        from wbvla_cli.robots import registry
-
-        robot = registry.get(cfg.robot)
-        if len(robot.arms) != 14:
-            raise ConfigError(
-                f"--synthetic mani needs two 7-joint arms; robot '{robot.name}' has {len(robot.arms)} arm joints"
-            )
+    if cfg.mode == "synthetic":
+        source = generators.get(cfg.synthetic)
+        if source.check is not None:
+            source.check(cfg)
 
 
 @dataclass
@@ -296,9 +253,7 @@ def run_collect(run, cfg: CollectConfig, ui) -> tuple[dict, CollectOutcome]:
     out = CollectOutcome()
     opts = cfg.ingest_options()
     if cfg.mode == "synthetic":
-        what = (
-            f"teleop {cfg.task} episodes" if cfg.synthetic == "teleop" else f"synthetic {cfg.synthetic} clips"
-        )
+        what = f"{cfg.synthetic} {generators.get(cfg.synthetic).label}"
         with ui.progress(what, cfg.clips) as adv:
             out.results += generate_synthetic(writer, cfg, adv)
     elif cfg.mode == "video":
@@ -338,19 +293,10 @@ def run_collect(run, cfg: CollectConfig, ui) -> tuple[dict, CollectOutcome]:
     with ClipStore(store_path) as store:
         summary = store.summary()
         contact_sheet(store, run.path / "contact_sheet.png")
-        if cfg.mode == "synthetic" and cfg.synthetic == "teleop":
-            from wbvla_cli.tasks.demos import episode_table
-
-            episodes = episode_table(store)
-            run.write_json("episodes.json", episodes)
-            summary["episodes"] = {
-                "total": len(episodes),
-                "success": sum(r["success"] for r in episodes),
-                "subgoals": {
-                    k: sum(r["subgoals"][k]["success"] for r in episodes)
-                    for k in (episodes[0]["subgoals"] if episodes else {})
-                },
-            }
+        if cfg.mode == "synthetic":
+            summarise = generators.get(cfg.synthetic).summarise
+            if summarise is not None:
+                summary.update(summarise(run, store))
     run.write_json("ingest.json", [asdict(r) for r in out.results])
     run.write_json("summary.json", summary)
     return summary, out
@@ -428,3 +374,57 @@ def inspect_table(store: ClipStore):
             f"{sum(c.split == 'train' for c in cs)}/{sum(c.split == 'val' for c in cs)}",
         )
     return table
+
+
+# ----------------------------------------------------------------------- the stage contract
+class CollectStage(Stage[CollectConfig]):
+    """``wbvla collect-ego``: video files, a camera, a synthetic source or AgiBot World into a clip store."""
+
+    name = "collect-ego"
+    config = CollectConfig
+
+    def overrides(self, given: Mapping[str, Any]) -> dict[str, Any]:
+        g = dict(given)
+        episodes, clips = g.pop("episodes", None), g.get("clips")
+        g.pop("inspect", None)
+        g.pop("out", None)
+        synthetic = g.get("synthetic")
+        sources = [g.get("videos"), g.get("camera"), synthetic, g.get("agibot")]
+        if sum(x is not None for x in sources) > 1:
+            raise ConfigError("give one of --video, --camera, --synthetic or --agibot")
+        mode = next((m for m, x in zip(("video", "camera", "synthetic", "agibot"), sources, strict=True)
+                     if x is not None), None)  # fmt: skip
+        if episodes is not None and clips is not None:
+            raise ConfigError("give --episodes (teleop) or --clips (loco, mani), not both")
+        if synthetic != "teleop" and any(g.get(k) is not None for k in ("task", "variant", "executor")):
+            raise ConfigError("--task, --episodes, --variant and --executor go with --synthetic teleop")
+        if synthetic != "teleop" and episodes is not None:
+            raise ConfigError("--task, --episodes, --variant and --executor go with --synthetic teleop")
+        g["mode"] = mode
+        g["clips"] = (
+            episodes if episodes is not None else (50 if synthetic == "teleop" and clips is None else clips)
+        )
+        return g
+
+    def default_name(self, cfg: CollectConfig) -> str:
+        if cfg.mode != "synthetic":
+            return cfg.mode
+        return f"teleop-{cfg.task}" if cfg.synthetic == "teleop" else f"synthetic-{cfg.synthetic}"
+
+    def kind(self, cfg: CollectConfig) -> str | None:
+        return cfg.domain
+
+    def check(self, cfg: CollectConfig) -> None:
+        check(cfg)
+
+    def run(self, run, cfg: CollectConfig, ctx: Context) -> Result:
+        summary, outcome = run_collect(run, cfg, ctx.ui)
+        failed = outcome.failed
+        out = {"store": str(run.path / STORE_DIR), "clips": summary["clips"], "frames": summary["frames"],
+               "failed": failed, **({"episodes": summary["episodes"]} if "episodes" in summary else {})}  # fmt: skip
+        msg = f"{summary['clips']} clips, {summary['frames']} frames" + (
+            f", [red]{len(failed)} failed[/red]" if failed else ""
+        )
+        errors = [r.reason for r in outcome.results if r.status == "failed"]
+        return Result(summary={**summary, "failed": failed}, json=out, message=msg, errors=errors,
+                      exit_code=3 if failed else 0)  # fmt: skip

@@ -136,6 +136,18 @@ def resolve_store_path(path: str | os.PathLike[str]) -> Path:
     raise StoreError(f"not a clip store (no {INDEX}): {p}")
 
 
+def store_input(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The manifest entry of a store read as a parent. A store inside a run directory (a collect-ego run's
+    ``store/``) must belong to a complete collect-ego run; a bare store is named by its index's sha256."""
+    from wbvla_cli import fsutil
+    from wbvla_cli.runs import MANIFEST, open_parent
+
+    p = resolve_store_path(path)
+    if (p.parent / MANIFEST).is_file():
+        return {**open_parent(p.parent, "collect-ego").as_input(), "store": str(p)}
+    return {"store": str(p), "index_sha256": fsutil.sha256_file(p / INDEX)}
+
+
 # ----------------------------------------------------------------------------- reading
 class ClipStore:
     """A clip store opened for reading. Segment files are opened lazily and kept open."""

@@ -21,6 +21,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from wbvla_cli.contracts import ARM_DOF
 from wbvla_cli.data import primitives as P  # noqa: E402
 from wbvla_cli.data.store import SegmentData  # noqa: E402
 from wbvla_cli.errors import ConfigError  # noqa: E402
@@ -70,7 +71,7 @@ class ManiGenerator:
         self.cfg = cfg
         self.seed = int(seed)
         self.robot = registry.get(cfg.robot)
-        if len(self.robot.arms) != 14:
+        if len(self.robot.arms) != ARM_DOF:
             raise ConfigError(
                 f"the manipulation generator needs two 7-joint arms; robot '{self.robot.name}' has {len(self.robot.arms)} arm joints"
             )

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from wbvla_cli.contracts import CRUISE_SPEED, MAX_SQUAT_DROP
 from wbvla_cli.evaluation import metrics as M
 from wbvla_cli.lmo.arm_motion import ClipLibrary, ClipPlayer
 from wbvla_cli.sim.batched import BatchedSim
@@ -30,7 +31,7 @@ POSTURES = ("standing", "squatting")
 
 @dataclass(frozen=True)
 class AccuracyConfig:
-    speed: float = 0.3  # m/s or rad/s
+    speed: float = CRUISE_SPEED[0]  # m/s or rad/s (the cruise speeds are equal)
     active_s: float = 5.0
     settle_s: float = 10.0
     warmup_s: float = 1.0
@@ -40,7 +41,7 @@ class AccuracyConfig:
 class ComsConfig:
     duration_s: float = 20.0
     warmup_s: float = 2.0
-    squat_drop_m: float = 0.15
+    squat_drop_m: float = MAX_SQUAT_DROP
     arm_speed: float = 2.0
     arm_amplitude: float = 1.5
     arm_noise: float = 0.02

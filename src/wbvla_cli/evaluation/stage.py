@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from wbvla_cli.config import require
+from wbvla_cli.contracts import CONTROL_DT
 from wbvla_cli.errors import ConfigError
-from wbvla_cli.evaluation import policies as P
 from wbvla_cli.evaluation import report
 from wbvla_cli.evaluation.protocols import (
     POSTURES,
@@ -19,7 +21,9 @@ from wbvla_cli.evaluation.protocols import (
     run_accuracy,
     run_coms,
 )
+from wbvla_cli.lmo import controllers as P
 from wbvla_cli.runs import Run
+from wbvla_cli.stage import Context, Result, Stage
 from wbvla_cli.tasks.evaluate import TaskEvalConfig
 
 METRICS = ("accuracy", "coms", "tasks")
@@ -113,7 +117,7 @@ def prepare(cfg: EvalSimConfig) -> Prepared:
 def run_eval(run: Run, cfg: EvalSimConfig, prep: Prepared, ui) -> dict[str, Any]:
     results: dict[str, Any] = {}
     traces: dict[str, Any] = {}
-    dt = 0.02
+    dt = CONTROL_DT
     steps = (cfg.accuracy.warmup_s + cfg.accuracy.active_s + cfg.accuracy.settle_s if cfg.metric == "accuracy"
              else cfg.coms.warmup_s + cfg.coms.duration_s) / dt  # fmt: skip
     with ui.progress(f"eval-sim {cfg.metric}", int(round(steps)) * len(prep.controllers)) as advance:
@@ -147,3 +151,91 @@ def run_eval(run: Run, cfg: EvalSimConfig, prep: Prepared, ui) -> dict[str, Any]
                "policies": results}  # fmt: skip
     run.write_json("results.json", summary)
     return summary
+
+
+# ----------------------------------------------------------------------- the stage contract
+TASK_OPTIONS = ("tasks.task", "tasks.variant", "tasks.executor", "tasks.episodes", "tasks.videos")
+
+
+class EvalSimStage(Stage[EvalSimConfig]):
+    """``wbvla eval-sim``: locomotion accuracy and CoM sway (Table 4), or closed-loop task success (Table 2)."""
+
+    name = "eval-sim"
+    config = EvalSimConfig
+
+    def overrides(self, given: Mapping[str, Any]) -> dict[str, Any]:
+        g = dict(given)
+        metric = g.get("metric")
+        if metric != "tasks" and any(g.get(k) is not None for k in TASK_OPTIONS):
+            raise ConfigError("--task, --variant, --executor, --episodes and --videos go with --metric tasks")
+        if g.get("policies") is None and metric == "tasks":
+            g["policies"] = ("scripted",)
+        return g
+
+    def default_name(self, cfg: EvalSimConfig) -> str:
+        return cfg.metric
+
+    def kind(self, cfg: EvalSimConfig) -> str | None:
+        return cfg.metric
+
+    def check(self, cfg: EvalSimConfig) -> Any:
+        if cfg.metric == "tasks":
+            from wbvla_cli.tasks.evaluate import prepare as prepare_tasks
+
+            return prepare_tasks(cfg.tasks, list(cfg.policies), cfg.robot or "x2")
+        return prepare(cfg)
+
+    def inputs(self, cfg: EvalSimConfig, prepared: Any) -> list[dict[str, Any]]:
+        from wbvla_cli.fsutil import sha256_file
+        from wbvla_cli.tasks import policies as task_policies
+
+        if cfg.metric == "tasks":
+            out = [task_policies.input_entry(p) for p in cfg.policies]
+            if cfg.tasks.executor.startswith("lmo:"):
+                out.append({**P.input_entry(cfg.tasks.executor[4:]), "role": "executor"})
+            return out
+        out = [P.input_entry(p) for p in cfg.policies]
+        if cfg.arm_motion:
+            out.append(
+                {"file": cfg.arm_motion, "sha256": sha256_file(Path(cfg.arm_motion)), "role": "arm-motion"}
+            )
+        return out
+
+    def run(self, run: Run, cfg: EvalSimConfig, ctx: Context) -> Result:
+        if cfg.metric == "tasks":
+            return self._tasks(run, cfg, ctx)
+        summary = run_eval(run, cfg, ctx.prepared, ctx.ui)
+        head, rows = report.table_rows(cfg.metric, summary["policies"])
+        return Result(
+            summary={"metric": cfg.metric, "policies": list(summary["policies"])},
+            json={"metric": cfg.metric, "robot": summary["robot"], "policies": _public(summary["policies"])},
+            table=report.markdown(head, rows),
+        )
+
+    def _tasks(self, run: Run, cfg: EvalSimConfig, ctx: Context) -> Result:
+        from wbvla_cli.tasks import evaluate as E
+
+        summary = E.run_tasks(run, cfg.tasks, list(cfg.policies), ctx.prepared, cfg.seed, ctx.ui)
+        per = summary["policies"]
+        first = next(iter(per.values()))
+        head, rows, _ = E.table_rows(per, cfg.tasks.task_names())
+        return Result(
+            summary={
+                "metric": "tasks",
+                "policies": list(per),
+                "avg_score": {k: v["avg_score"] for k, v in per.items()},
+            },  # fmt: skip
+            json={"tasks": first["tasks"], "avg_score": first["avg_score"], "policies": per},
+            table=E.markdown(head, rows),
+        )
+
+
+def _public(policies: dict) -> dict:
+    """The JSON contract: per cell the statistics, falls and trials (failure reasons stay in results.json)."""
+    return {
+        n: {
+            cell: {k: v for k, v in d.items() if k not in ("failures", "moved_ratio")}
+            for cell, d in cells.items()
+        }
+        for n, cells in policies.items()
+    }

@@ -60,13 +60,18 @@ def _lam_name(meta: dict, path: str, used: set[str]) -> str:
     return name
 
 
-def check(cfg: RrgConfig) -> None:
+def check(cfg: RrgConfig) -> list[dict[str, Any]]:
+    """Refuse LAMs and stores that cannot be evaluated together; the parents' manifest entries."""
+    from wbvla_cli.data.store import store_input
     from wbvla_cli.lam.train import load_lam
 
     sizes = set()
+    inputs = []
     for _, path in cfg.named():
-        _, _, meta, _ = load_lam(path)
+        _, _, meta, info = load_lam(path)
         sizes.add(meta["image_size"])
+        inputs.append(info.as_input())
+    inputs += [store_input(d) for d in cfg.data]
     for d in cfg.data:
         with ClipStore(d) as s:
             for size in sizes:
@@ -78,6 +83,7 @@ def check(cfg: RrgConfig) -> None:
                 raise ConfigError(
                     f"store {s.path} has no clips in split '{cfg.split}' (--split all evaluates every clip)"
                 )
+    return inputs
 
 
 def _clip_ids(store: ClipStore, split: str) -> list[int]:
@@ -128,7 +134,6 @@ def run_rrg(run, cfg: RrgConfig, ui) -> dict[str, Any]:
     with ui.progress("rrg", len(cfg.lams)) as advance:
         for name, path in cfg.named():
             backbone, model, meta, info = load_lam(path, device=cfg.device)
-            run.add_input(info.as_input())
             name = name or _lam_name(meta, path, used)
             used.add(name)
             k = cfg.k_s if cfg.k_s is not None else 0.5 * sum(meta["k_seconds"])

@@ -16,43 +16,27 @@ Rank 0 alone writes.
 
 from __future__ import annotations
 
-import contextlib
 import json
-import math
-import os
-import time
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-import torch.distributed as dist
 
 from wbvla_cli.data.store import ClipStore
-from wbvla_cli.errors import ConfigError, WbvlaError
+from wbvla_cli.errors import ConfigError
 from wbvla_cli.lam.backbones import make_backbone
 from wbvla_cli.lam.config import TrainLamConfig
 from wbvla_cli.lam.data import PairBatches, eval_pairs
 from wbvla_cli.lam.model import LamArch, LatentActionModel, code_stats, vq_loss
+from wbvla_cli.training.distributed import DistContext
+from wbvla_cli.training.loop import NanLoss, StepOutput, adamw, autocast, fit
+
+__all__ = ["NanLoss", "LamTask", "train", "load_lam", "evaluate", "rrg"]
 
 FORMAT = "wbvla-lam"
 FORMAT_VERSION = 1
-
-
-class NanLoss(WbvlaError):
-    exit_code = 3
-
-
-def dist_env() -> tuple[int, int]:
-    return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
-
-
-def init_distributed(device: str) -> tuple[int, int]:
-    rank, world = dist_env()
-    if world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if device == "cuda" else "gloo")
-    return rank, world
 
 
 def open_stores(cfg: TrainLamConfig) -> list[ClipStore]:
@@ -82,40 +66,6 @@ def build_model(cfg: TrainLamConfig, device: str) -> tuple[torch.nn.Module, Late
     )
     torch.manual_seed(cfg.seed)  # the same initial weights on every rank
     return backbone, LatentActionModel(arch).to(device)
-
-
-def lr_at(step: int, cfg: TrainLamConfig) -> float:
-    if step < cfg.warmup_steps:
-        return cfg.lr * (step + 1) / cfg.warmup_steps
-    u = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
-    return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(u, 1.0))))
-
-
-def _opt_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    sd = opt.state_dict()
-    tensors = {}
-    for i, st in sd["state"].items():
-        for name, v in st.items():
-            tensors[f"opt.{i}.{name}"] = v if isinstance(v, torch.Tensor) else torch.tensor(v)
-    return tensors, {"param_groups": sd["param_groups"]}
-
-
-def _load_opt(opt: torch.optim.Optimizer, tensors: dict[str, np.ndarray], groups: list) -> None:
-    state: dict[int, dict[str, torch.Tensor]] = {}
-    for key, v in tensors.items():
-        if not key.startswith("opt."):
-            continue
-        _, i, name = key.split(".", 2)
-        state.setdefault(int(i), {})[name] = torch.from_numpy(np.array(v))
-    opt.load_state_dict({"state": state, "param_groups": groups})
-
-
-def _gather(x: torch.Tensor, world: int) -> torch.Tensor:
-    if world == 1:
-        return x
-    parts = [torch.empty_like(x) for _ in range(world)]
-    dist.all_gather(parts, x.contiguous())
-    return torch.cat(parts)
 
 
 def restart_dead_codes(model: LatentActionModel, z_all: torch.Tensor, seed: int, step: int) -> int:
@@ -193,147 +143,83 @@ def val_pairs(
     return out
 
 
+class LamTask:
+    """One LAM training step for the harness: backbone features of (o_t, o_t+k), the VQ-VAE forward pass
+    and loss; after the optimiser step, code usage summed over ranks and dead-code restarts."""
+
+    def __init__(self, cfg: TrainLamConfig, backbone, model: LatentActionModel, batches: PairBatches,
+                 stores: list[ClipStore], vpairs: list, dist: DistContext):  # fmt: skip
+        self.cfg, self.backbone, self.model = cfg, backbone, model
+        self.batches, self.stores, self.vpairs, self.dist = batches, stores, vpairs, dist
+
+    def step(self, step: int, module: torch.nn.Module) -> StepOutput:
+        cfg, dev = self.cfg, self.dist.device
+        pairs = self.batches.batch(step, cfg.batch_size, self.dist.rank, self.dist.world)
+        x_t = self.backbone(pairs.o_t.to(dev))
+        x_tk = self.backbone(pairs.o_tk.to(dev))
+        with autocast(cfg.amp, dev):
+            out = module(x_t, x_tk)
+        out = {k: (v.float() if v.is_floating_point() else v) for k, v in out.items()}
+        losses = vq_loss(out, x_tk, cfg.codebook_weight, cfg.commitment_weight)
+        return StepOutput(losses["loss"], cfg.batch_size, (x_t, x_tk, out, losses))
+
+    def after_step(self, step: int, o: StepOutput) -> dict[str, float]:
+        cfg, out = self.cfg, o.aux[2]
+        counts = torch.bincount(out["codes"].reshape(-1), minlength=cfg.codebook_size).float()
+        self.model.vq.usage += self.dist.all_reduce_sum(counts).to(self.model.vq.usage.device)
+        restarted = 0
+        if cfg.restart_every and (step + 1) % cfg.restart_every == 0:
+            z_all = self.dist.all_gather_cat(out["z"].detach())
+            restarted = restart_dead_codes(self.model, z_all, cfg.seed, step)
+        return {"restarted": restarted}
+
+    def metrics(self, step: int, o: StepOutput) -> dict[str, float]:
+        x_t, x_tk, out, losses = o.aux
+        with torch.no_grad():
+            base = float(((x_t - x_tk) ** 2).mean())
+        mse = float(losses["mse"].detach())
+        ppl, used = code_stats(out["codes"], self.cfg.codebook_size)
+        return {
+            "loss": float(losses["loss"].detach()),
+            "mse": mse,
+            "base_mse": base,
+            "rrg_batch": (base - mse) / base if base > 0 else 0.0,
+            "codebook": float(losses["codebook"].detach()),
+            "commit": float(losses["commit"].detach()),
+            "perplexity": ppl,
+            "code_usage": used,
+        }
+
+    def validate(self, step: int) -> dict[str, float]:
+        if not self.vpairs:
+            return {}
+        ev = evaluate(self.backbone, self.model, self.stores, self.vpairs, self.dist.device)
+        return {"val_rrg": rrg(ev["base"], ev["recon"])}
+
+
 def train(
-    run,
-    run_path: Path,
-    cfg: TrainLamConfig,
-    ui,
-    resumed: bool,
-    rank: int = 0,
-    world: int = 1,
-    device: str = "cpu",
+    run, run_path: Path, cfg: TrainLamConfig, ui, resumed: bool, dist: DistContext | None = None
 ) -> dict[str, Any]:
     """Train; ``run`` is the Run on rank 0 and None elsewhere (``run_path`` is known to every rank)."""
+    dist = dist or DistContext(device=cfg.device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    if cfg.batch_size % world:
-        raise ConfigError(f"--batch-size {cfg.batch_size} must be divisible by the {world} DDP processes")
+    if cfg.batch_size % dist.world:
+        raise ConfigError(
+            f"--batch-size {cfg.batch_size} must be divisible by the {dist.world} DDP processes"
+        )
     stores = open_stores(cfg)
     batches = PairBatches(stores, cfg.kind, (cfg.k_min_s, cfg.k_max_s), "train", cfg.seed)
     vpairs = val_pairs(cfg, stores)
-    backbone, model = build_model(cfg, device)
-    decay = [p for n, p in model.named_parameters() if p.ndim >= 2 and "codebook" not in n]
-    no_decay = [p for n, p in model.named_parameters() if p.ndim < 2 or "codebook" in n]
-    opt = torch.optim.AdamW(
-        [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
-        lr=cfg.lr,
-        betas=(0.9, 0.95),
-    )
-    start = 0
-    last_good = None
-    if resumed:
-        from wbvla_cli.runs import latest_checkpoint
-
-        ck = latest_checkpoint(run_path)  # every rank reads the same checkpoint
-        if ck is not None:
-            state = {
-                k[len("model.") :]: torch.from_numpy(np.array(v))
-                for k, v in ck.tensors.items()
-                if k.startswith("model.")
-            }
-            model.load_state_dict(state)
-            _load_opt(opt, ck.tensors, ck.state["param_groups"])
-            start = int(ck.step)
-            last_good = start
-        if run is not None:
-            run.truncate_metrics(start)  # lines past the checkpoint belong to work the resume redoes
-    ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-    use_amp = cfg.amp == "bf16" or (cfg.amp == "auto" and device == "cuda")
-    t0 = time.perf_counter()
-    samples = 0
-    hist_val: list[tuple[int, float]] = []
+    backbone, model = build_model(cfg, dist.device)
+    loop = cfg.loop()
+    opt = adamw(model, loop, no_decay=lambda n, p: "codebook" in n)
+    task = LamTask(cfg, backbone, model, batches, stores, vpairs, dist)
+    fitted = fit(task, opt, loop, run=run, run_path=run_path, resumed=resumed, dist=dist,
+                 progress=ui.progress, description=f"train-lam {cfg.kind}")  # fmt: skip
     summary: dict[str, Any] = {}
-    progress_cm = (
-        ui.progress(f"train-lam {cfg.kind}", cfg.steps) if rank == 0 else contextlib.nullcontext(_noop)
-    )
-    with progress_cm as advance:
-        advance(start)
-        step = start
-        for step in range(start, cfg.steps):
-            for g in opt.param_groups:
-                g["lr"] = lr_at(step, cfg)
-            pairs = batches.batch(step, cfg.batch_size, rank, world)
-            x_t = backbone(pairs.o_t.to(device))
-            x_tk = backbone(pairs.o_tk.to(device))
-            with torch.autocast(
-                device_type="cuda" if device == "cuda" else "cpu", dtype=torch.bfloat16, enabled=use_amp
-            ):
-                out = ddp(x_t, x_tk)
-            out = {k: (v.float() if v.is_floating_point() else v) for k, v in out.items()}
-            losses = loss_fn(out, x_tk, cfg.codebook_weight, cfg.commitment_weight)
-            bad = torch.tensor([0.0 if torch.isfinite(losses["loss"]) else 1.0])
-            if world > 1:
-                dist.all_reduce(bad)
-            if bad.item() > 0:
-                where = (
-                    f"the last good checkpoint is step {last_good}"
-                    if last_good is not None
-                    else "no checkpoint was written yet"
-                )
-                raise NanLoss(
-                    f"the loss became NaN or infinite at step {step}: training stopped; {where} "
-                    f"(continue from it with --resume)"
-                )
-            opt.zero_grad(set_to_none=True)
-            losses["loss"].backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-            opt.step()
-            counts = torch.bincount(out["codes"].reshape(-1), minlength=cfg.codebook_size).float()
-            if world > 1:
-                dist.all_reduce(counts)
-            model.vq.usage += counts.to(model.vq.usage.device)
-            samples += cfg.batch_size
-            restarted = 0
-            if cfg.restart_every and (step + 1) % cfg.restart_every == 0:
-                restarted = restart_dead_codes(model, _gather(out["z"].detach(), world), cfg.seed, step)
-            done = step + 1
-            if rank == 0:
-                advance(1)
-            if rank == 0 and (done % cfg.log_every == 0 or done == cfg.steps):
-                with torch.no_grad():
-                    base = float(((x_t - x_tk) ** 2).mean())
-                mse = float(losses["mse"].detach())
-                ppl, used = code_stats(out["codes"], cfg.codebook_size)
-                dt = time.perf_counter() - t0
-                run.log_metrics(
-                    done,
-                    loss=float(losses["loss"].detach()),
-                    mse=mse,
-                    base_mse=base,
-                    rrg_batch=(base - mse) / base if base > 0 else 0.0,
-                    codebook=float(losses["codebook"].detach()),
-                    commit=float(losses["commit"].detach()),
-                    perplexity=ppl,
-                    code_usage=used,
-                    restarted=restarted,
-                    lr=opt.param_groups[0]["lr"],
-                    samples_per_s=samples / max(dt, 1e-9),
-                )
-            if rank == 0 and vpairs and (done % cfg.val_every == 0 or done == cfg.steps):
-                ev = evaluate(backbone, model, stores, vpairs, device)
-                v = rrg(ev["base"], ev["recon"])
-                hist_val.append((done, v))
-                run.log_metrics(done, val_rrg=v)
-            if done % cfg.checkpoint_every == 0 or done == cfg.steps:
-                if rank == 0:
-                    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
-                    ot, ost = _opt_tensors(opt)
-                    run.save_checkpoint(done, {**tensors, **ot}, ost)
-                last_good = done
-            stop = torch.tensor(
-                [1.0 if cfg.minutes > 0 and time.perf_counter() - t0 > cfg.minutes * 60 else 0.0]
-            )
-            if world > 1:
-                dist.broadcast(stop, 0)
-            if stop.item() > 0:
-                if rank == 0:
-                    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
-                    ot, ost = _opt_tensors(opt)
-                    run.save_checkpoint(done, {**tensors, **ot}, ost)
-                break
-        steps_done = step + 1 if cfg.steps > start else start
-    if rank == 0:
-        ev = evaluate(backbone, model, stores, vpairs, device) if vpairs else None
+    if dist.is_main:
+        ev = evaluate(backbone, model, stores, vpairs, dist.device) if vpairs else None
         val = rrg(ev["base"], ev["recon"]) if ev is not None else float("nan")
         ppl, used = (
             code_stats(torch.from_numpy(ev["codes"]), cfg.codebook_size)
@@ -350,7 +236,7 @@ def train(
             "patch": cfg.patch,
             "arch": asdict(model.arch),
             "k_seconds": [cfg.k_min_s, cfg.k_max_s],
-            "steps": steps_done,
+            "steps": fitted.steps,
             "val_rrg": val,
             "val_perplexity": ppl,
             "val_code_usage": used,
@@ -362,30 +248,20 @@ def train(
             save_tensors(tmp, dict(model.state_dict()))
         run.write_json("lam.json", meta)
         _curves(run, cfg)
-        elapsed = time.perf_counter() - t0
         summary = {
             "kind": cfg.kind,
-            "steps": steps_done,
+            "steps": fitted.steps,
             "val_rrg": val,
             "val_perplexity": ppl,
             "val_code_usage": used,
-            "samples": samples,
-            "seconds": elapsed,
-            "samples_per_s": samples / max(elapsed, 1e-9),
-            "world_size": world,
+            "samples": fitted.samples,
+            "seconds": fitted.seconds,
+            "samples_per_s": fitted.samples / max(fitted.seconds, 1e-9),
+            "world_size": dist.world,
         }
     for s in stores:
         s.close()
     return summary
-
-
-def loss_fn(out, target, cbw, cw):
-    """The VQ-VAE loss (a module-level name, so that tests can inject a failure)."""
-    return vq_loss(out, target, cbw, cw)
-
-
-def _noop(n: int = 1) -> None:
-    return None
 
 
 def _curves(run, cfg: TrainLamConfig) -> None:
@@ -431,6 +307,11 @@ def load_lam(run_dir: str | Path, kind: str | tuple[str, ...] | None = None, dev
     meta = json.loads(info.artifact("lam.json").read_text())
     if meta.get("format") != FORMAT:
         raise ConfigError(f"{info.path}/lam.json is not a wbvla LAM")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ConfigError(
+            f"{info.path}/lam.json is format version {meta.get('format_version')}; "
+            f"this wbvla reads version {FORMAT_VERSION}"
+        )
     backbone = make_backbone(
         meta["backbone"], meta["image_size"], meta["patch"], meta.get("backbone_path")
     ).to(device)

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wbvla_cli.contracts import ARM_DOF
 from wbvla_cli.errors import ConfigError
 
 DATASET = "state/joint/position"
@@ -163,7 +164,7 @@ def generate_library(
     """
     rng = np.random.default_rng(seed)
     A = len(default)
-    if A != 14:
+    if A != ARM_DOF:
         raise ConfigError(f"the built-in arm-motion generator needs 14 arm joints, the robot has {A}")
     lo = lower + 0.05 * (upper - lower)
     hi = upper - 0.05 * (upper - lower)

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wbvla_cli.contracts import CRUISE_SPEED
+
 AXES = ("x", "y", "yaw")
 
 
@@ -127,7 +129,7 @@ class CommandConfig:
     mode: str = "discrete"
     goal: str = "uniform"
     v_max: tuple[float, float, float] = (0.5, 0.4, 0.6)
-    cruise: tuple[float, float, float] = (0.3, 0.3, 0.3)
+    cruise: tuple[float, float, float] = CRUISE_SPEED
     move_s: tuple[float, float] = (2.0, 5.0)
     still_s: tuple[float, float] = (1.0, 3.0)
     p_still: float = 0.25

@@ -322,6 +322,10 @@ class TrainLmoConfig:
             raise ConfigError(
                 f"controller '{ctrl.name}' has no stage {bad[0]} (its stages: {', '.join(map(str, ctrl.stages))})"
             )
+        if self.init is None and self.stages[0] == 2 and ctrl.name != "lmo-no-stage1":
+            raise ConfigError(
+                f"stage 2 of '{ctrl.name}' starts from a Stage I policy: pass --init RUN (or --stages 1,2)"
+            )
         require(self.iterations >= 1, f"iterations must be >= 1 (got {self.iterations})")
         require(
             self.iterations_stage2 is None or self.iterations_stage2 >= 1, "iterations_stage2 must be >= 1"

@@ -129,6 +129,10 @@ class ExportedPolicy:
             raise ConfigError(f"policy sidecar {side} is not valid JSON: {e}") from None
         if self.meta.get("format") != SIDECAR_FORMAT:
             raise ConfigError(f"{side} is not a wbvla LMO policy sidecar")
+        if self.meta.get("version") != SIDECAR_VERSION:
+            raise ConfigError(
+                f"{side} is sidecar version {self.meta.get('version')}; this wbvla reads version {SIDECAR_VERSION}"
+            )
         self.dir = side.parent
         self.obs_dim = int(self.meta["observation"]["dim"])
         self.act_dim = int(self.meta["action"]["dim"])

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from wbvla_cli.contracts import CRUISE_SPEED
 from wbvla_cli.errors import ConfigError
 
 
@@ -138,7 +139,7 @@ class PolicyRunner:
                 float(clock["stance"]),
                 clock.get("sweep_rad", (0, 0, 0)),
             )
-            self.sweep_speed = np.asarray(clock.get("sweep_speed", (0.3, 0.3, 0.3)), dtype=np.float64)
+            self.sweep_speed = np.asarray(clock.get("sweep_speed", CRUISE_SPEED), dtype=np.float64)
             leg_pos = {j: i for i, j in enumerate(robot.legs)}
             if [leg_pos.get(j) for j in meta["action"]["joints"]] != list(range(len(robot.legs))):
                 raise ConfigError(

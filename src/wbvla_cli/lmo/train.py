@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from wbvla_cli.errors import ConfigError, RunError
+from wbvla_cli.errors import RunError
 from wbvla_cli.fsutil import atomic_path, write_json
-from wbvla_cli.lmo.config import PPOConfig, TrainLmoConfig, get_controller
+from wbvla_cli.lmo.config import PPOConfig, TrainLmoConfig
 from wbvla_cli.runs import Run, RunInfo
 
 
@@ -112,7 +112,9 @@ def make_runner(env, ppo: PPOConfig, log_dir: Path, on_iteration, device: str):
 def save_runner(runner, path: Path, iterations_done: int) -> None:
     d = runner.alg.save()
     d["iter"] = int(iterations_done)
-    d["infos"] = {"iterations_done": int(iterations_done), "curriculum": runner.env.curriculum_state()}
+    # plain ints and floats only, so that loading needs no pickle (torch.load(weights_only=True))
+    curriculum = {k: float(v) for k, v in runner.env.curriculum_state().items()}
+    d["infos"] = {"iterations_done": int(iterations_done), "curriculum": curriculum}
     with atomic_path(path) as tmp:
         torch.save(d, tmp)
 
@@ -121,7 +123,7 @@ def load_weights(runner, path: Path, full: bool) -> int:
     """Load a checkpoint: everything including the curriculum (resume) or the actor and critic alone (init).
     Returns its iteration."""
     try:
-        d = torch.load(path, weights_only=False, map_location="cpu")
+        d = torch.load(path, weights_only=True, map_location="cpu")  # tensors and plain containers only
     except Exception as e:
         raise RunError(f"checkpoint {path} cannot be read: {str(e).splitlines()[0]}") from None
     load_cfg = None if full else {"actor": True, "critic": True}
@@ -137,8 +139,6 @@ def load_weights(runner, path: Path, full: bool) -> int:
 
 def check_init(info: RunInfo, cfg: TrainLmoConfig) -> Path:
     """The model of a complete train-lmo run usable as ``--init`` for this config."""
-    if info.stage != "train-lmo":
-        raise RunError(f"--init {info.path} is a '{info.stage}' run; expected a 'train-lmo' run")
     rc = info.config
     if rc.get("robot") != cfg.robot:
         raise RunError(f"--init {info.path} trained robot '{rc.get('robot')}', this run is for '{cfg.robot}'")
@@ -165,16 +165,12 @@ LOGGED = (
 )  # fmt: skip
 
 
-def train(run: Run, cfg: TrainLmoConfig, ui, resumed: bool) -> dict[str, Any]:
-    """Train every stage of ``cfg.stages`` in order; each starts from the previous stage's model."""
+def train(run: Run, cfg: TrainLmoConfig, ui, resumed: bool, init_model: Path | None = None) -> dict[str, Any]:
+    """Train every stage of ``cfg.stages`` in order; each starts from the previous stage's model (the first
+    from ``init_model``, the ``--init`` run's model that :func:`check_init` found)."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(max(1, cfg.threads))
-    ctrl = get_controller(cfg.controller)
-    prev_model = check_init(RunInfo.load(cfg.init), cfg) if cfg.init else None
-    if cfg.init is None and cfg.stages[0] == 2 and ctrl.name != "lmo-no-stage1":
-        raise ConfigError(
-            f"stage 2 of '{ctrl.name}' starts from a Stage I policy: pass --init RUN (or --stages 1,2)"
-        )
+    prev_model = init_model
     summary: dict[str, Any] = {"controller": cfg.controller, "robot": cfg.robot, "stages": {}}
     base_it = 0
     for stage in cfg.stages:

@@ -10,12 +10,14 @@ so a resumed run produces the same video as an uninterrupted one.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
 from wbvla_cli.config import require
 from wbvla_cli.runs import Run
+from wbvla_cli.stage import Context, Result, Stage
 
 MOTIONS = ("stand", "squat", "stand-squat")
 
@@ -241,3 +243,23 @@ def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str
         summary["stand_com_sway_m_max"] = float(np.max(summary_envs["stand_com_sway_m"]))
     run.write_json("summary.json", {**summary, "per_env": summary_envs})
     return summary
+
+
+class SimStage(Stage[SimDemoConfig]):
+    """``wbvla sim``: the foundation check (stand, squat, head camera)."""
+
+    name = "sim"
+    config = SimDemoConfig
+
+    def default_name(self, cfg: SimDemoConfig) -> str:
+        return Path(cfg.robot).stem[:32] or "run"
+
+    def check(self, cfg: SimDemoConfig) -> None:
+        check(cfg)
+
+    def run(self, run: Run, cfg: SimDemoConfig, ctx: Context) -> Result:
+        summary = run_stand_squat(run, cfg, ctx.ui, ctx.resumed)
+        msg = f"falls={summary['falls']}" + (
+            f" squat depth={summary['squat_depth_m_min']:.3f} m" if "squat_depth_m_min" in summary else ""
+        )
+        return Result(summary=summary, json=summary, message=msg)

@@ -39,3 +39,7 @@ def check_variant(task: Task, variant: str) -> str:
             f"variants: {', '.join(task.variants)}"
         )
     return variant
+
+
+# registers `collect-ego --synthetic teleop` with the data package's generator registry
+from wbvla_cli.tasks import demos as _demos  # noqa: E402, F401

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from wbvla_cli.data import generators
 from wbvla_cli.data import primitives as P
 from wbvla_cli.data.store import SegmentData
 
@@ -148,3 +149,52 @@ def episode_table(store) -> list[dict]:
             "steps": int(clip.length),
         })  # fmt: skip
     return rows
+
+
+# ------------------------------------------------------------------ collect-ego --synthetic teleop
+def _generator(settings: dict[str, Any], seed: int) -> TeleopGenerator:
+    return TeleopGenerator(TeleopConfig(**settings), seed)
+
+
+def _settings(cfg) -> dict[str, Any]:
+    return {"task": cfg.task, "variant": cfg.variant, "executor": cfg.executor, "robot": cfg.robot,
+            "size": cfg.size}  # fmt: skip
+
+
+def _check(cfg) -> None:
+    from wbvla_cli import tasks
+    from wbvla_cli.robots import registry
+    from wbvla_cli.tasks import executors
+    from wbvla_cli.tasks.world import check_robot
+
+    tasks.check_variant(tasks.get(cfg.task or ""), cfg.variant)
+    robot = registry.get(cfg.robot)
+    check_robot(robot)
+    executors.make(cfg.executor, robot)
+
+
+def _summarise(run, store) -> dict[str, Any]:
+    episodes = episode_table(store)
+    run.write_json("episodes.json", episodes)
+    return {
+        "episodes": {
+            "total": len(episodes),
+            "success": sum(r["success"] for r in episodes),
+            "subgoals": {
+                k: sum(r["subgoals"][k]["success"] for r in episodes)
+                for k in (episodes[0]["subgoals"] if episodes else {})
+            },
+        }
+    }
+
+
+SOURCE = generators.SyntheticSource(
+    "teleop",
+    f"{__name__}:_generator",
+    _settings,
+    "task",
+    label="episodes",
+    check=_check,
+    summarise=_summarise,
+)
+generators.register(SOURCE)

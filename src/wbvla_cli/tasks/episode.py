@@ -5,9 +5,11 @@ predicate holds for ``hold_s`` (0.3 s) after the previous one succeeded, and whe
 a fall, a policy failure) every later one counts as failed. A subgoal's duration is measured from the
 previous subgoal's success (the first from the instruction, t = 0), in simulated seconds.
 
-A policy maps an :class:`Observation` to ``(arm_targets (14), gripper closures (2), command (4))``. An
-action that is not finite, or lies outside the ranges of :func:`check_action`, ends the episode with that
-reason recorded; the evaluation goes on with the next episode.
+A task policy maps a :class:`~wbvla_cli.contracts.RobotObservation` (head RGB, proprioception, instruction,
+time: nothing privileged) to a :class:`~wbvla_cli.contracts.WholeBodyAction`; only the scripted
+teleoperator (``privileged = True``) gets a :class:`~wbvla_cli.contracts.PrivilegedObservation` with the
+simulator in it. An action that is not finite, or lies outside the ranges of :func:`check_action`, ends the
+episode with that reason recorded; the evaluation goes on with the next episode.
 """
 
 from __future__ import annotations
@@ -18,23 +20,20 @@ from typing import Any
 
 import numpy as np
 
+from wbvla_cli.contracts import (
+    CONTROL_DT,
+    VLA_RATE_HZ,
+    EpisodeStart,
+    PrivilegedObservation,
+    Proprioception,
+    RobotObservation,
+    WholeBodyAction,
+)
 from wbvla_cli.tasks.executors import MAX_DROP
 from wbvla_cli.tasks.world import TaskWorld
 
-POLICY_HZ = 10.0
+POLICY_HZ = VLA_RATE_HZ
 ARM_TOLERANCE = 0.1  # rad beyond a joint limit that a target may lie before it counts as out of range
-
-
-@dataclass
-class Observation:
-    time: float
-    image: np.ndarray | None  # head camera RGB (H, W, 3) uint8, when the policy or a recorder wants it
-    joint_pos: np.ndarray
-    joint_vel: np.ndarray
-    base_quat: np.ndarray
-    stance_height: float  # pelvis height above the floor (m)
-    instruction: str
-    world: TaskWorld  # privileged: the scripted teleoperator reads it, a learned policy must not
 
 
 @dataclass
@@ -84,7 +83,22 @@ def check_action(
     return ""
 
 
-Recorder = Callable[[Observation, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+Recorder = Callable[[RobotObservation, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+
+
+def episode_start(world: TaskWorld, image_size: int) -> EpisodeStart:
+    """What a robot's policy is told at the start of an episode."""
+    return EpisodeStart(
+        instruction=world.layout.instruction, robot=world.robot.name, arm_joints=tuple(world.robot.arms),
+        arm_default=world.default[world.arms].copy(), arm_lower=world.q_lower[world.arms].copy(),
+        arm_upper=world.q_upper[world.arms].copy(), stance_height=float(world.h_nom), image_size=image_size,
+    )  # fmt: skip
+
+
+def observe(world: TaskWorld, image: np.ndarray | None) -> RobotObservation:
+    proprio = Proprioception(world.joint_pos.copy(), world.joint_vel.copy(), world.base_quat.copy(),
+                             float(world.base_pos[2]))  # fmt: skip
+    return RobotObservation(world.time, image, proprio, world.layout.instruction)
 
 
 def run_episode(
@@ -104,8 +118,12 @@ def run_episode(
 ) -> EpisodeResult:
     """Run one episode to success, failure or the layout's time limit."""
     executor.reset(world)
-    policy.reset(world, executor)
-    inner = max(1, int(round(1.0 / POLICY_HZ / 0.02)))  # 50 Hz executor steps per policy step
+    privileged = bool(getattr(policy, "privileged", False))
+    if privileged:
+        policy.reset_privileged(world, executor)
+    else:
+        policy.reset(episode_start(world, image_size))
+    inner = max(1, int(round(1.0 / POLICY_HZ / CONTROL_DT)))  # 50 Hz executor steps per policy step
     names = task.subgoals
     done: list[float | None] = [None, None]
     since: float | None = None
@@ -115,10 +133,12 @@ def run_episode(
     limit = world.layout.max_seconds
     while world.time < limit and reason == "" and done[-1] is None:
         img = world.head_frame(image_size) if image_size and (policy.needs_image or recorder) else None
-        obs = Observation(world.time, img, world.joint_pos, world.joint_vel, world.base_quat,
-                          float(world.base_pos[2]), world.layout.instruction, world)  # fmt: skip
+        obs = observe(world, img)
         try:
-            arm, grip, cmd = policy.act(obs)
+            action = WholeBodyAction.coerce(
+                policy.act(PrivilegedObservation(obs, world) if privileged else obs)
+            )
+            arm, grip, cmd = action.arm, action.gripper, action.command
         except Exception as e:  # a policy's own failure fails its episode, not the evaluation
             reason = f"the policy raised {type(e).__name__}: {e}"
             break

@@ -21,14 +21,14 @@ import math
 import mujoco
 import numpy as np
 
+from wbvla_cli.contracts import CONTROL_DT, CRUISE_SPEED, MAX_SQUAT_DROP
 from wbvla_cli.errors import ConfigError
 from wbvla_cli.lmo.commands import ReferenceShaper, ShapingConfig
 from wbvla_cli.lmo.runtime import RobotState
 from wbvla_cli.robots.posture import squat_pose
 
-CONTROL_DT = 0.02  # 50 Hz
-MAX_DROP = 0.15  # the LMO interface's deepest squat (m below the standing pelvis height)
-CRUISE = (0.3, 0.3, 0.3)  # m/s, m/s, rad/s: the LMO Stage II and eval-sim speeds
+MAX_DROP = MAX_SQUAT_DROP
+CRUISE = CRUISE_SPEED  # m/s, m/s, rad/s: the LMO Stage II and eval-sim speeds
 
 _SQUAT_CACHE: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -119,7 +119,7 @@ class LmoExecutor:
     """A trained LMO (or velocity) controller from ``train-lmo`` on the full physics."""
 
     def __init__(self, spec: str, robot):
-        from wbvla_cli.evaluation import policies as P
+        from wbvla_cli.lmo import controllers as P
 
         try:
             kind, path = P.resolve(spec)

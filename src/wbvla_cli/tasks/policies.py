@@ -1,7 +1,9 @@
-"""Policies for the task suite, behind one interface (``reset(world, executor)``, ``act(obs)``, ``needs_image``).
+"""Task policies (:class:`~wbvla_cli.contracts.TaskPolicy`): ``reset(start)``, ``act(obs) -> WholeBodyAction``,
+``needs_image``.
 
-- ``scripted``: the scripted teleoperator (:mod:`wbvla_cli.tasks.teleop`), privileged;
-- ``python:MODULE:FACTORY``: any object built by ``FACTORY(task, robot)``, for methods outside wbvla;
+- ``scripted``: the scripted teleoperator (:mod:`wbvla_cli.tasks.teleop`), the one privileged policy;
+- ``python:MODULE:FACTORY``: any object built by ``FACTORY(task, robot)``, for methods outside wbvla; it
+  sees what a robot has (a :class:`~wbvla_cli.contracts.RobotObservation`), nothing of the simulator;
 - a run directory: a VLA of the ``finetune`` stage, for the robot evaluated.
 """
 
@@ -76,8 +78,19 @@ def make(spec: str, task, robot):
         for attr in ("reset", "act"):
             if not callable(getattr(pol, attr, None)):
                 raise ConfigError(f"--policy {spec}: the policy has no {attr}() method")
+        if getattr(pol, "privileged", False):
+            raise ConfigError(f"--policy {spec}: only the scripted teleoperator may read the simulator")
         if not hasattr(pol, "needs_image"):
             pol.needs_image = True
         return pol
     check(spec, robot.name)
     raise AssertionError("unreachable")  # pragma: no cover
+
+
+def input_entry(spec: str) -> dict:
+    """The manifest entry of a task policy read as a parent (a run by its manifest hash)."""
+    if spec == "scripted" or spec.startswith("python:"):
+        return {"policy": spec}
+    from wbvla_cli.runs import RunInfo
+
+    return {**RunInfo.load(spec).as_input(), "policy": spec}

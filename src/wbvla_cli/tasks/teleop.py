@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from wbvla_cli.contracts import PrivilegedObservation, WholeBodyAction
 from wbvla_cli.tasks.world import HANDS, TaskWorld
 
 Vec = np.ndarray
@@ -254,11 +255,12 @@ class ScriptedTeleop:
 
     name = "scripted"
     needs_image = False
+    privileged = True  # it reads the simulator: object poses, the layout
 
     def __init__(self, task):
         self.task = task
 
-    def reset(self, world: TaskWorld, executor) -> None:
+    def reset_privileged(self, world: TaskWorld, executor) -> None:
         self.world, self.executor = world, executor
         self.ik = ArmIK(world)
         self.state = TeleopState(
@@ -280,9 +282,9 @@ class ScriptedTeleop:
     def finished(self) -> bool:
         return self.index >= len(self.phases)
 
-    def act(self, obs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def act(self, obs: PrivilegedObservation) -> WholeBodyAction:
         if not self.finished and self.phases[self.index].step(self):
             self.state.command[:3] = 0.0
             self._next()
         s = self.state
-        return self.ik.q_cmd.copy(), s.closure.copy(), s.command.copy()
+        return WholeBodyAction(self.ik.q_cmd.copy(), s.closure.copy(), s.command.copy())

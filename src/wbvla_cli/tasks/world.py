@@ -24,6 +24,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from wbvla_cli.contracts import ARM_DOF, GRIPPERS
 from wbvla_cli.errors import ConfigError  # noqa: E402
 from wbvla_cli.robots.model import compile_spec  # noqa: E402
 from wbvla_cli.robots.posture import standing_qpos  # noqa: E402
@@ -62,7 +63,7 @@ def check_robot(robot: RobotSpec) -> None:
 
     sites = {s.name for s in robot_mjspec(robot).sites}
     missing = [f"{h}_grasp" for h in HANDS if f"{h}_grasp" not in sites]
-    if len(robot.arms) != 14 or len(robot.grippers) != 2 or missing:
+    if len(robot.arms) != ARM_DOF or len(robot.grippers) != GRIPPERS or missing:
         raise ConfigError(
             f"robot '{robot.name}': the task suite needs two 7-joint arms with grippers and sites left_grasp and "
             f"right_grasp (it has {len(robot.arms)} arm joints, {len(robot.grippers)} grippers"

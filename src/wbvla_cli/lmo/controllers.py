@@ -1,4 +1,5 @@
-"""Controllers evaluated by eval-sim, behind one interface.
+"""Locomotion controllers (the :class:`~wbvla_cli.contracts.LocomotionController` seam), found by name or
+path; eval-sim's protocols and the task suite's ``lmo:RUN`` executor both run them.
 
 ``Controller.act(sim, command, targets) -> (targets, ok)`` writes leg (or all) PD targets for n envs given the
 protocol's command (n, 4) = (v_x, v_y, w_z, h*) as commanded velocities; each controller maps it to its own
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wbvla_cli.contracts import CRUISE_SPEED
 from wbvla_cli.errors import ConfigError
 from wbvla_cli.lmo.export import ExportedPolicy
 from wbvla_cli.lmo.runtime import PolicyRunner, RobotState
@@ -54,7 +56,7 @@ class ExportedController:
         self.robot_name = meta["robot"]
         cs = meta["command_space"]
         self.mode = cs["mode"]
-        self.cruise = np.array(cs.get("cruise", [0.3, 0.3, 0.3]), dtype=np.float64)
+        self.cruise = np.array(cs.get("cruise", CRUISE_SPEED), dtype=np.float64)
         self.control_rate = float(meta["control_rate_hz"])
         self.physics_dt = float(meta["physics_dt"])
         self.decimation = int(meta["decimation"])
@@ -119,3 +121,21 @@ def load(spec: str, robot, num_envs: int):
     if spec in shipped.SHIPPED:
         ctl.name = spec  # tables name a reference controller as the user did
     return ctl
+
+
+def input_entry(spec: str) -> dict:
+    """The manifest entry of a controller read as a parent: a complete run by its manifest hash, a shipped
+    controller by name, an export directory by its sidecar's hash; built-ins by name."""
+    from wbvla_cli import fsutil
+    from wbvla_cli import policies as shipped
+    from wbvla_cli.runs import MANIFEST, RunInfo
+
+    kind, path = resolve(spec)
+    if path is None:
+        return {"controller": spec, "kind": "builtin"}
+    entry = {"controller": spec, "sidecar_sha256": fsutil.sha256_file(path / "policy.json")}
+    if spec in shipped.SHIPPED:
+        return {**entry, "kind": "shipped"}
+    if (path / MANIFEST).is_file():
+        return {**RunInfo.load(path).as_input(), **entry}
+    return {**entry, "path": str(path)}
