@@ -70,7 +70,7 @@ app.command("arm-motion", help="Write the built-in arm-motion clip library in th
 
 
 # the subcommands whose repeatable options take several values after one flag (a shell glob)
-_MULTI_VALUE = {
+_MULTI_VALUE: dict[str, set[str]] = {
     name: getattr(fn, "multi_value_flags", set())
     for name, fn in (
         ("collect-ego", collect_cmd.collect_ego),

@@ -139,7 +139,7 @@ def start_run(stage: Stage[C], common: Common, overrides: Mapping[str, Any]) -> 
     cls = stage.config
     if common.resume is not None:
         info = Run.resumable(common.resume, stage.name)
-        stored = cfgmod.build(cls, info.config)
+        stored: C = cfgmod.build(cls, info.config)
         given = dict(overrides)
         if common.config:
             given = {**cfgmod.load_file(common.config), **given}
@@ -153,7 +153,7 @@ def start_run(stage: Stage[C], common: Common, overrides: Mapping[str, Any]) -> 
                 )
         prepared = stage.check(stored)
         return Run.resume(common.resume, stage.name), stored, True, prepared
-    cfg = build_config(cls, common, overrides)
+    cfg: C = build_config(cls, common, overrides)
     name = validate_name(common.name or safe_name(stage.default_name(cfg)))
     prepared = stage.check(cfg)
     run = Run.create(common.runs_root, stage.name, name, cfgmod.to_dict(cfg), kind=stage.kind(cfg),

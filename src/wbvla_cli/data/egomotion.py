@@ -83,15 +83,11 @@ def pair_motion(g0: np.ndarray, g1: np.ndarray, K: np.ndarray, cfg: LabelConfig)
     )
     if p0 is None or len(p0) < cfg.min_tracks:
         return None
-    lk = {
-        "winSize": (11, 11),
-        "maxLevel": 2,
-        "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03),
-    }
-    p1, st, _ = cv2.calcOpticalFlowPyrLK(g0, g1, p0, None, **lk)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(g0, g1, p0, None, winSize=(11, 11), maxLevel=2, criteria=criteria)  # type: ignore[call-overload]
     if p1 is None:
         return None
-    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(g1, g0, p1, None, **lk)
+    p0b, st2, _ = cv2.calcOpticalFlowPyrLK(g1, g0, p1, None, winSize=(11, 11), maxLevel=2, criteria=criteria)  # type: ignore[call-overload]
     ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1) < 0.7)
     a = p0.reshape(-1, 2)[ok].astype(np.float64)
     b = p1.reshape(-1, 2)[ok].astype(np.float64)
@@ -292,5 +288,9 @@ def segment(
         label = LABELS[li]
         _, conf = vote([m for m in motions[a : b + 1]])
         agree = np.mean([raw[i] == label for i in range(a, b + 1)])
-        out.append(Segment(int(f0), int(f1), label, float(min(conf, agree) if label != P.STILL else agree)))
+        out.append(
+            Segment(
+                int(f0), int(f1), label, min(float(conf), float(agree)) if label != P.STILL else float(agree)
+            )
+        )
     return out

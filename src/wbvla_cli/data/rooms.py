@@ -26,6 +26,11 @@ def _rgb(rng: np.random.Generator, lo: float = 0.15, hi: float = 0.9) -> list[fl
     return [float(x) for x in rng.uniform(lo, hi, 3)]
 
 
+def _rgba(rng: np.random.Generator, lo: float = 0.15, hi: float = 0.9) -> tuple[float, float, float, float]:
+    r, g, b = _rgb(rng, lo, hi)
+    return (r, g, b, 1.0)
+
+
 @dataclass
 class Room:
     """A compiled room: the model, the rig's mocap index and camera, and where the props are."""
@@ -206,8 +211,8 @@ def build_room(
         )
     goal_half: dict[str, tuple[float, float, float]] = {}
     for kind in GOAL_KINDS:
-        half = tuple(float(x) for x in rng.uniform(0.06, 0.2, 3))
-        goal_half[kind] = half  # type: ignore[assignment]
+        hx, hy, hz = (float(x) for x in rng.uniform(0.06, 0.2, 3))
+        goal_half[kind] = gh = (hx, hy, hz)
         body = world.add_body(name=f"goal_{kind}", mocap=True, pos=[0, 0, PARK_Z])
         body.add_geom(
             type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=[0, 0, half[2]], rgba=[*_rgb(rng), 1.0]
@@ -248,19 +253,17 @@ def build_room(
             th = float(rng.uniform(0.5, 0.9))
             add_prop(
                 world,
-                Prop("table", (x, y), yaw=yaw, size=(0.35, 0.6, th / 2), rgba=(*_rgb(rng, 0.3, 0.8), 1.0)),
+                Prop("table", (x, y), yaw=yaw, size=(0.35, 0.6, th / 2), rgba=_rgba(rng, 0.3, 0.8)),
                 idx,
             )
             idx += 1
-            add_prop(world, Prop(GOAL_KINDS[int(rng.integers(4))], (x, y), z=th, rgba=(*_rgb(rng), 1.0)), idx)
+            add_prop(world, Prop(GOAL_KINDS[int(rng.integers(4))], (x, y), z=th, rgba=_rgba(rng)), idx)
             idx += 1
         elif r < 0.8:
-            add_prop(world, Prop("cart", (x, y), yaw=yaw, rgba=(*_rgb(rng, 0.2, 0.6), 1.0)), idx)
+            add_prop(world, Prop("cart", (x, y), yaw=yaw, rgba=_rgba(rng, 0.2, 0.6)), idx)
             idx += 1
         else:
-            add_prop(
-                world, Prop(GOAL_KINDS[int(rng.integers(4))], (x, y), yaw=yaw, rgba=(*_rgb(rng), 1.0)), idx
-            )
+            add_prop(world, Prop(GOAL_KINDS[int(rng.integers(4))], (x, y), yaw=yaw, rgba=_rgba(rng)), idx)
             idx += 1
     fovy = float(rng.uniform(*fovy_range))
     rig = world.add_body(name="rig", mocap=True, pos=[0, 0, 1.5])

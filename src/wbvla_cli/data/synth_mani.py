@@ -60,6 +60,11 @@ class ManiSynthConfig:
             raise ConfigError("--size must be in [16, 1024] for synthetic clips")
 
 
+def _three(a) -> tuple[float, float, float]:
+    x, y, z = (float(v) for v in a)
+    return (x, y, z)
+
+
 def _smooth(u: float) -> float:
     u = min(max(u, 0.0), 1.0)
     return u * u * (3 - 2 * u)
@@ -88,14 +93,14 @@ class ManiGenerator:
                 "table",
                 (self.table_x + 0.3, 0.0),
                 size=(0.32, 0.6, self.table_h / 2),
-                rgba=(*[float(c) for c in rng.uniform(0.3, 0.8, 3)], 1.0),
+                rgba=(*_three(rng.uniform(0.3, 0.8, 3)), 1.0),
                 name="table",
             )
         ]
         self.objects = []
         for i in range(3):
             kind = OBJECTS[int(rng.integers(len(OBJECTS)))]
-            half = tuple(float(x) for x in rng.uniform([0.03, 0.03, 0.035], [0.05, 0.055, 0.07]))
+            half = _three(rng.uniform([0.03, 0.03, 0.035], [0.05, 0.055, 0.07]))
             colour = list(COLOURS)[int(rng.integers(len(COLOURS)))]
             name = f"obj{i}"
             props.append(
@@ -160,7 +165,7 @@ class ManiGenerator:
         mujoco.mj_kinematics(m, d)
 
     def _place_objects(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        spots = []
+        spots: list[np.ndarray] = []
         pos = {}
         for name, _kind, _c, half in self.objects:
             for _ in range(50):

@@ -58,6 +58,9 @@ class PatchBackbone(nn.Module):
 
 
 class Dinov2Backbone(nn.Module):
+    mean: torch.Tensor  # buffers
+    std: torch.Tensor
+
     """A frozen DINOv2 from a local directory, never downloaded. Two layouts are read:
 
     * Hugging Face format (``config.json`` with ``model_type`` dinov2 or dinov2_with_registers, and
@@ -153,7 +156,7 @@ class Dinov2Backbone(nn.Module):
         return out[:, self.skip :]
 
 
-def make_backbone(kind: str, image_size: int, patch: int, path: str | None) -> nn.Module:
+def make_backbone(kind: str, image_size: int, patch: int, path: str | None) -> PatchBackbone | Dinov2Backbone:
     if kind == "patch":
         return PatchBackbone(image_size, patch)
     if kind == "dinov2":

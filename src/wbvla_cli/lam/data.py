@@ -110,7 +110,7 @@ def eval_pairs(
     store: ClipStore, clips: list[int], k_seconds: float, per_clip: int = 8
 ) -> list[tuple[int, int, int]]:
     """Deterministic pairs for evaluation: ``per_clip`` evenly spaced starts per clip at a fixed gap."""
-    out = []
+    out: list[tuple[int, int, int]] = []
     for i in clips:
         c = store.clips[i]
         k = max(1, round(k_seconds * c.fps))

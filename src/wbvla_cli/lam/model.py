@@ -96,6 +96,8 @@ class VectorQuantizer(nn.Module):
     the small codebooks of LAMs, unnormalised latents collapsed onto one entry on our data.
     """
 
+    usage: torch.Tensor  # (size,) a buffer
+
     def __init__(self, size: int, dim: int):
         super().__init__()
         self.codebook = nn.Parameter(torch.randn(size, dim) / math.sqrt(dim))
@@ -125,7 +127,7 @@ class LatentActionModel(nn.Module):
         self.queries = nn.Parameter(torch.randn(1, arch.latent_tokens, D) * 0.02)
         self.pool = CrossBlock(D, arch.heads, arch.mlp_ratio)
         self.to_z = nn.Sequential(nn.LayerNorm(D), nn.Linear(D, arch.code_dim, bias=False))
-        self.vq = VectorQuantizer(arch.codebook_size, arch.code_dim)
+        self.vq: VectorQuantizer = VectorQuantizer(arch.codebook_size, arch.code_dim)
         self.dec_embed = nn.Linear(arch.token_dim, D)
         self.dec_pos = nn.Parameter(torch.zeros(1, arch.num_tokens, D))
         self.from_code = nn.Linear(arch.code_dim, D)

@@ -132,7 +132,7 @@ def val_pairs(
     cfg: TrainLamConfig, stores: list[ClipStore], limit: int = 256
 ) -> list[tuple[int, int, int, int]]:
     k = 0.5 * (cfg.k_min_s + cfg.k_max_s)
-    out = []
+    out: list[tuple[int, int, int, int]] = []
     for si, s in enumerate(stores):
         domain = None if cfg.kind == "shared" else cfg.kind
         ids = s.select(split="val", domain=domain)

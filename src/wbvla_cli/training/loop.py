@@ -99,7 +99,10 @@ class StepOutput:
 class TrainTask(Protocol):
     """What a stage gives :func:`fit`."""
 
-    model: torch.nn.Module  # checkpointed as model.*; wrapped in DDP under torchrun
+    @property
+    def model(self) -> torch.nn.Module:
+        """The model trained: checkpointed as model.*; wrapped in DDP under torchrun."""
+        ...
 
     def step(self, step: int, module: torch.nn.Module) -> StepOutput:
         """Forward pass and loss of step ``step`` (``module`` is the model, or its DDP wrapper)."""
