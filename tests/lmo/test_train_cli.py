@@ -209,11 +209,9 @@ def test_kill_and_resume_continues_from_the_checkpoint(tmp_path):
 def test_init_checks_stage_robot_and_controller(tmp_path):
     from wbvla_cli.errors import RunError
     from wbvla_cli.lmo.config import TrainLmoConfig
-    from wbvla_cli.lmo.train import check_init
-    from wbvla_cli.runs import RunInfo
-
     from wbvla_cli.lmo.stage import TrainLmoStage
-    from wbvla_cli.runs import Run
+    from wbvla_cli.lmo.train import check_init
+    from wbvla_cli.runs import Run, RunInfo
 
     sim_run = Run.create(tmp_path, "sim", "not-lmo", {"robot": "x2"})
     sim_run.finish({})

@@ -211,24 +211,24 @@ def build_room(
         )
     goal_half: dict[str, tuple[float, float, float]] = {}
     for kind in GOAL_KINDS:
-        hx, hy, hz = (float(x) for x in rng.uniform(0.06, 0.2, 3))
-        goal_half[kind] = gh = (hx, hy, hz)
+        gx, gy, gz = (float(x) for x in rng.uniform(0.06, 0.2, 3))
+        goal_half[kind] = half_g = (gx, gy, gz)
         body = world.add_body(name=f"goal_{kind}", mocap=True, pos=[0, 0, PARK_Z])
         body.add_geom(
-            type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=[0, 0, half[2]], rgba=[*_rgb(rng), 1.0]
+            type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half_g), pos=[0, 0, half_g[2]], rgba=[*_rgb(rng), 1.0]
         )
         if kind in ("basket", "carton"):  # a rim, so that open containers read as containers
             body.add_geom(
                 type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[half[0] * 1.05, half[1] * 1.05, 0.01],
-                pos=[0, 0, 2 * half[2]],
+                size=[half_g[0] * 1.05, half_g[1] * 1.05, 0.01],
+                pos=[0, 0, 2 * half_g[2]],
                 rgba=[*_rgb(rng, 0.05, 0.5), 1.0],
             )
         if kind == "paper_bag":
             body.add_geom(
                 type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                 size=[0.006, 0, 0],
-                fromto=[0, -half[1] * 0.5, 2 * half[2] + 0.04, 0, half[1] * 0.5, 2 * half[2] + 0.04],
+                fromto=[0, -half_g[1] * 0.5, 2 * half_g[2] + 0.04, 0, half_g[1] * 0.5, 2 * half_g[2] + 0.04],
                 rgba=[0.6, 0.45, 0.3, 1],
             )
     # furniture along the walls, facing the room
