@@ -5,8 +5,10 @@
 All figures come from one run (the machines are noisy: compare ratios, not absolute rates).
 raw_steps_per_s: single-thread mj_step on one MjData. batched_steps_per_s_{1,2}t: physics steps per
 second of the batched simulator at N envs with 1 and 2 threads (decimation 4, PD targets held).
-ratio_1t = batched_1t / raw; ratio_2t = batched_2t / (2 x raw). render_fps_{128,224}: head-camera
-frames per second in a scene with props.
+ratio_1t = batched_1t / raw; ratio_2t = batched_2t / (2 x raw). ratio_{1,2}t_persistent: the same with one
+MjData kept per env (mujoco.batch's persistent mode, which BatchedSim used before: under MuJoCo 4.1 its
+memory traffic costs about a fifth of the throughput). render_fps_{128,224}: head-camera frames per second in
+a scene with props.
 """
 
 from __future__ import annotations
@@ -45,8 +47,10 @@ def raw_rate(scene, seconds: float) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def batched_rate(scene, num_envs: int, threads: int, seconds: float, decimation: int = 4) -> float:
-    sim = BatchedSim(scene, num_envs, threads=threads, decimation=decimation)
+def batched_rate(
+    scene, num_envs: int, threads: int, seconds: float, decimation: int = 4, persistent: bool = False
+) -> float:
+    sim = BatchedSim(scene, num_envs, threads=threads, decimation=decimation, persistent=persistent)
     targets = np.broadcast_to(
         compensated_targets(scene, scene.robot.default_vector()), (num_envs, sim.nj)
     ).copy()
@@ -82,12 +86,15 @@ def main(argv: list[str] | None = None) -> int:
     spec = robots.get(args.robot)
     bare = build_scene(spec)  # physics figures: robot on a floor
     # interleave raw and batched measurements so drift in machine load affects both alike
-    raw, b1, b2 = [], [], []
+    raw, b1, b2, p1, p2 = [], [], [], [], []
     for _ in range(2):
         raw.append(raw_rate(bare, args.seconds / 2))
         b1.append(batched_rate(bare, args.num_envs, 1, args.seconds / 2))
         b2.append(batched_rate(bare, args.num_envs, 2, args.seconds / 2))
+        p1.append(batched_rate(bare, args.num_envs, 1, args.seconds / 2, persistent=True))
+        p2.append(batched_rate(bare, args.num_envs, 2, args.seconds / 2, persistent=True))
     raw_r, b1_r, b2_r = float(np.mean(raw)), float(np.mean(b1)), float(np.mean(b2))
+    p1_r, p2_r = float(np.mean(p1)), float(np.mean(p2))
     props = build_scene(spec, SceneSpec(props=default_props()))
     out = {
         "robot": spec.name,
@@ -99,6 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         "batched_steps_per_s_2t": round(b2_r),
         "ratio_1t": round(b1_r / raw_r, 3),
         "ratio_2t": round(b2_r / (2 * raw_r), 3),
+        "ratio_1t_persistent": round(p1_r / raw_r, 3),
+        "ratio_2t_persistent": round(p2_r / (2 * raw_r), 3),
         "control_steps_per_s_2t": round(b2_r / 4),
         "render_fps_128": round(render_rate(props, 128, args.render_frames), 1),
         "render_fps_224": round(render_rate(props, 224, args.render_frames), 1),

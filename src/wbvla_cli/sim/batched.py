@@ -47,7 +47,13 @@ class BatchedSim:
     """N environments of ``scene``; control at ``1 / (timestep * decimation)`` Hz."""
 
     def __init__(
-        self, scene: Scene, num_envs: int, threads: int = 1, decimation: int = 4, max_action_delay: int = 0
+        self,
+        scene: Scene,
+        num_envs: int,
+        threads: int = 1,
+        decimation: int = 4,
+        max_action_delay: int = 0,
+        persistent: bool = False,
     ):
         if int(num_envs) < 1:
             raise ConfigError(f"num_envs must be >= 1 (got {num_envs})")
@@ -60,7 +66,13 @@ class BatchedSim:
         self.num_envs = int(num_envs)
         self.decimation = int(decimation)
         self.threads = int(threads)
-        self.batch = mujoco.batch.Batch(self.model, nsim=self.num_envs, nthread=self.threads, persistent=True)
+        # Not persistent by default: each thread steps the state rows through its own MjData, which stays in
+        # cache. One MjData per env (persistent=True) measured about 20 % slower at 256 envs under MuJoCo 4.1,
+        # whose faster mj_step leaves memory traffic the larger share (benchmarks/sim_throughput.py reports
+        # both, docs/simulation.md); the results are identical, since a row holds the whole integration state.
+        self.batch = mujoco.batch.Batch(
+            self.model, nsim=self.num_envs, nthread=self.threads, persistent=bool(persistent)
+        )
         b = self.batch
         self._qpos = b.bind("qpos")
         self._qvel = b.bind("qvel")
@@ -325,8 +337,10 @@ class BatchedSim:
         self.batch.set_const(self._ids(env_ids))
 
     def env_data(self, env: int, data: mujoco.MjData | None = None) -> mujoco.MjData:
-        """A full MjData of one env (for rendering or any mj_ function)."""
-        return self.batch.get_data(int(env), data)
+        """A full MjData of one env (for rendering or any mj_ function), its derived fields computed."""
+        d = self.batch.get_data(int(env), data)
+        mujoco.mj_forward(self.env_model(env), d)
+        return d
 
     def env_model(self, env: int) -> mujoco.MjModel:
         return self.batch.get_model(int(env))
