@@ -7,11 +7,12 @@ TORCH_PIN ?= torch==2.13.0
 RUNS ?= runs
 export MUJOCO_GL ?= egl
 
-.PHONY: help venv install install-dev demo test lint typecheck bench clean
+.PHONY: help venv install install-dev demo test test-quick lint typecheck bench clean
 
 help:
 	@echo "make demo   - create $(VENV), install wbvla, run the pipeline on embedded defaults into $(RUNS)/"
-	@echo "make test   - create $(VENV), install wbvla[g1,dev], run the test suite"
+	@echo "make test   - create $(VENV), install wbvla[g1,dev], run the test suite (what CI runs)"
+	@echo "make test-quick - the same without the end-to-end runs marked slow (an inner loop, not a check)"
 	@echo "make lint   - ruff format check and lint;  make typecheck - mypy on the library"
 	@echo "make bench  - run the benchmarks (JSON on stdout)"
 
@@ -50,6 +51,9 @@ demo: install
 
 test: install-dev
 	$(BIN)/python -m pytest -q
+
+test-quick: install-dev
+	$(BIN)/python -m pytest -q -m "not slow"
 
 lint: install-dev
 	$(BIN)/ruff format --check src tests benchmarks examples

@@ -29,6 +29,25 @@ def run_cli(
     return proc
 
 
+def run_cli_here(*args: str) -> subprocess.CompletedProcess:
+    """Run the CLI's entry point in this process (for inputs refused before any work starts: a fraction of a
+    second instead of a fresh interpreter's import time). Same result type as :func:`run_cli`."""
+    import contextlib
+    import io
+
+    from wbvla_cli.cli.app import main
+
+    out, err = io.StringIO(), io.StringIO()
+    code: int | str | None = 0
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            main(list(args))
+        except SystemExit as e:
+            code = e.code
+    rc = code if isinstance(code, int) else (0 if code is None else 1)
+    return subprocess.CompletedProcess(["wbvla", *args], rc, out.getvalue(), err.getvalue())
+
+
 def assert_one_line_error(proc: subprocess.CompletedProcess, *fragments: str) -> None:
     assert proc.returncode != 0, proc.stdout
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, run_cli, run_cli_here
 
 FAST = ["--stand-seconds", "1", "--quiet"]
 
@@ -116,12 +116,9 @@ def test_config_file_and_override(tmp_path):
         (["robots", "x3"], ["unknown robot"]),
     ],
 )
-def test_user_errors_are_one_line(tmp_path, args, fragments):
-    proc = (
-        run_cli(*args, "--runs-root", str(tmp_path), cwd=tmp_path)
-        if args[0] == "sim"
-        else run_cli(*args, cwd=tmp_path)
-    )
+def test_user_errors_are_one_line(tmp_path, monkeypatch, args, fragments):
+    monkeypatch.chdir(tmp_path)  # relative paths (missing.yaml) resolve there
+    proc = run_cli_here(*args, "--runs-root", str(tmp_path)) if args[0] == "sim" else run_cli_here(*args)
     assert_one_line_error(proc, *fragments)
     assert not (tmp_path / "sim").exists() or not any((tmp_path / "sim").iterdir())
 
@@ -134,7 +131,9 @@ def test_bad_config_files(tmp_path):
     )
     unk = tmp_path / "unk.json"
     unk.write_text('{"stand_seconds": 3}')
-    assert_one_line_error(run_cli("sim", "--config", str(unk), "--runs-root", str(tmp_path)), "stand_seconds")
+    assert_one_line_error(
+        run_cli_here("sim", "--config", str(unk), "--runs-root", str(tmp_path)), "stand_seconds"
+    )
     unreadable = tmp_path / "dir.yaml"
     unreadable.mkdir()
     assert_one_line_error(
@@ -156,9 +155,9 @@ def test_resume_refusals(tmp_path):
             check=True,
         ).stdout
     )
-    assert_one_line_error(run_cli("sim", "--resume", out["run_dir"]), "already complete")
-    assert_one_line_error(run_cli("sim", "--resume", str(tmp_path / "nope")), "not found")
-    assert_one_line_error(run_cli("sim", "--resume", str(tmp_path)), "not a wbvla run")
+    assert_one_line_error(run_cli_here("sim", "--resume", out["run_dir"]), "already complete")
+    assert_one_line_error(run_cli_here("sim", "--resume", str(tmp_path / "nope")), "not found")
+    assert_one_line_error(run_cli_here("sim", "--resume", str(tmp_path)), "not a wbvla run")
 
 
 def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
@@ -200,7 +199,7 @@ def test_killed_run_is_incomplete_and_resume_matches_uninterrupted(tmp_path):
     with pytest.raises(RunError, match="incomplete"):
         open_parent(run, "sim")
     # options that differ from the stored config are refused on resume
-    assert_one_line_error(run_cli("sim", "--resume", str(run), "--num-envs", "2"), "stored config")
+    assert_one_line_error(run_cli_here("sim", "--resume", str(run), "--num-envs", "2"), "stored config")
     resumed = json.loads(run_cli("sim", "--resume", str(run), "--json", "--quiet", check=True).stdout)
     assert resumed["run_dir"] == str(run) and (run / "COMPLETE").exists()
     manifest = json.loads((run / "manifest.json").read_text())

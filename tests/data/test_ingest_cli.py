@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.conftest import assert_one_line_error
+from tests.conftest import assert_one_line_error, run_cli_here
 from tests.data.helpers import loco_frames, truncated_copy, write_cv2, write_h264
 from wbvla_cli.data.store import ClipStore
 from wbvla_cli.data.video import decode_only
@@ -141,20 +142,22 @@ def test_labels_segment_clips_and_bad_rows_are_named(cli, videos, tmp_path):
         assert all(c.confidence == 1.0 for c in s.clips)
     bad = tmp_path / "bad.csv"
     bad.write_text(f"video,start,end,primitive\n{v.name},0,1,advance\n{v.name},2.0,1.0,retreat\n")
-    proc = cli("collect-ego", "--video", str(v), "--labels", str(bad), "--runs-root", str(tmp_path / "r2"))
+    proc = run_cli_here(
+        "collect-ego", "--video", str(v), "--labels", str(bad), "--runs-root", str(tmp_path / "r2")
+    )
     assert_one_line_error(proc, "bad.csv row 3", "start < end")
     assert not (tmp_path / "r2").exists()
     bad.write_text(f'[{{"video": "{v.name}", "start": 0, "end": 1, "primitive": "moonwalk"}}]')
     bad_json = bad.with_suffix(".json")
     bad.rename(bad_json)
-    proc = cli(
+    proc = run_cli_here(
         "collect-ego", "--video", str(v), "--labels", str(bad_json), "--runs-root", str(tmp_path / "r2")
     )
     assert_one_line_error(proc, "bad.json row 1", "moonwalk")
 
 
 def test_missing_camera_and_bad_options_are_one_line(cli, tmp_path):
-    proc = cli("collect-ego", "--camera", "9", "--duration", "1", "--runs-root", str(tmp_path / "r"))
+    proc = run_cli_here("collect-ego", "--camera", "9", "--duration", "1", "--runs-root", str(tmp_path / "r"))
     assert_one_line_error(proc, "camera 9 cannot be opened")
     assert not (tmp_path / "r").exists()
     assert_one_line_error(cli("collect-ego", "--runs-root", str(tmp_path / "r")), "give one of")
@@ -188,3 +191,16 @@ def test_capture_records_a_source_for_its_duration(videos, tmp_path):
     with ClipStore(tmp_path / "s") as s:
         assert sum(c.length for c in s.clips) == res.frames
         assert all(c.source_kind == "camera" for c in s.clips)
+
+
+@pytest.mark.slow
+def test_a_shell_glob_after_one_video_flag_ingests_every_file(cli, videos, tmp_path):
+    """``wbvla collect-ego --video clips/*.mp4``: the shell passes several paths after one flag."""
+    d, paths, _ = videos
+    proc = cli("collect-ego", "--video", *[str(p) for p in paths.values()], "--fps", "0",
+               "--runs-root", str(tmp_path / "runs"), "--json", "--quiet")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    ingest = json.loads((Path(out["run_dir"]) / "ingest.json").read_text())
+    assert sorted(r["path"] for r in ingest) == sorted(str(p) for p in paths.values())
+    assert all(r["status"] == "ingested" for r in ingest) and out["failed"] == []

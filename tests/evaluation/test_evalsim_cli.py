@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, run_cli, run_cli_here
 
 pytestmark = pytest.mark.slow
 
@@ -96,28 +96,28 @@ def test_nan_policy_fails_its_trials_without_crashing(tmp_path, trained_run):
 
 def test_bad_input(tmp_path, trained_run):
     root = tmp_path / "runs"
-    p = run_cli("eval-sim", "--metric", "comz", "--runs-root", str(root))
+    p = run_cli_here("eval-sim", "--metric", "comz", "--runs-root", str(root))
     assert_one_line_error(p, "unknown metric", "coms")
-    p = run_cli("eval-sim", "--policy", "stnd", "--runs-root", str(root))
+    p = run_cli_here("eval-sim", "--policy", "stnd", "--runs-root", str(root))
     assert_one_line_error(p, "unknown policy", "stand")
-    p = run_cli("eval-sim", "--policy", str(tmp_path / "missing"), "--runs-root", str(root))
+    p = run_cli_here("eval-sim", "--policy", str(tmp_path / "missing"), "--runs-root", str(root))
     assert_one_line_error(p, "not found")
     corrupt = tmp_path / "corrupt"
     corrupt.mkdir()
     (corrupt / "policy.json").write_text("{not json")
-    p = run_cli("eval-sim", "--policy", str(corrupt), "--runs-root", str(root))
+    p = run_cli_here("eval-sim", "--policy", str(corrupt), "--runs-root", str(root))
     assert_one_line_error(p, "policy.json")
     broken = tmp_path / "broken"
     broken.mkdir()
     (broken / "policy.json").write_text((trained_run / "policy.json").read_text())
     (broken / "policy.onnx").write_bytes(b"not an onnx file")
-    p = run_cli("eval-sim", "--policy", str(broken), "--runs-root", str(root))
+    p = run_cli_here("eval-sim", "--policy", str(broken), "--runs-root", str(root))
     assert_one_line_error(p, "policy.onnx")
-    p = run_cli("eval-sim", "--policy", str(trained_run), "--robot", "g1", "--runs-root", str(root))
+    p = run_cli_here("eval-sim", "--policy", str(trained_run), "--robot", "g1", "--runs-root", str(root))
     assert_one_line_error(p, "robot 'x2'")
     arm = tmp_path / "arm.h5"
     with h5py.File(arm, "w") as h:
         h.create_dataset("state/joint/position", data=np.zeros((30, 7)))
-    p = run_cli("eval-sim", "--metric", "coms", "--arm-motion", str(arm), "--runs-root", str(root))
+    p = run_cli_here("eval-sim", "--metric", "coms", "--arm-motion", str(arm), "--runs-root", str(root))
     assert_one_line_error(p, "7 joints")
     assert not root.exists() or not any(root.rglob("manifest.json"))

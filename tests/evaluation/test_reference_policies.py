@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import run_cli
 from wbvla_cli import policies
 from wbvla_cli.lmo import controllers as P
@@ -34,6 +36,7 @@ def test_both_reference_controllers_ship_with_a_training_record():
     assert steps[0] == steps[1]
 
 
+@pytest.mark.slow
 def test_reference_controllers_by_name_in_eval_sim(tmp_path):
     p = run_cli("eval-sim", "--metric", "accuracy", "--policy", "x2-lmo", "--policy", "x2-velocity", "--trials", "2",
                 "--json", "--runs-root", str(tmp_path))  # fmt: skip
@@ -47,6 +50,7 @@ def test_reference_controllers_by_name_in_eval_sim(tmp_path):
         assert cells["turning"]["yaw_err_mean"] < 1.0
 
 
+@pytest.mark.slow
 def test_reference_controller_as_the_task_executor(tmp_path):
     p = run_cli("eval-sim", "--metric", "tasks", "--task", "cart-pushing", "--episodes", "1", "--videos", "0",
                 "--executor", "lmo:x2-lmo", "--json", "--runs-root", str(tmp_path))  # fmt: skip

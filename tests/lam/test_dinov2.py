@@ -37,6 +37,7 @@ def test_features_are_the_decoder_target(tiny_dino):
     assert not any(p.requires_grad for p in bb.parameters())  # frozen
 
 
+@pytest.mark.slow
 def test_train_and_rrg_with_dinov2(cli, tiny_dino, loco_store, tmp_path):
     proc = cli(
         "train-lam",

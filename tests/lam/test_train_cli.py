@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from tests.conftest import assert_one_line_error
+from tests.conftest import assert_one_line_error, run_cli_here
 from tests.lam.conftest import TINY
 
 
@@ -98,7 +98,8 @@ def test_rrg_is_computed_against_the_copy_baseline(loco_store):
     assert purity(np.array([0, 0, 0, 1]), np.array(list("aabb"))) == 0.75
 
 
-def test_bad_inputs_are_one_line(cli, loco_store, mani_store, loco_run, tmp_path):
+def test_bad_inputs_are_one_line(loco_store, mani_store, loco_run, tmp_path):
+    cli = run_cli_here  # refused before any work: in this process
     r = str(tmp_path / "r")
     assert_one_line_error(
         cli(

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, run_cli, run_cli_here
 
 pytestmark = pytest.mark.slow
 
@@ -94,7 +94,7 @@ def test_stages_chain_and_init(tmp_path):
     out2 = _train(tmp_path, "--stage", "2", "--init", str(run), name="s2")
     _check_run(out2, "x2", "lmo", stages=(2,))
     # --init of another controller or robot is refused
-    bad = run_cli(
+    bad = run_cli_here(
         "train-lmo",
         "--controller",
         "velocity",
@@ -106,7 +106,7 @@ def test_stages_chain_and_init(tmp_path):
         str(tmp_path),
     )
     assert_one_line_error(bad, "controller 'lmo'")
-    bad = run_cli("train-lmo", "--stage", "2", "--runs-root", str(tmp_path))
+    bad = run_cli_here("train-lmo", "--stage", "2", "--runs-root", str(tmp_path))
     assert_one_line_error(bad, "--init")
 
 
@@ -151,26 +151,32 @@ def test_export_agrees_with_the_training_policy(tmp_path):
 
 def test_bad_input_is_one_line_and_leaves_no_run(tmp_path):
     root = tmp_path / "runs"
-    p = run_cli("train-lmo", "--controller", "lmo-no-dirr", "--runs-root", str(root))
+    p = run_cli_here("train-lmo", "--controller", "lmo-no-dirr", "--runs-root", str(root))
     assert_one_line_error(p, "unknown controller", "lmo-no-dir")
     cfg = tmp_path / "c.yaml"
     cfg.write_text("stage1:\n  reward_weights:\n    track_lin_xx: 1.0\n")
-    p = run_cli("train-lmo", "--config", str(cfg), "--runs-root", str(root))
+    p = run_cli_here("train-lmo", "--config", str(cfg), "--runs-root", str(root))
     assert_one_line_error(p, "unknown reward term", "track_lin_x")
-    p = run_cli("train-lmo", "--arm-motion", str(_clip_file(tmp_path, width=12)), "--runs-root", str(root))
+    p = run_cli_here(
+        "train-lmo", "--arm-motion", str(_clip_file(tmp_path, width=12)), "--runs-root", str(root)
+    )
     assert_one_line_error(p, "12 joints")
-    p = run_cli("train-lmo", "--arm-motion", str(_clip_file(tmp_path, nan=True)), "--runs-root", str(root))
+    p = run_cli_here(
+        "train-lmo", "--arm-motion", str(_clip_file(tmp_path, nan=True)), "--runs-root", str(root)
+    )
     assert_one_line_error(p, "NaN")
-    p = run_cli("train-lmo", "--controller", "lmo-no-stage2", "--stages", "1,2", "--runs-root", str(root))
+    p = run_cli_here(
+        "train-lmo", "--controller", "lmo-no-stage2", "--stages", "1,2", "--runs-root", str(root)
+    )
     assert_one_line_error(p, "no stage 2")
-    p = run_cli("train-lmo", "--init", str(tmp_path), "--runs-root", str(root))
+    p = run_cli_here("train-lmo", "--init", str(tmp_path), "--runs-root", str(root))
     assert_one_line_error(p, "not a wbvla run directory")
     assert not root.exists() or not any(root.rglob("manifest.json"))
 
 
 def test_kill_and_resume_continues_from_the_checkpoint(tmp_path):
     root = tmp_path / "runs"
-    cmd = [sys.executable, "-m", "wbvla_cli", "train-lmo", "--iterations", "40", "--num-envs", "32", "--threads", "1",
+    cmd = [sys.executable, "-m", "wbvla_cli", "train-lmo", "--iterations", "16", "--num-envs", "32", "--threads", "1",
            "--checkpoint-every", "3", "--runs-root", str(root), "--name", "k", "--quiet"]  # fmt: skip
     proc = subprocess.Popen(
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "MUJOCO_GL": "egl"}
@@ -200,9 +206,9 @@ def test_kill_and_resume_continues_from_the_checkpoint(tmp_path):
     out = json.loads(p.stdout)
     assert (run / "COMPLETE").is_file()
     steps = [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
-    assert steps == list(range(1, 41))  # no iteration lost or repeated
-    assert out["env_steps"] == 40 * 32 * 24
-    p = run_cli("train-lmo", "--resume", str(run))
+    assert steps == list(range(1, 17))  # no iteration lost or repeated
+    assert out["env_steps"] == 16 * 32 * 24
+    p = run_cli_here("train-lmo", "--resume", str(run))
     assert_one_line_error(p, "already complete")
 
 
@@ -236,5 +242,5 @@ def test_arm_motion_command_writes_a_readable_library(tmp_path):
     info = json.loads(p.stdout)
     lib = read_clip_file(out)
     assert info["clips"] == len(lib.clips) == 20 and info["frames"] == lib.frames and lib.width == 14
-    p = run_cli("arm-motion", "--out", str(tmp_path / "missing" / "x.h5"))
+    p = run_cli_here("arm-motion", "--out", str(tmp_path / "missing" / "x.h5"))
     assert_one_line_error(p, "does not exist")

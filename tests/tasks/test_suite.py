@@ -28,6 +28,7 @@ def _episodes(name: str, variant: str, n: int, seed: int = 0):
     return task, out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["bag-packing", "box-loading", "cart-pushing", "pick-place"])
 def test_scripted_teleop_succeeds_on_nine_of_ten_per_subgoal(name):
     task, results = _episodes(name, "default", 10, seed=7)

@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
-from tests.conftest import assert_one_line_error, run_cli
+from tests.conftest import assert_one_line_error, run_cli, run_cli_here
 from wbvla_cli.data.store import ClipStore
 from wbvla_cli.robots import registry
 
@@ -28,6 +28,7 @@ def lmo_run(tiny_lmo_run):
     return tiny_lmo_run
 
 
+@pytest.mark.slow
 def test_eval_tasks_writes_the_table_episodes_and_watchable_videos(tmp_path):
     out = _json(run_cli("eval-sim", "--metric", "tasks", "--task", "cart-pushing", "--episodes", "2", "--json",
                         "--runs-root", str(tmp_path)))  # fmt: skip
@@ -53,6 +54,7 @@ def test_eval_tasks_writes_the_table_episodes_and_watchable_videos(tmp_path):
     assert np.std(frames[len(frames) // 2]) > 10  # an image, not a blank
 
 
+@pytest.mark.slow
 def test_a_policy_that_outputs_nan_fails_its_episodes_and_the_evaluation_goes_on(tmp_path):
     (tmp_path / "nanpolicy.py").write_text(
         "import numpy as np\n"
@@ -91,6 +93,7 @@ def test_lmo_executor_runs_a_trained_controller_on_the_full_physics(tmp_path, lm
     assert not line["success"] and line["reason"] == "the robot fell"
 
 
+@pytest.mark.slow
 def test_teleop_demonstrations_store(tmp_path):
     out = _json(run_cli("collect-ego", "--synthetic", "teleop", "--task", "cart-pushing", "--episodes", "2",
                         "--size", "48", "--workers", "1", "--json", "--runs-root", str(tmp_path)))  # fmt: skip
@@ -129,17 +132,17 @@ def test_teleop_demonstrations_store(tmp_path):
 
 def test_bad_input(tmp_path, lmo_run):
     root = str(tmp_path / "runs")
-    p = run_cli("eval-sim", "--metric", "tasks", "--task", "box-lodaing", "--runs-root", root)
+    p = run_cli_here("eval-sim", "--metric", "tasks", "--task", "box-lodaing", "--runs-root", root)
     assert_one_line_error(p, "unknown task", "box-loading")
-    p = run_cli(
+    p = run_cli_here(
         "eval-sim", "--metric", "tasks", "--task", "pick-place", "--variant", "height-30", "--runs-root", root
     )
     assert_one_line_error(p, "no variant", "height-25")
-    p = run_cli(
+    p = run_cli_here(
         "eval-sim", "--metric", "tasks", "--executor", "lmo:" + str(tmp_path / "none"), "--runs-root", root
     )
     assert_one_line_error(p, "not found")
-    p = run_cli("eval-sim", "--metric", "tasks", "--executor", "walker", "--runs-root", root)
+    p = run_cli_here("eval-sim", "--metric", "tasks", "--executor", "walker", "--runs-root", root)
     assert_one_line_error(p, "unknown executor")
     p = run_cli(
         "eval-sim", "--metric", "tasks", "--executor", f"lmo:{lmo_run}", "--robot", "g1", "--runs-root", root
@@ -150,17 +153,19 @@ def test_bad_input(tmp_path, lmo_run):
     cfg = json.loads((other / "config.json").read_text())
     cfg["robot"] = "g1"
     (other / "config.json").write_text(json.dumps(cfg))
-    p = run_cli("eval-sim", "--metric", "tasks", "--policy", str(other), "--runs-root", root)
+    p = run_cli_here("eval-sim", "--metric", "tasks", "--policy", str(other), "--runs-root", root)
     assert_one_line_error(p, "robot 'g1'")
-    p = run_cli("eval-sim", "--metric", "tasks", "--policy", str(lmo_run), "--runs-root", root)
+    p = run_cli_here("eval-sim", "--metric", "tasks", "--policy", str(lmo_run), "--runs-root", root)
     assert_one_line_error(p, "train-lmo run, not a policy")
-    p = run_cli("eval-sim", "--metric", "tasks", "--policy", "python:nosuchmodule:make", "--runs-root", root)
+    p = run_cli_here(
+        "eval-sim", "--metric", "tasks", "--policy", "python:nosuchmodule:make", "--runs-root", root
+    )
     assert_one_line_error(p, "cannot import")
-    p = run_cli("eval-sim", "--metric", "accuracy", "--task", "cart-pushing", "--runs-root", root)
+    p = run_cli_here("eval-sim", "--metric", "accuracy", "--task", "cart-pushing", "--runs-root", root)
     assert_one_line_error(p, "--metric tasks")
-    p = run_cli("collect-ego", "--synthetic", "teleop", "--runs-root", root)
+    p = run_cli_here("collect-ego", "--synthetic", "teleop", "--runs-root", root)
     assert_one_line_error(p, "--task")
-    p = run_cli(
+    p = run_cli_here(
         "collect-ego",
         "--synthetic",
         "teleop",
@@ -172,6 +177,6 @@ def test_bad_input(tmp_path, lmo_run):
         root,
     )
     assert_one_line_error(p, "no variant", "load-60kg")
-    p = run_cli("collect-ego", "--synthetic", "loco", "--task", "cart-pushing", "--runs-root", root)
+    p = run_cli_here("collect-ego", "--synthetic", "loco", "--task", "cart-pushing", "--runs-root", root)
     assert_one_line_error(p, "--synthetic teleop")
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").rglob("COMPLETE"))
