@@ -39,7 +39,7 @@ class Regression:
         return {}
 
     def metrics(self, step, out):
-        return {"loss": float(out.loss)}
+        return {"loss": float(out.loss.detach())}
 
     def validate(self, step):
         return {"val": float(((self._model(self.x) - self.y) ** 2).mean())}
