@@ -2,7 +2,7 @@
 
     python examples/ship_reference_policy.py runs/train-lmo/<run> x2-lmo [REFERENCE_NAME]
 
-Copies the run's final export (policy.onnx, policy.pt, policy.json) into src/wbvla_cli/policies/<name>/ with a
+Copies the run's final export (policy.onnx, policy.pt, policy.json) into src/wbvla_cli/reference_controllers/<name>/ with a
 training.json record (robot, controller, stages, iterations, environment steps, wall time and CPU hours, the
 resolved config), and the run itself without its TensorBoard files into reference/train-lmo/<name>/ (or
 <REFERENCE_NAME>/), so that a later run can continue from it (``wbvla train-lmo --init reference/train-lmo/<name> --stage 2``).
@@ -67,7 +67,7 @@ def main() -> None:
     cfg = json.loads((run / "config.json").read_text())
     last = max(cfg["stages"])
     export = run / f"stage{last}"
-    dst = REPO / "src" / "wbvla_cli" / "policies" / name
+    dst = REPO / "src" / "wbvla_cli" / "reference_controllers" / name
     dst.mkdir(parents=True, exist_ok=True)
     for f in ("policy.onnx", "policy.pt", "policy.json"):
         shutil.copy2(export / f, dst / f)

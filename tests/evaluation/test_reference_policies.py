@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import run_cli
-from wbvla_cli import policies
+from wbvla_cli import reference_controllers as policies
 from wbvla_cli.lmo import controllers as P
 from wbvla_cli.lmo.export import ExportedPolicy
 

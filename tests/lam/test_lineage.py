@@ -53,7 +53,7 @@ def test_a_lam_of_another_format_version_is_refused(tmp_path):
 
 
 def test_a_policy_sidecar_of_another_version_is_refused(tmp_path):
-    from wbvla_cli import policies
+    from wbvla_cli import reference_controllers as policies
     from wbvla_cli.errors import ConfigError
     from wbvla_cli.lmo.export import ExportedPolicy
 

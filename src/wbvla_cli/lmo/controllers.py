@@ -80,7 +80,7 @@ class ExportedController:
 def resolve(spec: str) -> tuple[str, Path | None]:
     """'stand' -> ('stand', None); a shipped reference controller's name (x2-lmo, x2-velocity), a run or
     export directory or a policy.json -> ('exported', dir)."""
-    from wbvla_cli import policies as shipped
+    from wbvla_cli import reference_controllers as shipped
 
     if spec in BUILTIN:
         return spec, None
@@ -116,7 +116,7 @@ def load(spec: str, robot, num_envs: int):
         return StandController(robot, num_envs)
     assert path is not None
     ctl = ExportedController(path, robot, num_envs)
-    from wbvla_cli import policies as shipped
+    from wbvla_cli import reference_controllers as shipped
 
     if spec in shipped.SHIPPED:
         ctl.name = spec  # tables name a reference controller as the user did
@@ -127,7 +127,7 @@ def input_entry(spec: str) -> dict:
     """The manifest entry of a controller read as a parent: a complete run by its manifest hash, a shipped
     controller by name, an export directory by its sidecar's hash; built-ins by name."""
     from wbvla_cli import fsutil
-    from wbvla_cli import policies as shipped
+    from wbvla_cli import reference_controllers as shipped
     from wbvla_cli.runs import MANIFEST, RunInfo
 
     kind, path = resolve(spec)

@@ -129,7 +129,7 @@ class LmoExecutor:
             raise ConfigError(f"--executor lmo:{spec}: not a train-lmo run, export directory or policy.json")
         assert path is not None
         self.ctl = P.ExportedController(path, robot, 1)
-        from wbvla_cli import policies as shipped
+        from wbvla_cli import reference_controllers as shipped
 
         self.name = f"lmo:{spec}" if spec in shipped.SHIPPED else f"lmo:{self.ctl.name}"
         self.path = path
