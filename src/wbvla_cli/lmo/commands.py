@@ -25,8 +25,6 @@ import numpy as np
 
 from wbvla_cli.contracts import CRUISE_SPEED
 
-AXES = ("x", "y", "yaw")
-
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Wrap angles to [-pi, pi)."""

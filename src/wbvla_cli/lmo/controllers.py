@@ -34,9 +34,6 @@ class StandController:
     def reset(self, ids=None) -> None:
         pass
 
-    def squat_height(self, nominal: float, drop: float) -> float:
-        return nominal  # it ignores commands
-
     def act(self, sim, command: np.ndarray, targets: np.ndarray):
         legs = sim.scene.robot.group_slice("legs")
         targets[:, legs] = self.default[legs]

@@ -10,7 +10,6 @@ from wbvla_cli.robots import g1, x2
 from wbvla_cli.robots.spec import RobotSpec
 
 BUILTIN: dict[str, Callable[[], RobotSpec]] = {"x2": x2.spec, "g1": g1.spec}
-DEFAULT = "x2"
 
 
 def names() -> list[str]:

@@ -303,9 +303,6 @@ class Scene:
     def num_joints(self) -> int:
         return len(self.robot.actuated_joints)
 
-    def prop_body(self, name: str) -> int:
-        return self.model.body(name).id
-
 
 def build_scene(robot: RobotSpec, scene: SceneSpec | None = None) -> Scene:
     scene = scene or SceneSpec()

@@ -19,8 +19,6 @@ from wbvla_cli.config import require
 from wbvla_cli.runs import Run
 from wbvla_cli.stage import Context, Result, Stage
 
-MOTIONS = ("stand", "squat", "stand-squat")
-
 
 @dataclass(frozen=True)
 class SimDemoConfig:

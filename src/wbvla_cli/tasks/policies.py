@@ -17,10 +17,6 @@ from wbvla_cli.errors import ConfigError
 POLICY_STAGES = ("finetune",)
 
 
-def describe(spec: str) -> str:
-    return "scripted" if spec == "scripted" else spec
-
-
 def check(spec: str, robot_name: str) -> None:
     """Refuse a policy that cannot run on ``robot_name`` before anything starts."""
     if spec == "scripted" or spec.startswith("python:"):
