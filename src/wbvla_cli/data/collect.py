@@ -253,7 +253,7 @@ def run_collect(run, cfg: CollectConfig, ui) -> tuple[dict, CollectOutcome]:
     out = CollectOutcome()
     opts = cfg.ingest_options()
     if cfg.mode == "synthetic":
-        what = f"{cfg.synthetic} {generators.get(cfg.synthetic).label}"
+        what = generators.get(cfg.synthetic).label.format(**asdict(cfg))
         with ui.progress(what, cfg.clips) as adv:
             out.results += generate_synthetic(writer, cfg, adv)
     elif cfg.mode == "video":

@@ -24,7 +24,9 @@ class SyntheticSource:
     )
     settings: Callable[[Any], dict[str, Any]]  # CollectConfig -> the generator's config dict
     domain: str  # the clip store domain of its clips (loco, mani, task)
-    label: str = "clips"  # what the progress bar counts
+    label: str = (
+        "synthetic {synthetic} clips"  # the progress bar's text, formatted with the CollectConfig's fields
+    )
     check: Callable[[Any], None] | None = None  # CollectConfig -> raise ConfigError before any run exists
     summarise: Callable[[Any, Any], dict[str, Any]] | None = None  # (run, store) -> extra summary keys
 

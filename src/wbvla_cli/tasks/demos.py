@@ -193,7 +193,7 @@ SOURCE = generators.SyntheticSource(
     f"{__name__}:_generator",
     _settings,
     "task",
-    label="episodes",
+    label="teleop {task} episodes",
     check=_check,
     summarise=_summarise,
 )
