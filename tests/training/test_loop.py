@@ -42,7 +42,8 @@ class Regression:
         return {"loss": float(out.loss.detach())}
 
     def validate(self, step):
-        return {"val": float(((self._model(self.x) - self.y) ** 2).mean())}
+        with torch.no_grad():
+            return {"val": float(((self._model(self.x) - self.y) ** 2).mean())}
 
 
 def _fit(task, loop, run, resumed=False):
