@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from tests.lam.conftest import TINY
+from tests.conftest import TINY
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,7 @@ import shutil
 
 import pytest
 
-from tests.conftest import assert_one_line_error, run_cli_here
-from tests.lam.conftest import TINY
+from tests.conftest import TINY, assert_one_line_error, run_cli_here
 from wbvla_cli.runs import Run, RunInfo
 
 

@@ -10,8 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from tests.conftest import assert_one_line_error, run_cli_here
-from tests.lam.conftest import TINY
+from tests.conftest import TINY, assert_one_line_error, run_cli_here
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,7 @@ from wbvla_cli.cli import lam as lam_cmd
 from wbvla_cli.cli import lmo as lmo_cmd
 from wbvla_cli.cli import robots as robots_cmd
 from wbvla_cli.cli import sim as sim_cmd
+from wbvla_cli.cli import vla as vla_cmd
 from wbvla_cli.errors import WbvlaError
 
 app = typer.Typer(
@@ -56,6 +57,10 @@ app.command(
     "rrg", help="Relative Reconstruction Gain of LAMs against the copy-last-frame baseline, per primitive."
 )(lam_cmd.rrg)
 app.command(
+    "pretrain-vla",
+    help="Pretrain the VLA: predict the latent actions of the LAMs (c_mani, c_loco) from head RGB and instruction.",
+)(vla_cmd.pretrain_vla)
+app.command(
     "train-lmo",
     help="Train the LMO lower-body controller with PPO (rsl-rl); exports ONNX, TorchScript and a sidecar.",
 )(lmo_cmd.train_lmo)
@@ -71,15 +76,7 @@ app.command("arm-motion", help="Write the built-in arm-motion clip library in th
 
 # the subcommands whose repeatable options take several values after one flag (a shell glob)
 _MULTI_VALUE: dict[str, set[str]] = {
-    name: getattr(fn, "multi_value_flags", set())
-    for name, fn in (
-        ("collect-ego", collect_cmd.collect_ego),
-        ("train-lam", lam_cmd.train_lam),
-        ("rrg", lam_cmd.rrg),
-        ("train-lmo", lmo_cmd.train_lmo),
-        ("eval-sim", evalsim_cmd.eval_sim),
-        ("sim", sim_cmd.sim),
-    )  # fmt: skip
+    str(c.name): getattr(c.callback, "multi_value_flags", set()) for c in app.registered_commands
 }
 
 

@@ -228,6 +228,19 @@ class ClipStore:
         ds = self._segment(c.segment)["frames"]
         return ds[c.start + t], ds[c.start + t + k]
 
+    def segment_attrs(self, clip: int) -> dict[str, Any]:
+        """The attributes of a clip's segment (generator, goal, task, ...), JSON-encoded values decoded."""
+        out: dict[str, Any] = {}
+        for k, v in self._segment(self.clips[clip].segment).attrs.items():
+            v = v.decode() if isinstance(v, bytes) else v
+            if isinstance(v, str) and v[:1] in "[{":
+                try:
+                    v = json.loads(v)
+                except json.JSONDecodeError:
+                    pass
+            out[k] = v
+        return out
+
     def per_frame(self, clip: int, name: str) -> np.ndarray | None:
         """A per-frame array of the clip (``camera_pose``, ``arm_joints``, ``primitive_gt``, ...) or None."""
         c = self.clips[clip]

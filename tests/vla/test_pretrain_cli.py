@@ -1,0 +1,196 @@
+"""pretrain-vla end to end: latent labels from both LAMs, cached; training through the harness; held-out
+accuracy beside its baselines; the ablation variants; bad input; DDP with gloo against one process."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import TINY, assert_one_line_error, run_cli, run_cli_here
+
+VLA = [
+    "--width",
+    "32",
+    "--depth",
+    "1",
+    "--heads",
+    "2",
+    "--batch-size",
+    "8",
+    "--val-every",
+    "5",
+    "--threads",
+    "1",
+]
+
+
+def _lam(root: Path, kind: str, store: Path) -> str:
+    p = run_cli_here("train-lam", "--kind", kind, "--data", str(store), "--steps", "3", *TINY,
+                     "--runs-root", str(root), "--json", "--quiet")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)["run_dir"]
+
+
+@pytest.fixture(scope="module")
+def lams(loco_store, mani_store, tmp_path_factory):
+    root = tmp_path_factory.mktemp("vla_lams")
+    return {"loco": _lam(root, "loco", loco_store), "mani": _lam(root, "mani", mani_store)}
+
+
+@pytest.mark.slow
+def test_pretrain_writes_a_model_its_labels_and_an_evaluation(lams, loco_store, mani_store, tmp_path):
+    root = tmp_path / "runs"
+    p = run_cli("pretrain-vla", "--lam-loco", lams["loco"], "--lam-mani", lams["mani"],
+                "--data", str(loco_store), str(mani_store), "--steps", "10", *VLA,
+                "--runs-root", str(root), "--json", "--quiet")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    run = Path(out["run_dir"])
+    assert out["steps"] == 10 and set(out["heads"]) == {"mani", "loco"}
+    for h in ("mani", "loco"):
+        r = out["heads"][h]
+        assert 0 <= r["top1"] <= r["top3"] <= 1 and 0 <= r["majority"] <= 1 and r["language_only"] is not None
+    for f in ("labels.h5", "tokenizer.json", "vla.json", "vla.safetensors", "language_only.safetensors",
+              "eval.json", "eval.md", "curves.png", "COMPLETE"):  # fmt: skip
+        assert (run / f).is_file(), f
+    meta = json.loads((run / "vla.json").read_text())
+    assert meta["format"] == "wbvla-vla" and meta["heads"]["loco"]["lam"] == lams["loco"]
+    inputs = json.loads((run / "manifest.json").read_text())["inputs"]
+    assert {i.get("role") for i in inputs} == {"data", "lam-loco", "lam-mani"}
+    # the model loads without the training code's state and predicts both heads
+    import torch
+
+    from wbvla_cli.vla.train import load_vla
+
+    model, tok, _ = load_vla(run)
+    logits = model.predict(
+        torch.zeros(2, 64, 64, 3, dtype=torch.uint8), torch.from_numpy(tok(["walk forward"] * 2))
+    )
+    assert logits["mani"].shape[:2] == (2, 4) and logits["loco"].shape[:2] == (2, 4)
+
+
+def test_labels_come_from_each_lam_at_its_gap_and_are_reused(lams, loco_store, mani_store):
+    from wbvla_cli.data.store import ClipStore
+    from wbvla_cli.vla import labels as L
+    from wbvla_cli.vla.config import PretrainVlaConfig
+    from wbvla_cli.vla.stage import load_lams
+
+    cfg = PretrainVlaConfig(lam_loco=lams["loco"], lam_mani=lams["mani"], data=(str(loco_store),), stride=3)
+    got = load_lams(cfg)
+    stores = [ClipStore(loco_store)]
+    ls = L.compute(stores, got, 3)
+    assert set(ls.codes) == {"mani", "loco"} and len(ls) > 0
+    # each head's codes are its LAM's encoding of (o_t, o_t+k_head)
+    import torch
+
+    for lam in got:
+        i = len(ls) // 2
+        c, t = int(ls.clip[i]), int(ls.t[i])
+        k = L.gap_frames(lam.gap_s, stores[0].clips[c].fps)
+        a, b = stores[0].read_pair(c, t, k)
+        want = lam.model.encode(
+            lam.backbone(torch.from_numpy(a[None])), lam.backbone(torch.from_numpy(b[None]))
+        )
+        assert ls.codes[lam.head][i].tolist() == want[0].tolist()
+    # loco clips without their own instruction get their primitive's template, with the goal
+    assert any(" toward the " in s or " to the " in s for s in ls.instructions)
+    ident = L.identity(stores, got, 3)
+    path = Path(stores[0].path).parent / "labels-test.h5"
+    L.save(path, ls, ident)
+    again = L.load(path, ident)
+    assert again is not None and np.array_equal(again.codes["loco"], ls.codes["loco"])
+    assert L.load(path, {**ident, "stride": 4}) is None  # other labels: not reused
+    path.unlink()
+
+
+def test_sampling_is_balanced_weighted_and_fractional():
+    from wbvla_cli.vla.data import Sampler
+    from wbvla_cli.vla.labels import LabelSet
+
+    n0, n1 = 900, 100  # store 0 has 9x the samples of store 1
+    store = np.r_[np.zeros(n0), np.ones(n1)].astype(np.int16)
+    clip = np.r_[np.arange(n0) // 10, np.arange(n1) // 10].astype(np.int32)
+    ls = LabelSet(store=store, clip=clip, t=np.zeros(n0 + n1, np.int32), val=np.zeros(n0 + n1, bool),
+                  instruction=np.zeros(n0 + n1, np.int32), instructions=["x"], codes={}, codebook={})  # fmt: skip
+    ids = [[f"a{i}" for i in range(90)], [f"b{i}" for i in range(10)]]
+    balanced = Sampler(ls, ids, [1.0, 1.0], [1.0, 1.0], seed=0)
+    draws = np.concatenate([balanced.batch(s, 64) for s in range(50)])
+    assert abs((store[draws] == 1).mean() - 0.5) < 0.06
+    weighted = Sampler(ls, ids, [3.0, 1.0], [1.0, 1.0], seed=0)
+    draws = np.concatenate([weighted.batch(s, 64) for s in range(50)])
+    assert abs((store[draws] == 0).mean() - 0.75) < 0.06
+    quarter = Sampler(ls, ids, [1.0, 1.0], [0.25, 1.0], seed=0)
+    half = Sampler(ls, ids, [1.0, 1.0], [0.5, 1.0], seed=0)
+    q, h = set(clip[quarter.pools[0]].tolist()), set(clip[half.pools[0]].tolist())
+    assert len(q) == 23 and len(h) == 45 and q <= h  # 25 % is a subset of 50 %
+    # rank slices of one global batch
+    full = balanced.batch(7, 8)
+    assert np.array_equal(np.r_[balanced.batch(7, 8, 0, 2), balanced.batch(7, 8, 1, 2)], full)
+
+
+def test_mani_only_and_shared_variants(lams, loco_store, mani_store, tmp_path):
+    from wbvla_cli.vla.config import PretrainVlaConfig
+
+    assert PretrainVlaConfig(lam_mani="m").heads_wanted() == ("mani",)
+    assert PretrainVlaConfig(lam_shared="s").heads_wanted() == ("shared",)
+    p = run_cli_here("pretrain-vla", "--lam-mani", lams["mani"], "--data", str(mani_store), "--steps", "2", *VLA,
+                     "--no-language-only", "--runs-root", str(tmp_path), "--json", "--quiet")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    assert set(out["heads"]) == {"mani"} and out["heads"]["mani"]["language_only"] is None
+
+
+def test_bad_input_is_one_line_and_leaves_no_run(lams, loco_store, mani_store, tmp_path):
+    root = tmp_path / "runs"
+    base = ["pretrain-vla", "--steps", "2", *VLA, "--runs-root", str(root)]
+    # a LAM of the wrong kind, a run of another stage
+    assert_one_line_error(
+        run_cli_here(*base, "--lam-mani", lams["loco"], "--data", str(loco_store)), "kind 'loco'"
+    )
+    assert_one_line_error(run_cli_here(*base, "--lam-mani", str(Path(loco_store).parent), "--data", str(loco_store)),
+                          "manifest")  # fmt: skip
+    # shared with a per-domain LAM, no LAM at all
+    assert_one_line_error(run_cli_here(*base, "--lam-shared", lams["mani"], "--lam-loco", lams["loco"],
+                                       "--data", str(loco_store)), "alone")  # fmt: skip
+    assert_one_line_error(run_cli_here(*base, "--data", str(loco_store)), "--lam-mani")
+    # a store at a resolution the LAM cannot read
+    from wbvla_cli.data.store import StoreWriter
+
+    big = tmp_path / "big"
+    StoreWriter(big, 96, 96, 0.25).ensure_val()
+    assert_one_line_error(run_cli_here(*base, "--lam-mani", lams["mani"], "--data", str(big)), "96x96")
+    # a weight for a store that was not given, a malformed fraction
+    assert_one_line_error(run_cli_here(*base, "--lam-mani", lams["mani"], "--data", str(mani_store),
+                                       "--weight", "elsewhere=2"), "no --data store")  # fmt: skip
+    assert_one_line_error(run_cli_here(*base, "--lam-mani", lams["mani"], "--data", str(mani_store),
+                                       "--fraction", "half"), "STORE=NUMBER")  # fmt: skip
+    assert not root.exists() or not any(root.rglob("manifest.json"))
+
+
+@pytest.mark.slow
+def test_ddp_with_gloo_matches_one_process(lams, loco_store, mani_store, tmp_path):
+    from safetensors.numpy import load_file
+
+    common = ["pretrain-vla", "--lam-loco", lams["loco"], "--lam-mani", lams["mani"], "--data", str(loco_store),
+              str(mani_store), "--steps", "4", *VLA, "--no-language-only", "--json", "--quiet"]  # fmt: skip
+    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
+    one = subprocess.run([sys.executable, "-m", "wbvla_cli", *common, "--runs-root", str(tmp_path / "one")],
+                         env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert one.returncode == 0, one.stderr
+    two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+                          "29531", "-m", "wbvla_cli", *common, "--runs-root", str(tmp_path / "two")],
+                         env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert two.returncode == 0, two.stderr
+    a = json.loads(one.stdout)
+    b = json.loads([ln for ln in two.stdout.splitlines() if ln.startswith("{")][0])
+    assert a["world_size"] == 1 and b["world_size"] == 2
+    wa = load_file(os.path.join(a["run_dir"], "vla.safetensors"))
+    wb = load_file(os.path.join(b["run_dir"], "vla.safetensors"))
+    for k in wa:
+        np.testing.assert_allclose(wa[k], wb[k], atol=2e-4, rtol=1e-3, err_msg=k)
