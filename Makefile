@@ -39,6 +39,8 @@ demo: install
 	$(BIN)/wbvla collect-ego --inspect "$$(ls -d $(RUNS)/collect-ego/*-demo-loco* | tail -n 1)" --out $(RUNS)/demo-loco-contact_sheet.png
 	$(BIN)/wbvla train-lam --kind loco --data "$$(ls -d $(RUNS)/collect-ego/*-demo-loco* | tail -n 1)" --steps 20 --width 64 --depth 1 --decoder-depth 1 --val-every 10 --runs-root $(RUNS) --name demo-loco
 	$(BIN)/wbvla rrg --lam "$$(ls -d $(RUNS)/train-lam/*-demo-loco* | tail -n 1)" --data "$$(ls -d $(RUNS)/collect-ego/*-demo-loco* | tail -n 1)" --data "$$(ls -d $(RUNS)/collect-ego/*-demo-mani* | tail -n 1)" --split all --runs-root $(RUNS) --name demo
+	$(BIN)/wbvla train-lam --kind mani --data "$$(ls -d $(RUNS)/collect-ego/*-demo-mani* | tail -n 1)" --steps 20 --width 64 --depth 1 --decoder-depth 1 --val-every 10 --runs-root $(RUNS) --name demo-mani
+	$(BIN)/wbvla pretrain-vla --lam-loco "$$(ls -d $(RUNS)/train-lam/*-demo-loco* | tail -n 1)" --lam-mani "$$(ls -d $(RUNS)/train-lam/*-demo-mani* | tail -n 1)" --data "$$(ls -d $(RUNS)/collect-ego/*-demo-loco* | tail -n 1)" "$$(ls -d $(RUNS)/collect-ego/*-demo-mani* | tail -n 1)" --steps 20 --width 64 --depth 1 --val-every 10 --runs-root $(RUNS) --name demo
 	$(BIN)/wbvla sim --robot x2 --motion stand-squat --runs-root $(RUNS) --name demo
 	mkdir -p $(RUNS)
 	$(BIN)/wbvla arm-motion --robot x2 --out $(RUNS)/arm_motion_x2.h5
