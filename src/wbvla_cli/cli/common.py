@@ -193,7 +193,7 @@ def run_stage(stage: Stage[C], common: Common, given: Mapping[str, Any]) -> None
         return
     run, cfg, resumed, prepared = start_run(stage, common, overrides)
     ui = UI(common)
-    result = stage.run(run, cfg, Context(ui=ui, resumed=resumed, prepared=prepared))
+    result = stage.run(run, cfg, Context(ui=ui, resumed=resumed, prepared=prepared, run_path=run.path))
     finish(run, result, common, ui)
 
 

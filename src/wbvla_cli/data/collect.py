@@ -97,8 +97,6 @@ class CollectConfig:
     @property
     def domain(self) -> str:
         if self.mode == "synthetic":
-            from wbvla_cli.data import generators
-
             return generators.get(self.synthetic).domain
         return "mani" if self.mode == "agibot" else "loco"
 
@@ -396,9 +394,8 @@ class CollectStage(Stage[CollectConfig]):
                      if x is not None), None)  # fmt: skip
         if episodes is not None and clips is not None:
             raise ConfigError("give --episodes (teleop) or --clips (loco, mani), not both")
-        if synthetic != "teleop" and any(g.get(k) is not None for k in ("task", "variant", "executor")):
-            raise ConfigError("--task, --episodes, --variant and --executor go with --synthetic teleop")
-        if synthetic != "teleop" and episodes is not None:
+        teleop_only = [g.get(k) for k in ("task", "variant", "executor")] + [episodes]
+        if synthetic != "teleop" and any(x is not None for x in teleop_only):
             raise ConfigError("--task, --episodes, --variant and --executor go with --synthetic teleop")
         g["mode"] = mode
         g["clips"] = (

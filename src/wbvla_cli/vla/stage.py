@@ -98,7 +98,7 @@ class PretrainVlaStage(Stage[PretrainVlaConfig]):
         from wbvla_cli.vla.train import train
 
         dist = ctx.dist or DistContext(device=cfg.device)
-        run_path = ctx.run_path or run.path
+        run_path = ctx.run_path or run.path  # off rank 0 there is no Run, only its path
         data = resolve_data(cfg)
         if dist.is_main:  # rank 0 labels (or finds its cached labels), the others read the file
             lams = load_lams(cfg, dist.device)
