@@ -69,6 +69,7 @@ def test_fit_learns_checkpoints_and_resumes_where_it_stopped(tmp_path):
     assert latest_checkpoint(run.path).step == 60
     vals = [m for m in run.read_metrics() if "val" in m]
     assert [m["step"] for m in vals] == [20, 40, 60]
+    assert list((run.path / "tensorboard").glob("events.out.tfevents.*"))  # scalars for TensorBoard too
     # a longer schedule resumed from that checkpoint starts at 60, not 0
     longer = LoopConfig(**{**loop.__dict__, "steps": 80})
     again = Regression()

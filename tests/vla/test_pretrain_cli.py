@@ -194,3 +194,36 @@ def test_ddp_with_gloo_matches_one_process(lams, loco_store, mani_store, tmp_pat
     wb = load_file(os.path.join(b["run_dir"], "vla.safetensors"))
     for k in wa:
         np.testing.assert_allclose(wa[k], wb[k], atol=2e-4, rtol=1e-3, err_msg=k)
+
+
+def test_nan_stop_then_resume_reuses_the_labels(lams, mani_store, tmp_path, monkeypatch):
+    import torch
+
+    from wbvla_cli.vla import train as T
+
+    real, calls = T.ce_loss, {"n": 0}
+
+    def poisoned(logits, codes):
+        calls["n"] += 1
+        loss = real(logits, codes)
+        return loss * torch.tensor(float("nan")) if calls["n"] == 5 else loss  # step 4 (one model, no twin)
+
+    monkeypatch.setattr(T, "ce_loss", poisoned)
+    args = ["pretrain-vla", "--lam-mani", lams["mani"], "--data", str(mani_store), "--steps", "8", *VLA,
+            "--no-language-only", "--checkpoint-every", "2", "--runs-root", str(tmp_path), "--quiet"]  # fmt: skip
+    p = run_cli_here(*args)
+    assert_one_line_error(p, "step 4", "last good checkpoint is step 4")
+    (run,) = (tmp_path / "pretrain-vla").iterdir()
+    labels = run / "labels.h5"
+    assert labels.is_file() and not (run / "COMPLETE").exists()
+    stamp = labels.stat().st_mtime_ns
+    monkeypatch.setattr(T, "ce_loss", real)
+    p = run_cli_here("pretrain-vla", "--resume", str(run), "--json", "--quiet")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["steps"] == 8 and labels.stat().st_mtime_ns == stamp  # labels reused
+    steps = [
+        m["step"]
+        for m in map(json.loads, (run / "metrics.jsonl").read_text().splitlines())
+        if "loss_vla" in m
+    ]
+    assert steps == sorted(steps) and steps[-1] == 8

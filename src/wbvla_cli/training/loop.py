@@ -13,6 +13,7 @@ Checkpoint layout (``checkpoints/ckpt-<step>.safetensors``): ``model.<name>`` fo
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -182,6 +183,7 @@ def fit(
         if run is not None:
             run.truncate_metrics(start)  # lines past the checkpoint belong to work the resume redoes
     module = dist.wrap(task.model)
+    board = _Board(run_path / "tensorboard") if dist.is_main and run is not None else None
     t0 = time.perf_counter()
     samples = 0
     cm = progress(description, loop.steps) if (progress is not None and dist.is_main) else None
@@ -214,12 +216,17 @@ def fit(
                 advance(1)
                 if done % loop.log_every == 0 or done == loop.steps:
                     dt = time.perf_counter() - t0
-                    run.log_metrics(done, **task.metrics(step, out), **extra,
-                                    lr=opt.param_groups[0]["lr"], samples_per_s=samples / max(dt, 1e-9))  # fmt: skip
+                    logged = {**task.metrics(step, out), **extra, "lr": opt.param_groups[0]["lr"],
+                              "samples_per_s": samples / max(dt, 1e-9)}  # fmt: skip
+                    run.log_metrics(done, **logged)
+                    if board is not None:
+                        board.scalars(done, "train", logged)
                 if done % loop.val_every == 0 or done == loop.steps:
                     val = task.validate(done)
                     if val:
                         run.log_metrics(done, **val)
+                        if board is not None:
+                            board.scalars(done, "val", val)
             if done % loop.checkpoint_every == 0 or done == loop.steps:
                 if dist.is_main:
                     save_checkpoint(run, done, task.model, opt)
@@ -229,4 +236,23 @@ def fit(
                 if dist.is_main:
                     save_checkpoint(run, done, task.model, opt)
                 break
+    if board is not None:
+        board.close()
     return FitResult(start=start, steps=done, samples=samples, seconds=time.perf_counter() - t0)
+
+
+class _Board:
+    """TensorBoard scalars beside metrics.jsonl (``tensorboard --logdir RUN/tensorboard``)."""
+
+    def __init__(self, path: Path):
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(str(path))
+
+    def scalars(self, step: int, group: str, values: dict[str, Any]) -> None:
+        for k, v in values.items():
+            if isinstance(v, (int, float)) and math.isfinite(float(v)):
+                self.writer.add_scalar(f"{group}/{k}", float(v), step)
+
+    def close(self) -> None:
+        self.writer.close()
