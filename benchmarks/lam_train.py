@@ -18,16 +18,7 @@ import time
 
 import torch
 
-
-def matmul_flops(n: int = 2048, reps: int = 6) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    best = 0.0
-    for _ in range(reps):
-        t = time.perf_counter()
-        a @ b
-        best = max(best, 2 * n**3 / (time.perf_counter() - t))
-    return best
+from mfu import matmul_flops  # benchmarks/mfu.py (scripts run from their own folder)
 
 
 def main(argv: list[str] | None = None) -> int:

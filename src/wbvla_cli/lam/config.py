@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from wbvla_cli.errors import ConfigError
-from wbvla_cli.training.schedule import LoopConfig
+from wbvla_cli.training.schedule import LoopConfig, loop_from
 
 KINDS = ("loco", "mani", "shared")
 
@@ -46,11 +46,7 @@ class TrainLamConfig:
 
     def loop(self) -> LoopConfig:
         """The harness's view of this config (schedule, budget, cadence)."""
-        return LoopConfig(
-            steps=self.steps, lr=self.lr, warmup_steps=self.warmup_steps, weight_decay=self.weight_decay,
-            minutes=self.minutes, log_every=self.log_every, val_every=self.val_every,
-            checkpoint_every=self.checkpoint_every, amp=self.amp,
-        )  # fmt: skip
+        return loop_from(self)
 
     def validate(self) -> None:
         if self.kind not in KINDS:

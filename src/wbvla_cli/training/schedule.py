@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -29,3 +30,8 @@ def lr_at(step: int, loop: LoopConfig) -> float:
     u = (step - loop.warmup_steps) / max(1, loop.steps - loop.warmup_steps)
     r = loop.min_lr_ratio
     return loop.lr * (r + (1 - r) * 0.5 * (1 + math.cos(math.pi * min(u, 1.0))))
+
+
+def loop_from(cfg: Any) -> LoopConfig:
+    """The LoopConfig of a stage config whose fields share its names (steps, lr, warmup_steps, ...)."""
+    return LoopConfig(**{f.name: getattr(cfg, f.name) for f in fields(LoopConfig) if hasattr(cfg, f.name)})

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from wbvla_cli.errors import ConfigError
-from wbvla_cli.training.schedule import LoopConfig
+from wbvla_cli.training.schedule import LoopConfig, loop_from
 
 
 def parse_store_values(items: tuple[str, ...], what: str) -> dict[str, float]:
@@ -68,11 +68,8 @@ class PretrainVlaConfig:
         return tuple(self.lam_runs())
 
     def loop(self) -> LoopConfig:
-        return LoopConfig(
-            steps=self.steps, lr=self.lr, warmup_steps=self.warmup_steps, weight_decay=self.weight_decay,
-            minutes=self.minutes, log_every=self.log_every, val_every=self.val_every,
-            checkpoint_every=self.checkpoint_every, amp=self.amp,
-        )  # fmt: skip
+        """The harness's view of this config (schedule, budget, cadence)."""
+        return loop_from(self)
 
     def validate(self) -> None:
         if self.lam_shared and (self.lam_loco or self.lam_mani):
