@@ -14,16 +14,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 
 import torch
 
-from mfu import matmul_flops  # benchmarks/mfu.py (scripts run from their own folder)
+from mfu import measure  # benchmarks/mfu.py (scripts run from their own folder)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from torch.utils.flop_counter import FlopCounterMode
-
     from wbvla_cli.training.loop import adamw
     from wbvla_cli.training.schedule import LoopConfig
     from wbvla_cli.vla.config import PretrainVlaConfig
@@ -59,26 +56,11 @@ def main(argv: list[str] | None = None) -> int:
         loss.backward()  # type: ignore[union-attr]
         opt.step()
 
-    with FlopCounterMode(display=False) as fc:
-        step()
-    flops_step = fc.get_total_flops()
-    step()
-    t = time.perf_counter()
-    for _ in range(args.steps):
-        step()
-    dt = (time.perf_counter() - t) / args.steps
-    peak = matmul_flops()
     out = {
         "batch_size": B,
         "image_size": args.image_size,
         "params_vla": sum(p.numel() for p in model.vla.parameters()),
-        "gflop_per_step": round(flops_step / 1e9, 2),
-        "step_s": round(dt, 4),
-        "samples_per_s": round(B / dt, 1),
-        "model_gflops": round(flops_step / dt / 1e9, 1),
-        "matmul_gflops": round(peak / 1e9, 1),
-        "mfu": round(flops_step / dt / peak, 3),
-        "threads": torch.get_num_threads(),
+        **measure(step, args.steps, B),
     }
     print(json.dumps(out) if args.json else json.dumps(out, indent=2))
     return 0

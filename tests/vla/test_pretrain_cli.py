@@ -84,7 +84,7 @@ def test_labels_come_from_each_lam_at_its_gap_and_are_reused(lams, loco_store, m
     cfg = PretrainVlaConfig(lam_loco=lams["loco"], lam_mani=lams["mani"], data=(str(loco_store),), stride=3)
     got = load_lams(cfg)
     stores = [ClipStore(loco_store)]
-    ls = L.compute(stores, got, 3)
+    ls = L.compute(stores, got, L.plan(stores, got, 3))
     assert set(ls.codes) == {"mani", "loco"} and len(ls) > 0
     # each head's codes are its LAM's encoding of (o_t, o_t+k_head)
     import torch

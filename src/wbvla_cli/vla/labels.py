@@ -93,11 +93,10 @@ def plan(
                 samples.append((si, ci, t))
                 instr.append(idx)
         if len(samples) == n0:
-            kmax = max(gap_frames(lam.gap_s, c.fps) for lam in lams for c in s.clips[:1]) if s.clips else 0
-            heads = ", ".join(f"{lam.head} ({lam.gap_s:.2f} s)" for lam in lams)
+            heads = ", ".join(f"{lam.head} {lam.gap_s:.2f} s" for lam in lams)
             raise ConfigError(
                 f"store {s.path} has no clips for the requested heads: none is longer than the LAMs' frame gaps "
-                f"({heads}; {kmax} frames)"
+                f"({heads})"
             )
     return samples, list(texts), instr
 
@@ -106,12 +105,13 @@ def plan(
 def compute(
     stores: list[ClipStore],
     lams: list[Lam],
-    stride: int,
+    planned: tuple[list[tuple[int, int, int]], list[str], list[int]],
     device: str = "cpu",
     batch: int = 64,
     progress: Callable[[int], None] | None = None,
 ) -> LabelSet:
-    samples, texts, instr = plan(stores, lams, stride)
+    """Encode the samples of ``planned`` (what :func:`plan` returned) with every LAM."""
+    samples, texts, instr = planned
     codes = {lam.head: np.zeros((len(samples), lam.tokens), dtype=np.int16) for lam in lams}
     for i in range(0, len(samples), batch):
         chunk = samples[i : i + batch]

@@ -79,7 +79,7 @@ class PretrainVlaStage(Stage[PretrainVlaConfig]):
                         raise ConfigError(f"store {s.path} holds {s.width}x{s.height} frames; the {lam.head} LAM "
                                           f"({lam.run}) reads {side}x{side}")  # fmt: skip
             samples, _, _ = plan(stores, lams, cfg.stride)
-            if not any(s.clips[ci].split == "val" for s, (si, ci, _) in ((stores[x[0]], x) for x in samples)):
+            if not any(stores[si].clips[ci].split == "val" for si, ci, _ in samples):
                 raise ConfigError("no held-out pairs: the stores have no val-split clips long enough")
         finally:
             for s in stores:
@@ -106,9 +106,9 @@ class PretrainVlaStage(Stage[PretrainVlaConfig]):
             ident = L.identity(stores, lams, cfg.stride)
             labels = L.load(run_path / "labels.h5", ident)
             if labels is None:
-                n = len(L.plan(stores, lams, cfg.stride)[0])
-                with ctx.ui.progress("latent labels", n) as advance:
-                    labels = L.compute(stores, lams, cfg.stride, dist.device, progress=advance)
+                planned = L.plan(stores, lams, cfg.stride)
+                with ctx.ui.progress("latent labels", len(planned[0])) as advance:
+                    labels = L.compute(stores, lams, planned, dist.device, progress=advance)
                 L.save(run_path / "labels.h5", labels, ident)
             for s in stores:
                 s.close()
