@@ -55,6 +55,25 @@ def atomic_path(final: str | os.PathLike[str], suffix: str | None = None) -> Ite
         raise
 
 
+@contextlib.contextmanager
+def atomic_dir(final: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary directory beside ``final``; on success it replaces ``final`` (a directory)."""
+    import shutil
+
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=TMP_PREFIX + final.name + "-", dir=final.parent))
+    try:
+        yield tmp
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+        _fsync_dir(final.parent)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
 def write_bytes(final: str | os.PathLike[str], data: bytes) -> Path:
     with atomic_path(final) as tmp:
         tmp.write_bytes(data)

@@ -203,6 +203,12 @@ class Run:
         with fsutil.atomic_path(self.path / rel) as tmp:
             yield tmp
 
+    @contextmanager
+    def artifact_dir(self, rel: str) -> Iterator[Path]:
+        """Yield a temporary directory to fill for ``rel``; it appears under its name only when complete."""
+        with fsutil.atomic_dir(self.path / rel) as tmp:
+            yield tmp
+
     def write_json(self, rel: str, obj: Any) -> Path:
         with self.artifact(rel) as tmp:
             tmp.write_text(json.dumps(obj, indent=2, default=fsutil._json_default) + "\n")
@@ -253,7 +259,11 @@ class Run:
         outputs = []
         for p in sorted(self.path.rglob("*")):
             rel = p.relative_to(self.path).as_posix()
-            if not p.is_file() or rel in _RESERVED or p.name.startswith(fsutil.TMP_PREFIX):
+            if (
+                not p.is_file()
+                or rel in _RESERVED
+                or any(part.startswith(fsutil.TMP_PREFIX) for part in p.relative_to(self.path).parts)
+            ):
                 continue
             outputs.append({"path": rel, "sha256": fsutil.sha256_file(p), "bytes": p.stat().st_size})
         self.manifest["outputs"] = outputs
@@ -368,13 +378,19 @@ def save_tensors(path: Path, tensors: Mapping[str, Any]) -> None:
         import torch
         from safetensors.torch import save_file as save_torch
 
-        tt = {
-            k: (v if isinstance(v, torch.Tensor) else torch.as_tensor(np.asarray(v)))
-            .detach()
-            .cpu()
-            .contiguous()
-            for k, v in tensors.items()
-        }
+        tt, seen = {}, set()
+        for k, v in tensors.items():
+            t = (
+                (v if isinstance(v, torch.Tensor) else torch.as_tensor(np.asarray(v)))
+                .detach()
+                .cpu()
+                .contiguous()
+            )
+            ptr = t.untyped_storage().data_ptr()
+            if ptr in seen and t.numel():  # tied weights (an LM head sharing the embedding): one copy each
+                t = t.clone()
+            seen.add(ptr)
+            tt[k] = t
         with fsutil.atomic_path(path) as tmp:
             save_torch(tt, str(tmp))
         return

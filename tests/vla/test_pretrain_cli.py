@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import TINY, assert_one_line_error, run_cli, run_cli_here
+from tests.conftest import assert_one_line_error, run_cli, run_cli_here
 
 VLA = [
     "--width",
@@ -28,19 +28,6 @@ VLA = [
     "--threads",
     "1",
 ]
-
-
-def _lam(root: Path, kind: str, store: Path) -> str:
-    p = run_cli_here("train-lam", "--kind", kind, "--data", str(store), "--steps", "3", *TINY,
-                     "--runs-root", str(root), "--json", "--quiet")  # fmt: skip
-    assert p.returncode == 0, p.stderr
-    return json.loads(p.stdout)["run_dir"]
-
-
-@pytest.fixture(scope="module")
-def lams(loco_store, mani_store, tmp_path_factory):
-    root = tmp_path_factory.mktemp("vla_lams")
-    return {"loco": _lam(root, "loco", loco_store), "mani": _lam(root, "mani", mani_store)}
 
 
 @pytest.mark.slow

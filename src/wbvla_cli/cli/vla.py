@@ -33,7 +33,14 @@ pretrain_vla = stage_command(
         Option("weights", "--weight", "STORE=W: sampling weight of a store (default: balanced). Repeatable."),
         Option("fractions", "--fraction", "STORE=F: share of a store's training clips used. Repeatable."),
         Option("stride", "--stride", "Frames between labelled pairs within a clip."),
-        Option("decoding", "--decoding", "joint (default) or autoregressive latent-code decoding."),
+        Option("backbone", "--backbone", "scratch (a small ViT trained here) or hf (a local VLM)."),
+        Option(
+            "backbone_path",
+            "--backbone-path",
+            "--backbone hf: a local Hugging Face VLM directory.",
+            type=Path,
+        ),
+        Option("decoding", "--decoding", "auto, joint or autoregressive latent-code decoding."),
         Option(
             "language_only",
             "--language-only/--no-language-only",

@@ -32,16 +32,17 @@ class PretrainVlaConfig:
     weights: tuple[str, ...] = ()  # STORE=W: sampling weight per store (default: balanced, 1 each)
     fractions: tuple[str, ...] = ()  # STORE=F: share of the store's training clips used (data scaling)
     stride: int = 2  # frames between labelled pairs within a clip
-    backbone: str = "scratch"  # the only one so far: a small ViT + instruction tokens + latent queries
+    backbone: str = "scratch"  # scratch: a small ViT + instruction tokens + latent queries | hf: a local VLM
+    backbone_path: str | None = None  # --backbone hf: a local Hugging Face VLM directory (never downloaded)
     patch: int = 16
     width: int = 192
     depth: int = 4
     heads: int = 4
     max_text: int = 16  # instruction tokens (longer ones are cut)
     vocab_size: int = 512
-    decoding: str = (
-        "joint"  # joint: all latent positions at once | autoregressive: each sees the previous codes
-    )
+    # joint: all latent positions at once | autoregressive: each sees the previous codes | auto: joint for the
+    # scratch backbone (docs/vla.md has the measurement), autoregressive for hf (a causal LM continues its prompt)
+    decoding: str = "auto"
     language_only: bool = True  # train the image-blanked baseline beside the model
     batch_size: int = 64
     lr: float = 5e-4
@@ -67,6 +68,11 @@ class PretrainVlaConfig:
     def heads_wanted(self) -> tuple[str, ...]:
         return tuple(self.lam_runs())
 
+    def decoding_used(self) -> str:
+        if self.decoding != "auto":
+            return self.decoding
+        return "autoregressive" if self.backbone == "hf" else "joint"
+
     def loop(self) -> LoopConfig:
         """The harness's view of this config (schedule, budget, cadence)."""
         return loop_from(self)
@@ -80,13 +86,18 @@ class PretrainVlaConfig:
             raise ConfigError("give --lam-mani RUN (and --lam-loco RUN), or --lam-shared RUN")
         if not self.data:
             raise ConfigError("give at least one --data STORE")
-        if self.backbone != "scratch":
+        if self.backbone not in ("scratch", "hf"):
+            raise ConfigError(f"--backbone must be scratch or hf (got {self.backbone!r})")
+        if self.backbone == "hf" and not self.backbone_path:
+            raise ConfigError("--backbone hf needs --backbone-path DIR (a local Hugging Face VLM directory)")
+        if self.backbone == "scratch" and self.backbone_path:
+            raise ConfigError("--backbone-path is read by --backbone hf only")
+        if self.decoding not in ("auto", "joint", "autoregressive"):
+            raise ConfigError(f"--decoding must be auto, joint or autoregressive (got {self.decoding!r})")
+        if self.backbone == "hf" and self.decoding == "joint":
             raise ConfigError(
-                f"--backbone {self.backbone!r}: this wbvla trains the scratch backbone only (a local Hugging Face "
-                "VLM backbone is not built yet)"
+                "--backbone hf decodes autoregressively (the codes continue the prompt as tokens)"
             )
-        if self.decoding not in ("joint", "autoregressive"):
-            raise ConfigError(f"--decoding must be joint or autoregressive (got {self.decoding!r})")
         for name in ("width", "depth", "heads", "steps", "patch", "stride", "max_text", "batch_size"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"--{name.replace('_', '-')} must be at least 1")

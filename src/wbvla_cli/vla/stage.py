@@ -64,6 +64,19 @@ class PretrainVlaStage(Stage[PretrainVlaConfig]):
         from wbvla_cli.vla.labels import plan
 
         data = resolve_data(cfg)
+        backbone = []
+        if cfg.backbone == "hf":
+            from wbvla_cli import fsutil
+            from wbvla_cli.vla.hf import inspect
+
+            family = inspect(cfg.backbone_path)  # type: ignore[arg-type]
+            try:
+                import transformers  # noqa: F401
+            except ImportError:
+                raise ConfigError("--backbone hf needs transformers: pip install 'wbvla[hf]'") from None
+            cfg_file = Path(cfg.backbone_path) / "config.json"  # type: ignore[arg-type]
+            backbone = [{"path": str(Path(cfg.backbone_path).resolve()), "role": "backbone",  # type: ignore[arg-type]
+                         "model_type": family, "config_sha256": fsutil.sha256_file(cfg_file)}]  # fmt: skip
         lams = load_lams(cfg)
         stores = [ClipStore(p) for p in data["store_paths"]]
         try:
@@ -86,7 +99,8 @@ class PretrainVlaStage(Stage[PretrainVlaConfig]):
                 s.close()
         return {"inputs": [*[{**store_input(p), "role": "data"} for p in data["store_paths"]],
                            *[{"run": lam.run, "stage": "train-lam", "kind": lam.meta["kind"],
-                              "manifest_sha256": lam.manifest_sha256, "role": f"lam-{lam.head}"} for lam in lams]]}  # fmt: skip
+                              "manifest_sha256": lam.manifest_sha256, "role": f"lam-{lam.head}"} for lam in lams],
+                           *backbone]}  # fmt: skip
 
     def inputs(self, cfg: PretrainVlaConfig, prepared: Any) -> list[dict[str, Any]]:
         return list((prepared or {}).get("inputs", []))

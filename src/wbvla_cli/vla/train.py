@@ -3,10 +3,11 @@
 Run directory (``runs/pretrain-vla/<stamp>-<name>/``)::
 
     labels.h5             the latent labels of every sample (cached; reused on --resume)
-    tokenizer.json        the instruction tokenizer
+    tokenizer.json        the instruction tokenizer (scratch backbone)
+    hf/                   --backbone hf: the trained VLM and its processor (save_pretrained, code tokens added)
     vla.json              format wbvla-vla v1: architecture, heads (LAM run, codebook, positions), image size,
                           instruction format, tokenizer file
-    vla.safetensors       the VLA; language_only.safetensors: the image-blanked baseline of the same size
+    vla.safetensors       the VLA (scratch backbone); language_only.safetensors: the image-blanked baseline
     eval.json, eval.md    held-out top-1 / top-3 per head beside the majority and language-only baselines
     curves.png            training loss and held-out top-1 of both models
 """
@@ -14,6 +15,7 @@ Run directory (``runs/pretrain-vla/<stamp>-<name>/``)::
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -36,12 +38,12 @@ INSTRUCTION_FORMAT = "the task instruction as given, lower-cased, word-level tok
 
 
 class Pair(nn.Module):
-    """The VLA and its language-only twin, trained side by side on the same batches."""
+    """The VLA and its language-only twin (built by the same ``make``), trained side by side on the same batches."""
 
-    def __init__(self, arch: VlaArch, language_only: bool):
+    def __init__(self, make: Callable[[], nn.Module], language_only: bool):
         super().__init__()
-        self.vla = LatentVLA(arch)
-        self.language_only = LatentVLA(arch) if language_only else None
+        self.vla: Any = make()  # LatentVLA or HfVLA: forward(images, text, codes) and predict(images, text)
+        self.language_only: Any = make() if language_only else None
 
     def forward(self, images, text, codes):
         out = {"vla": self.vla(images, text, codes)}
@@ -51,11 +53,11 @@ class Pair(nn.Module):
 
 
 class Batches:
-    """Images, instruction ids and codes of sample indices."""
+    """Images, instruction ids and codes of sample indices; ``encode`` turns the instructions into ids once."""
 
-    def __init__(self, labels: LabelSet, stores: list[ClipStore], tokenizer: InstructionTokenizer):
+    def __init__(self, labels: LabelSet, stores: list[ClipStore], encode: Callable[[list[str]], np.ndarray]):
         self.labels, self.stores = labels, stores
-        self.text = tokenizer(labels.instructions)  # (U, L)
+        self.text = encode(labels.instructions)  # (U, L)
 
     def __call__(
         self, idx: np.ndarray, device: str
@@ -150,27 +152,36 @@ def train(run, run_path: Path, cfg: PretrainVlaConfig, ui, resumed: bool, prep: 
         torch.set_num_threads(cfg.threads)
     labels: LabelSet = prep["labels"]
     stores = [ClipStore(p) for p in prep["store_paths"]]
-    tok_path = run_path / "tokenizer.json"
-    tokenizer = (InstructionTokenizer.load(tok_path, cfg.max_text) if tok_path.is_file()
-                 else InstructionTokenizer.train(labels.instructions, cfg.vocab_size, cfg.max_text))  # fmt: skip
-    if dist.is_main and not tok_path.is_file():
-        with run.artifact("tokenizer.json") as tmp:
-            tokenizer.save(tmp)
     sampler = Sampler(labels, [[c.clip_id for c in s.clips] for s in stores], prep["weights"], prep["fractions"],
                       cfg.seed)  # fmt: skip
     val_all = np.flatnonzero(labels.val)
     val_idx = val_all[np.linspace(0, len(val_all) - 1, min(cfg.val_limit, len(val_all))).astype(int)]
     train_idx = np.concatenate(sampler.pools)
     majority = majority_codes(labels, train_idx)
-    arch = VlaArch(image_size=stores[0].height, patch=cfg.patch, width=cfg.width, depth=cfg.depth,
-                   heads=cfg.heads, vocab=tokenizer.vocab_size, max_text=cfg.max_text, pad_id=tokenizer.pad_id,
-                   head_tokens=tuple((h, labels.codes[h].shape[1], labels.codebook[h]) for h in cfg.heads_wanted()),
-                   decoding=cfg.decoding)  # fmt: skip
+    head_tokens = tuple((h, labels.codes[h].shape[1], labels.codebook[h]) for h in cfg.heads_wanted())
     torch.manual_seed(cfg.seed)  # the same initial weights on every rank
-    model = Pair(arch, cfg.language_only).to(dist.device)
+    arch: VlaArch | None = None
+    if cfg.backbone == "hf":
+        from wbvla_cli.vla.hf import HfVLA
+
+        model = Pair(lambda: HfVLA(cfg.backbone_path, head_tokens, stores[0].height), cfg.language_only)  # type: ignore[arg-type]
+        encode: Callable[[list[str]], np.ndarray] = model.vla.prompter  # type: ignore[assignment]
+    else:
+        tok_path = run_path / "tokenizer.json"
+        tokenizer = (InstructionTokenizer.load(tok_path, cfg.max_text) if tok_path.is_file()
+                     else InstructionTokenizer.train(labels.instructions, cfg.vocab_size, cfg.max_text))  # fmt: skip
+        if dist.is_main and not tok_path.is_file():
+            with run.artifact("tokenizer.json") as tmp:
+                tokenizer.save(tmp)
+        arch = VlaArch(image_size=stores[0].height, patch=cfg.patch, width=cfg.width, depth=cfg.depth,
+                       heads=cfg.heads, vocab=tokenizer.vocab_size, max_text=cfg.max_text, pad_id=tokenizer.pad_id,
+                       head_tokens=head_tokens, decoding=cfg.decoding_used())  # fmt: skip
+        model = Pair(lambda: LatentVLA(arch), cfg.language_only)  # type: ignore[arg-type]
+        encode = tokenizer
+    model = model.to(dist.device)
     loop = cfg.loop()
     opt = adamw(model, loop, no_decay=lambda n, p: "pos" in n or "query" in n or "embed" in n or "text" in n)
-    batches = Batches(labels, stores, tokenizer)
+    batches = Batches(labels, stores, encode)
     task = VlaTask(cfg, model, sampler, batches, val_idx, majority, dist)
     fitted = fit(task, opt, loop, run=run, run_path=run_path, resumed=resumed, dist=dist,
                  progress=ui.progress, description="pretrain-vla")  # fmt: skip
@@ -181,7 +192,20 @@ def train(run, run_path: Path, cfg: PretrainVlaConfig, ui, resumed: bool, prep: 
                      "majority": ev["majority"][h]["top1"],
                      "language_only": ev.get("language_only", {}).get(h, {}).get("top1")}
                  for h in cfg.heads_wanted()}  # fmt: skip
-        write_artifacts(run, cfg, model, arch, prep, heads, ev, fitted.steps, len(val_idx), sampler)
+        write_artifacts(
+            run,
+            cfg,
+            model,
+            arch,
+            head_tokens,
+            stores[0].height,
+            prep,
+            heads,
+            ev,
+            fitted.steps,
+            len(val_idx),
+            sampler,
+        )
         summary = {"steps": fitted.steps, "heads": heads, "samples": fitted.samples, "seconds": fitted.seconds,
                    "parameters": sum(p.numel() for p in model.vla.parameters()), "world_size": dist.world,
                    "train_samples": int(len(train_idx)), "val_samples": int(len(val_idx))}  # fmt: skip
@@ -190,22 +214,33 @@ def train(run, run_path: Path, cfg: PretrainVlaConfig, ui, resumed: bool, prep: 
     return summary
 
 
-def write_artifacts(run, cfg, model: Pair, arch: VlaArch, prep, heads, ev, steps: int, n_val: int,
-                    sampler: Sampler) -> None:  # fmt: skip
+def write_artifacts(run, cfg, model: Pair, arch: VlaArch | None, head_tokens, image_size: int, prep, heads, ev,
+                    steps: int, n_val: int, sampler: Sampler) -> None:  # fmt: skip
     from wbvla_cli.runs import save_tensors
 
-    with run.artifact("vla.safetensors") as tmp:
-        save_tensors(tmp, dict(model.vla.state_dict()))
+    meta: dict[str, Any] = {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "backbone": cfg.backbone,
+        "decoding": cfg.decoding_used(), "image_layout": "HWC uint8 RGB (head camera)",
+        "heads": {h: {"lam": prep["lam_runs"][h], "positions": t, "codebook": k} for h, t, k in head_tokens},
+        "steps": steps,
+    }  # fmt: skip
+    if arch is None:  # --backbone hf
+        from wbvla_cli.vla.hf import PROMPT, code_token
+
+        with run.artifact_dir("hf") as tmp:
+            model.vla.save(tmp)  # type: ignore[operator]
+        meta.update({"image_size": int(image_size), "hf_dir": "hf", "family": model.vla.kind,
+                     "backbone_path": str(cfg.backbone_path), "head_tokens": [list(h) for h in head_tokens],
+                     "instruction_format": "prompt: " + PROMPT, "code_tokens": code_token("HEAD", 0).replace("0", "k")})  # fmt: skip
+    else:
+        with run.artifact("vla.safetensors") as tmp:
+            save_tensors(tmp, dict(model.vla.state_dict()))
+        meta.update({"arch": arch.to_json(), "image_size": arch.image_size, "instruction_format": INSTRUCTION_FORMAT,
+                     "tokenizer": "tokenizer.json"})  # fmt: skip
     if model.language_only is not None:
         with run.artifact("language_only.safetensors") as tmp:
             save_tensors(tmp, dict(model.language_only.state_dict()))
-    run.write_json("vla.json", {
-        "format": FORMAT, "format_version": FORMAT_VERSION, "backbone": cfg.backbone, "arch": arch.to_json(),
-        "image_size": arch.image_size, "image_layout": "HWC uint8 RGB (head camera)",
-        "instruction_format": INSTRUCTION_FORMAT, "tokenizer": "tokenizer.json",
-        "heads": {h: {"lam": prep["lam_runs"][h], "positions": t, "codebook": k} for h, t, k in arch.head_tokens},
-        "steps": steps,
-    })  # fmt: skip
+    run.write_json("vla.json", meta)
     run.write_json("eval.json", {"steps": steps, "val_samples": n_val, "heads": heads, "detail": ev,
                                  "train_samples_per_store": sampler.sizes()})  # fmt: skip
     with run.artifact("eval.md") as tmp:
@@ -252,8 +287,12 @@ def _curves(run) -> None:
     plt.close(fig)
 
 
-def load_vla(run_dir: str | Path, device: str = "cpu") -> tuple[LatentVLA, InstructionTokenizer, dict]:
-    """(model, tokenizer, meta) of a complete pretrain-vla run, without its training state."""
+def load_vla(
+    run_dir: str | Path, device: str = "cpu"
+) -> tuple[nn.Module, Callable[[list[str]], np.ndarray], dict]:
+    """(model, instruction encoder, meta) of a complete pretrain-vla run, without its training state.
+
+    The model answers ``predict(images, encode(instructions))`` with logits per head, whichever the backbone."""
     from safetensors.torch import load_file
 
     from wbvla_cli.errors import ConfigError
@@ -263,6 +302,16 @@ def load_vla(run_dir: str | Path, device: str = "cpu") -> tuple[LatentVLA, Instr
     meta = json.loads(info.artifact("vla.json").read_text())
     if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
         raise ConfigError(f"{info.path}/vla.json is not a wbvla VLA of format version {FORMAT_VERSION}")
+    if meta.get("backbone") == "hf":
+        from wbvla_cli.vla.hf import HfVLA
+
+        for o in info.manifest.get("outputs", []):  # every file of hf/ against the manifest's sha256
+            if o["path"].startswith(meta["hf_dir"] + "/"):
+                info.artifact(o["path"])
+        hf = HfVLA(info.path / meta["hf_dir"], tuple(tuple(h) for h in meta["head_tokens"]),  # type: ignore[misc]
+                   int(meta["image_size"]), add_tokens=False).to(device)  # fmt: skip
+        hf.eval()
+        return hf, hf.prompter, meta
     arch = VlaArch.from_json(meta["arch"])
     model = LatentVLA(arch).to(device)
     model.load_state_dict(load_file(str(info.artifact("vla.safetensors")), device=device))
