@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -145,3 +146,17 @@ TINY = [
     "--threads",
     "1",
 ]
+
+
+# ----------------------------------------------------------------- tiny LAMs (VLA and finetune tests)
+def _tiny_lam(root: Path, kind: str, store: Path) -> str:
+    p = run_cli_here("train-lam", "--kind", kind, "--data", str(store), "--steps", "3", *TINY,
+                     "--runs-root", str(root), "--json", "--quiet")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)["run_dir"]
+
+
+@pytest.fixture(scope="session")
+def lams(loco_store, mani_store, tmp_path_factory):
+    root = tmp_path_factory.mktemp("vla_lams")
+    return {"loco": _tiny_lam(root, "loco", loco_store), "mani": _tiny_lam(root, "mani", mani_store)}

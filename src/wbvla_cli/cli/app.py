@@ -7,9 +7,13 @@ import sys
 
 import typer
 
+# headless rendering unless the user chose a GL backend (MuJoCo picks it on first import)
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 from wbvla_cli import __version__
 from wbvla_cli.cli import collect as collect_cmd
 from wbvla_cli.cli import evalsim as evalsim_cmd
+from wbvla_cli.cli import finetune as finetune_cmd
 from wbvla_cli.cli import lam as lam_cmd
 from wbvla_cli.cli import lmo as lmo_cmd
 from wbvla_cli.cli import robots as robots_cmd
@@ -60,6 +64,10 @@ app.command(
     "pretrain-vla",
     help="Pretrain the VLA: predict the latent actions of the LAMs (c_mani, c_loco) from head RGB and instruction.",
 )(vla_cmd.pretrain_vla)
+app.command(
+    "finetune",
+    help="Finetune the VLA on task demonstrations: LoRA plus the action decoder to arm joints and the LMO command.",
+)(finetune_cmd.finetune)
 app.command(
     "train-lmo",
     help="Train the LMO lower-body controller with PPO (rsl-rl); exports ONNX, TorchScript and a sidecar.",

@@ -59,7 +59,9 @@ def prepare(cfg: TaskEvalConfig, policy_specs: list[str], robot_name: str):
     robot = registry.get(robot_name)
     check_robot(robot)
     for spec in policy_specs:
-        policies.check(spec, robot.name)
+        size = policies.check(spec, robot.name)
+        if size and size != cfg.size:
+            raise ConfigError(f"--policy {spec} reads {size}px head images; give --size {size}")
     executors.make(
         cfg.executor, robot
     )  # a controller of another robot or one that does not load: refused here

@@ -17,12 +17,13 @@ from wbvla_cli.errors import ConfigError
 POLICY_STAGES = ("finetune",)
 
 
-def check(spec: str, robot_name: str) -> None:
-    """Refuse a policy that cannot run on ``robot_name`` before anything starts."""
+def check(spec: str, robot_name: str) -> int:
+    """Refuse a policy that cannot run on ``robot_name`` before anything starts; returns the head-image side
+    the policy reads (0: any)."""
     if spec == "scripted" or spec.startswith("python:"):
         if spec.startswith("python:"):
             _factory(spec)
-        return
+        return 0
     p = Path(spec)
     if not p.exists():
         from wbvla_cli.config import suggest
@@ -47,7 +48,14 @@ def check(spec: str, robot_name: str) -> None:
             f"--policy {p}: a {run.stage} run, not a policy; task policies are scripted, "
             "python:MODULE:FACTORY or a finetune run"
         )
-    raise ConfigError(f"--policy {p}: this wbvla cannot load {run.stage} runs yet")
+    import json
+
+    meta = json.loads(run.artifact("policy.json").read_text())
+    if meta.get("robot") != robot_name:
+        raise ConfigError(
+            f"--policy {p}: a policy of robot '{meta.get('robot')}', the task suite runs robot '{robot_name}'"
+        )
+    return int(meta.get("image_size", 0))
 
 
 def _factory(spec: str):
@@ -80,7 +88,9 @@ def make(spec: str, task, robot):
             pol.needs_image = True
         return pol
     check(spec, robot.name)
-    raise AssertionError("unreachable")  # pragma: no cover
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+
+    return FinetunedPolicy(spec)
 
 
 def input_entry(spec: str) -> dict:

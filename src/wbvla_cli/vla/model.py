@@ -114,6 +114,16 @@ class LatentVLA(nn.Module):
 
         ``codes`` (teacher forcing) matters only for autoregressive decoding; ``blank_image`` zeroes the
         image tokens' content (the language-only baseline)."""
+        q = self.hidden(images, text, codes, blank_image)[:, -self.n_query :]
+        out, start = {}, 0
+        for name, t, _ in self.arch.head_tokens:
+            out[name] = self.out[name](q[:, start : start + t])
+            start += t
+        return out
+
+    def hidden(self, images: torch.Tensor, text: torch.Tensor, codes: dict[str, torch.Tensor] | None = None,
+               blank_image: bool = False) -> torch.Tensor:  # fmt: skip
+        """The trunk's final states (B, N_image + L + N_query, D): image patches, instruction, latent queries."""
         b = images.shape[0]
         x = images.permute(0, 3, 1, 2).float()
         x = (x - self.mean) / self.std
@@ -123,13 +133,18 @@ class LatentVLA(nn.Module):
         tok = self.text(text)  # (B, L, D)
         h = torch.cat([img, tok, self._queries(b, codes)], 1) + self.pos + self.kind_embed(self.kinds)
         attn, key_pad = self._mask(text == self.arch.pad_id)
-        h = self.norm(self.trunk(h, mask=attn, src_key_padding_mask=key_pad))
-        q = h[:, -self.n_query :]
-        out, start = {}, 0
-        for name, t, _ in self.arch.head_tokens:
-            out[name] = self.out[name](q[:, start : start + t])
-            start += t
-        return out
+        return self.norm(self.trunk(h, mask=attn, src_key_padding_mask=key_pad))
+
+    def action_states(self, images: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+        """What an action decoder reads: the image-patch and latent-query states (B, N_image + N_query, D),
+        the queries after greedy decoding of the codes when decoding is autoregressive."""
+        codes = None
+        if self.arch.decoding == "autoregressive":
+            with torch.no_grad():
+                codes = {h: lg.argmax(-1) for h, lg in self.predict(images, text).items()}
+        h = self.hidden(images, text, codes)
+        n_img = self.grid * self.grid
+        return torch.cat([h[:, :n_img], h[:, -self.n_query :]], 1)
 
     @torch.no_grad()
     def predict(

@@ -1,0 +1,37 @@
+"""`wbvla finetune`: LoRA and the action decoder on task demonstrations; the result is a task-suite policy."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from wbvla_cli.cli.common import stage_command
+from wbvla_cli.finetune.stage import FinetuneStage
+from wbvla_cli.stage import Option
+
+finetune = stage_command(
+    FinetuneStage(),
+    [
+        Option("vla", "--vla", "A pretrain-vla run, or none (the same VLA from scratch: the w/o-LAM ablation)."),
+        Option("data", "--data", "Demonstration stores (or collect-ego runs); several may follow one --data.",
+               type=list[Path]),  # fmt: skip
+        Option("lora_rank", "--lora-rank", "LoRA rank on the VLA (0: full finetuning)."),
+        Option("lora_alpha", "--lora-alpha", "LoRA alpha."),
+        Option("lora_targets", "--lora-target", "Linear layers of the VLA given LoRA adapters. Repeatable."),
+        Option("export", "--export", "merged (LoRA folded into the weights) or adapter (kept apart)."),
+        Option("use_state", "--state/--no-state", "The decoder reads the robot state s_t."),
+        Option("chunk", "--chunk", "Actions predicted per 10 Hz tick (temporal ensembling at execution)."),
+        Option("ensemble", "--ensemble", "Temporal-ensembling decay m: weights exp(-m * age)."),
+        Option("decoder_width", "--decoder-width", "Width of the action decoder."),
+        Option("steps", "--steps", "Optimiser steps."),
+        Option("minutes", "--minutes", "Stop after this many minutes."),
+        Option("batch_size", "--batch-size", "Global batch (all processes)."),
+        Option("lr", "--lr", "Peak learning rate."),
+        Option("width", "--width", "--vla none: transformer width."),
+        Option("depth", "--depth", "--vla none: transformer blocks."),
+        Option("heads", "--heads", "--vla none: attention heads."),
+        Option("amp", "--amp", "auto (bf16 on CUDA), bf16 or off."),
+        Option("threads", "--threads", "torch threads per process."),
+        Option("checkpoint_every", "--checkpoint-every", "Steps between checkpoints."),
+        Option("val_every", "--val-every", "Steps between held-out evaluations."),
+    ],
+)

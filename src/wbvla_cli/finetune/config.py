@@ -1,0 +1,72 @@
+"""``finetune`` configuration."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from wbvla_cli.errors import ConfigError
+from wbvla_cli.training.schedule import LoopConfig, loop_from
+
+
+@dataclass(frozen=True)
+class FinetuneConfig:
+    vla: str = ""  # a pretrain-vla run, or "none": the same architecture from scratch (the w/o-LAM ablation)
+    data: tuple[str, ...] = ()  # demonstration stores (collect-ego --synthetic teleop, or teleoperated)
+    lora_rank: int = 8  # 0: full finetuning of the VLA (always so with --vla none)
+    lora_alpha: float = 16.0
+    lora_targets: tuple[str, ...] = ("linear1", "linear2")  # trunk MLPs (torch's attention is fused)
+    export: str = "merged"  # merged: LoRA folded into the weights | adapter: base VLA + LoRA weights
+    use_state: bool = True  # the decoder reads the robot state s_t (--no-state: the ablation)
+    chunk: int = 5  # actions predicted per tick (10 Hz), executed with temporal ensembling
+    ensemble: float = 0.5  # ACT's exponential weight exp(-m * age) over the predictions for one tick
+    decoder_width: int = 128
+    flag_weight: float = 1.0  # weight of the locomotion-flag cross-entropy beside the L1 regression
+    # the VLA's architecture when --vla none (otherwise the pretrained run's)
+    width: int = 192
+    depth: int = 4
+    heads: int = 4
+    patch: int = 16
+    max_text: int = 16
+    vocab_size: int = 512
+    batch_size: int = 32
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    warmup_steps: int = 100
+    steps: int = 2000
+    minutes: float = 0.0
+    log_every: int = 10
+    val_every: int = 200
+    checkpoint_every: int = 200
+    val_limit: int = 512
+    amp: str = "auto"
+    threads: int = 0
+    seed: int = 0
+    device: str = "cpu"
+
+    @property
+    def from_scratch(self) -> bool:
+        return self.vla == "none"
+
+    def loop(self) -> LoopConfig:
+        return loop_from(self)
+
+    def validate(self) -> None:
+        if not self.vla:
+            raise ConfigError("give --vla RUN (a pretrain-vla run) or --vla none (no latent pretraining)")
+        if not self.data:
+            raise ConfigError("give at least one --data STORE of task demonstrations")
+        if self.export not in ("merged", "adapter"):
+            raise ConfigError(f"--export must be merged or adapter (got {self.export!r})")
+        if self.export == "adapter" and (self.from_scratch or self.lora_rank == 0):
+            raise ConfigError("--export adapter needs LoRA on a pretrained VLA (--vla RUN, --lora-rank > 0)")
+        for name in ("chunk", "steps", "batch_size", "decoder_width", "width", "depth", "heads", "patch"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"--{name.replace('_', '-')} must be at least 1")
+        if self.lora_rank < 0:
+            raise ConfigError("--lora-rank must be >= 0 (0: full finetuning)")
+        if self.ensemble < 0:
+            raise ConfigError("--ensemble must be >= 0")
+        if self.lr <= 0:
+            raise ConfigError("--lr must be positive")
+        if self.amp not in ("auto", "bf16", "off"):
+            raise ConfigError("--amp must be auto, bf16 or off")

@@ -1,0 +1,119 @@
+"""Task demonstrations in memory: frames, instruction, robot state s_t and the whole-body action per step.
+
+A demonstration store is a clip store of ``domain = "task"`` clips (``collect-ego --synthetic teleop`` or a
+teleoperated recording in the same layout, docs/tasks.md) with the per-frame arrays ``arm_targets`` (T, 14),
+``gripper`` (T, 2), ``loco_command`` (T, 4), ``arm_joints`` (T, 14) and ``stance_height`` (T,).
+
+The robot state s_t is the measured arm joints and the pelvis height: what the robot's encoders give at the
+policy tick (paper Sec. 3.1: "s_t the current robot state").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from wbvla_cli.contracts import ARM_DOF, COMMAND_DIM, GRIPPERS
+from wbvla_cli.errors import ConfigError
+
+ACTION_ARRAYS = {"arm_targets": ARM_DOF, "gripper": GRIPPERS, "loco_command": COMMAND_DIM}
+STATE_ARRAYS = {"arm_joints": ARM_DOF, "stance_height": 1}
+STATE_DIM = ARM_DOF + 1
+REG_DIM = ARM_DOF + GRIPPERS + 1  # arm targets, gripper closures, h*
+FLAGS = 3  # s_x, s_y, s_psi, each in {-1, 0, 1} (classes 0, 1, 2)
+
+
+@dataclass
+class Demos:
+    frames: list[np.ndarray]  # per clip (T, H, W, 3) uint8
+    state: list[np.ndarray]  # per clip (T, STATE_DIM)
+    reg: list[np.ndarray]  # per clip (T, REG_DIM): arm targets, gripper, h*
+    flags: list[np.ndarray]  # per clip (T, 3) int64 classes 0..2
+    instruction: list[str]
+    task: list[str]
+    split: list[str]
+    robot: str
+    image_size: int
+    stores: list[str] = field(default_factory=list)
+
+    def index(self, split: str) -> np.ndarray:
+        """(N, 2) (clip, t) of every step of the clips of ``split``."""
+        rows = [np.stack([np.full(len(f), c), np.arange(len(f))], 1) for c, f in enumerate(self.frames)
+                if self.split[c] == split]  # fmt: skip
+        return np.concatenate(rows) if rows else np.zeros((0, 2), dtype=np.int64)
+
+    def targets(self, idx: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray]:
+        """The action chunk a_t .. a_{t+chunk-1} of each (clip, t); past a clip's end its last action repeats."""
+        reg = np.empty((len(idx), chunk, REG_DIM), np.float32)
+        fl = np.empty((len(idx), chunk, FLAGS), np.int64)
+        for i, (c, t) in enumerate(idx):
+            ts = np.minimum(np.arange(t, t + chunk), len(self.reg[c]) - 1)
+            reg[i], fl[i] = self.reg[c][ts], self.flags[c][ts]
+        return reg, fl
+
+
+def load(paths: list[str]) -> Demos:
+    """Every task clip of the stores, checked for the action layout, one robot and one image size."""
+    from wbvla_cli.data.store import ClipStore
+
+    d = Demos([], [], [], [], [], [], [], robot="", image_size=0)
+    for path in paths:
+        with ClipStore(path) as st:
+            clips = [i for i, c in enumerate(st.clips) if c.domain == "task"]
+            if not clips:
+                raise ConfigError(f"store {st.path} holds no task demonstrations (domain 'task' clips)")
+            if st.height != st.width:
+                raise ConfigError(
+                    f"store {st.path} holds {st.width}x{st.height} frames; square frames expected"
+                )
+            if d.image_size and st.height != d.image_size:
+                raise ConfigError(f"store {st.path} holds {st.height}px frames, the others {d.image_size}px")
+            d.image_size = st.height
+            for ci in clips:
+                a = st.segment_attrs(ci)
+                robot = str(a.get("robot", ""))
+                if d.robot and robot != d.robot:
+                    raise ConfigError(f"store {st.path} holds demonstrations of robot '{robot}', the others of "
+                                      f"'{d.robot}'")  # fmt: skip
+                d.robot = robot
+                arrays = {}
+                for name, dim in {**ACTION_ARRAYS, **STATE_ARRAYS}.items():
+                    v = st.per_frame(ci, name)
+                    if v is None:
+                        raise ConfigError(f"store {st.path}: clip {st.clips[ci].clip_id} has no '{name}' array "
+                                          "(not a demonstration of the whole-body action layout)")  # fmt: skip
+                    v = np.asarray(v, np.float32).reshape(len(v), -1)
+                    if v.shape[1] != dim:
+                        raise ConfigError(f"store {st.path}: '{name}' has {v.shape[1]} values per step, the action "
+                                          f"layout has {dim} (another robot or layout)")  # fmt: skip
+                    arrays[name] = v
+                n = min(len(v) for v in arrays.values())
+                if n < 1:
+                    continue
+                cmd = arrays["loco_command"][:n]
+                d.frames.append(np.asarray(st.frames(ci))[:n])
+                d.state.append(np.concatenate([arrays["arm_joints"][:n], arrays["stance_height"][:n]], 1))
+                d.reg.append(
+                    np.concatenate([arrays["arm_targets"][:n], arrays["gripper"][:n], cmd[:, 3:4]], 1)
+                )
+                d.flags.append((np.clip(np.round(cmd[:, :3]), -1, 1) + 1).astype(np.int64))
+                d.instruction.append(str(st.clips[ci].instruction or a.get("instruction", "")))
+                d.task.append(str(a.get("task", "")))
+                d.split.append(st.clips[ci].split)
+        d.stores.append(str(Path(path)))
+    if not any(s == "train" for s in d.split):
+        raise ConfigError("the demonstration stores have no training clips")
+    return d
+
+
+def normalisation(d: Demos) -> dict[str, list[float]]:
+    """Mean and std of the state and the regressed actions over the training clips (saved with the model)."""
+    tr = [i for i, s in enumerate(d.split) if s == "train"]
+    out = {}
+    for key, arrs in (("state", d.state), ("reg", d.reg)):
+        x = np.concatenate([arrs[i] for i in tr])
+        out[f"{key}_mean"] = x.mean(0).tolist()
+        out[f"{key}_std"] = np.maximum(x.std(0), 1e-3).tolist()
+    return out

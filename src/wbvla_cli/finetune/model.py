@@ -1,0 +1,93 @@
+"""The finetuned policy: the VLA (LoRA or full finetuning) and the action decoder a_t = f(c_mani, c_loco, s_t).
+
+The decoder follows UniVLA's design: ``chunk`` learned queries attend over the VLA's final states of the image
+patches and the latent-action queries (the states that predicted c_mani and c_loco), the robot state s_t is
+projected and added (``--no-state`` leaves it out), and an MLP gives per chunk step
+
+- the regression block: 14 arm joint targets, 2 gripper closures and the stance height h* (normalised by the
+  demonstrations' statistics, L1 loss);
+- the locomotion flags s_x, s_y, s_psi as 3-way classes {-1, 0, 1} (cross-entropy).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from wbvla_cli.finetune.data import FLAGS, REG_DIM, STATE_DIM
+
+
+class ActionDecoder(nn.Module):
+    def __init__(self, d_vla: int, width: int, chunk: int, use_state: bool, heads: int = 4):
+        super().__init__()
+        self.chunk, self.use_state = chunk, use_state
+        self.proj = nn.Linear(d_vla, width)
+        self.queries = nn.Parameter(torch.randn(1, chunk, width) * 0.02)
+        self.attn = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.state = nn.Linear(STATE_DIM, width) if use_state else None
+        self.mlp = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, 2 * width), nn.GELU(),
+                                 nn.Linear(2 * width, width), nn.GELU())  # fmt: skip
+        self.reg = nn.Linear(width, REG_DIM)
+        self.flags = nn.Linear(width, FLAGS * 3)
+
+    def forward(self, states: torch.Tensor, s_t: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """states (B, S, d_vla), s_t (B, STATE_DIM) normalised -> reg (B, H, REG_DIM), flag logits (B, H, 3, 3)."""
+        kv = self.proj(states)
+        q = self.queries.expand(states.shape[0], -1, -1)
+        pooled, _ = self.attn(q, kv, kv, need_weights=False)
+        h = pooled + q
+        if self.state is not None and s_t is not None:
+            h = h + self.state(s_t).unsqueeze(1)
+        h = h + self.mlp(h)
+        return self.reg(h), self.flags(h).view(*h.shape[:2], FLAGS, 3)
+
+
+class Actor(nn.Module):
+    """VLA + decoder: images (B, H, W, 3) uint8, instruction ids (B, L), s_t (B, STATE_DIM) normalised."""
+
+    def __init__(self, vla: nn.Module, decoder: ActionDecoder):
+        super().__init__()
+        self.vla: Any = vla  # a LatentVLA (LoRA layers injected in place, or merged)
+        self.decoder = decoder
+
+    def forward(self, images: torch.Tensor, text: torch.Tensor, s_t: torch.Tensor | None):
+        return self.decoder(self.vla.action_states(images, text), s_t)
+
+
+def loss(reg: torch.Tensor, flags: torch.Tensor, reg_t: torch.Tensor, flags_t: torch.Tensor,
+         flag_weight: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+    l1 = F.l1_loss(reg.float(), reg_t)
+    ce = F.cross_entropy(flags.float().flatten(0, 2), flags_t.flatten())
+    return l1 + flag_weight * ce, {"l1": l1.detach(), "flag_ce": ce.detach()}
+
+
+def check_lora_targets(vla: nn.Module, targets: tuple[str, ...]) -> None:
+    """Every target names linear layers of ``vla`` that LoRA can wrap (torch's attention reads its output
+    projection fused, so ``out_proj`` is not one); a one-line ConfigError otherwise."""
+    from wbvla_cli.errors import ConfigError
+
+    names = {n.rsplit(".", 1)[-1] for n, m in vla.named_modules()
+             if isinstance(m, nn.Linear) and not n.endswith("self_attn.out_proj")}  # fmt: skip
+    missing = [t for t in targets if t not in names]
+    if missing:
+        raise ConfigError(f"--lora-target {missing[0]}: no linear layer of that name in the VLA "
+                          f"(linear layers: {', '.join(sorted(names))})")  # fmt: skip
+
+
+def add_lora(vla: nn.Module, rank: int, alpha: float, targets: tuple[str, ...]) -> nn.Module:
+    """Inject LoRA adapters (peft) into ``vla`` in place and freeze the rest of it; returns the PeftModel."""
+    from peft import LoraConfig, get_peft_model
+
+    check_lora_targets(vla, targets)
+    return get_peft_model(
+        vla,
+        LoraConfig(
+            r=rank,
+            lora_alpha=alpha,  # type: ignore[arg-type]
+            target_modules=list(targets),
+            lora_dropout=0.0,
+        ),
+    )

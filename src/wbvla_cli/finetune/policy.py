@@ -1,0 +1,90 @@
+"""A finetune run as a task policy (:class:`~wbvla_cli.contracts.TaskPolicy`): head RGB, instruction and
+proprioception in, a whole-body action out, once per 10 Hz tick.
+
+Each tick the model predicts an action chunk a_t .. a_{t+H-1}; the action executed at tick t is the
+temporal ensemble of every prediction made for t so far (ACT): weights exp(-m * i) with i = 0 the oldest
+prediction, regression outputs averaged, flag probabilities averaged then the most likely class taken. Arm
+targets are clipped to the joint limits, gripper closures to [0, 1], h* to the stance-height range.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from wbvla_cli.contracts import (
+    ARM_DOF,
+    GRIPPERS,
+    MAX_SQUAT_DROP,
+    EpisodeStart,
+    RobotObservation,
+    WholeBodyAction,
+)
+from wbvla_cli.errors import ConfigError
+
+
+class FinetunedPolicy:
+    needs_image = True
+    privileged = False
+
+    def __init__(self, run_dir: str | Path, device: str = "cpu"):
+        from wbvla_cli.finetune.train import load_policy
+        from wbvla_cli.robots import registry
+
+        self.actor, self.tokenizer, self.meta = load_policy(run_dir, device)
+        self.device = device
+        self.robot = registry.get(self.meta["robot"])
+        order = list(self.robot.actuated_joints)
+        self.arm_idx = np.array([order.index(j) for j in self.meta["action_layout"]["arm"]])
+        norm = self.meta["normalisation"]
+        self.s_mean, self.s_std, self.r_mean, self.r_std = (
+            np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std", "reg_mean", "reg_std")
+        )
+        self.chunk, self.m = int(self.meta["chunk"]), float(self.meta["ensemble"])
+        self.image_size = int(self.meta["image_size"])
+
+    def reset(self, start: EpisodeStart) -> None:
+        if start.robot != self.meta["robot"]:
+            raise ConfigError(f"a policy of robot '{self.meta['robot']}' cannot drive robot '{start.robot}'")
+        if start.image_size != self.image_size:
+            raise ConfigError(
+                f"the policy reads {self.image_size}px head images, the episode gives {start.image_size}px"
+            )
+        self.start = start
+        self.text = torch.from_numpy(self.tokenizer([start.instruction])).to(self.device)
+        self.pending: deque[list[tuple[np.ndarray, np.ndarray]]] = deque()  # per future tick: predictions
+        self.lo, self.hi = np.asarray(start.arm_lower), np.asarray(start.arm_upper)
+        self.h_lo, self.h_hi = start.stance_height - MAX_SQUAT_DROP, start.stance_height
+
+    @torch.no_grad()
+    def predict(self, obs: RobotObservation) -> tuple[np.ndarray, np.ndarray]:
+        """The chunk for this tick: regression (H, REG) in physical units, flag probabilities (H, 3, 3)."""
+        if obs.head_rgb is None:
+            raise ConfigError("the finetuned policy needs the head camera image")
+        state = np.concatenate([obs.proprio.joint_pos[self.arm_idx], [obs.proprio.stance_height]]).astype(
+            np.float32
+        )
+        s = torch.from_numpy((state - self.s_mean) / self.s_std)[None].to(self.device)
+        img = torch.from_numpy(np.ascontiguousarray(obs.head_rgb))[None].to(self.device)
+        reg, flags = self.actor(img, self.text, s if self.meta["use_state"] else None)
+        return reg[0].cpu().numpy() * self.r_std + self.r_mean, flags[0].softmax(-1).cpu().numpy()
+
+    def act(self, obs: RobotObservation) -> WholeBodyAction:
+        reg, probs = self.predict(obs)
+        while len(self.pending) < self.chunk:
+            self.pending.append([])
+        for i in range(self.chunk):  # prediction i of this chunk is for tick t + i
+            self.pending[i].append((reg[i], probs[i]))
+        preds = self.pending.popleft()  # every prediction for this tick, oldest first
+        w = np.exp(-self.m * np.arange(len(preds)))
+        w /= w.sum()
+        r = sum(wi * p[0] for wi, p in zip(w, preds, strict=True))
+        pr = sum(wi * p[1] for wi, p in zip(w, preds, strict=True))
+        arm = np.clip(r[:ARM_DOF], self.lo, self.hi)
+        grip = np.clip(r[ARM_DOF : ARM_DOF + GRIPPERS], 0.0, 1.0)
+        flags = np.argmax(pr, -1).astype(np.float64) - 1.0  # classes 0, 1, 2 -> -1, 0, 1
+        h = float(np.clip(r[ARM_DOF + GRIPPERS], self.h_lo, self.h_hi))
+        return WholeBodyAction(arm, grip, np.concatenate([flags, [h]]))

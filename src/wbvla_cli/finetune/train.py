@@ -1,0 +1,277 @@
+"""Finetuning on demonstrations with the shared harness, and the policy artifact it leaves.
+
+Run directory (``runs/finetune/<stamp>-<name>/``)::
+
+    policy.json          format wbvla-policy v1: image size and layout, instruction format, action layout, state
+                         layout, chunk and ensembling, rates, the VLA architecture, normalisation, export mode
+    policy.safetensors   the VLA (LoRA merged, or the base weights with --export adapter) and the decoder
+    lora.safetensors     --export adapter: the LoRA weights alone (peft's layout), applied at load
+    tokenizer.json       the instruction tokenizer (the pretrained VLA's, or one trained on the demos)
+    val.json             held-out L1 (rad) of the arm targets, gripper error, h* error, flag accuracy
+    curves.png           the training losses and held-out errors
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from wbvla_cli.contracts import ARM_DOF, CONTROL_DT, GRIPPERS, LMO_RATE_HZ, VLA_RATE_HZ
+from wbvla_cli.finetune import model as M
+from wbvla_cli.finetune.config import FinetuneConfig
+from wbvla_cli.finetune.data import Demos, normalisation
+from wbvla_cli.training.distributed import DistContext
+from wbvla_cli.training.loop import StepOutput, adamw, autocast, fit
+from wbvla_cli.vla.model import LatentVLA, VlaArch
+from wbvla_cli.vla.tokenizer import InstructionTokenizer
+
+FORMAT = "wbvla-policy"
+FORMAT_VERSION = 1
+DEFAULT_HEADS = (("mani", 4, 16), ("loco", 4, 16))  # --vla none: the pretrained VLA's default latent layout
+
+
+class Encoded:
+    """A demonstration set as tensors for batches: normalised state and targets, instruction ids per clip."""
+
+    def __init__(
+        self, demos: Demos, norm: dict[str, list[float]], tokenizer: InstructionTokenizer, chunk: int
+    ):
+        self.d, self.chunk = demos, chunk
+        self.s_mean, self.s_std = (np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std"))
+        self.r_mean, self.r_std = (np.asarray(norm[k], np.float32) for k in ("reg_mean", "reg_std"))
+        self.text = tokenizer(demos.instruction)  # (clips, L)
+
+    def __call__(self, idx: np.ndarray, device: str):
+        d = self.d
+        images = np.stack([d.frames[c][t] for c, t in idx])
+        state = np.stack([(d.state[c][t] - self.s_mean) / self.s_std for c, t in idx]).astype(np.float32)
+        reg, flags = d.targets(idx, self.chunk)
+        reg = (reg - self.r_mean) / self.r_std
+        to = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device)  # noqa: E731
+        return to(images), to(self.text[idx[:, 0]]), to(state), to(reg.astype(np.float32)), to(flags)
+
+
+class FinetuneTask:
+    def __init__(self, cfg: FinetuneConfig, actor: M.Actor, enc: Encoded, train_idx: np.ndarray,
+                 val_idx: np.ndarray, dist: DistContext):  # fmt: skip
+        self.cfg, self.actor, self.enc, self.dist = cfg, actor, enc, dist
+        self.train_idx, self.val_idx = train_idx, val_idx
+
+    @property
+    def model(self) -> nn.Module:
+        return self.actor
+
+    def step(self, step: int, module: nn.Module) -> StepOutput:
+        rng = np.random.default_rng([self.cfg.seed, step])
+        pick = rng.integers(0, len(self.train_idx), self.cfg.batch_size)
+        share = np.array_split(pick, self.dist.world)[self.dist.rank]
+        images, text, state, reg_t, flags_t = self.enc(self.train_idx[share], self.dist.device)
+        with autocast(self.cfg.amp, self.dist.device):
+            reg, flags = module(images, text, state if self.cfg.use_state else None)
+        total, parts = M.loss(reg, flags, reg_t, flags_t, self.cfg.flag_weight)
+        return StepOutput(total, len(share), parts)
+
+    def after_step(self, step: int, out: StepOutput) -> dict[str, float]:
+        return {}
+
+    def metrics(self, step: int, out: StepOutput) -> dict[str, float]:
+        return {f"loss_{k}": float(v) for k, v in out.aux.items()}
+
+    def validate(self, step: int) -> dict[str, float]:
+        return {
+            f"val_{k}": v
+            for k, v in evaluate(self.actor, self.enc, self.val_idx, self.cfg, self.dist.device).items()
+        }
+
+
+@torch.no_grad()
+def evaluate(actor: M.Actor, enc: Encoded, idx: np.ndarray, cfg: FinetuneConfig, device: str,
+             batch: int = 64) -> dict[str, float]:  # fmt: skip
+    """Held-out errors of the first action of each chunk, in physical units."""
+    actor.eval()
+    err = np.zeros(REG_SLICES_N)
+    hits, n = 0.0, 0
+    for i in range(0, len(idx), batch):
+        images, text, state, reg_t, flags_t = enc(idx[i : i + batch], device)
+        reg, flags = actor(images, text, state if cfg.use_state else None)
+        diff = (reg[:, 0] - reg_t[:, 0]).abs().cpu().numpy() * enc.r_std  # physical units
+        for j, sl in enumerate(REG_SLICES.values()):
+            err[j] += diff[:, sl].mean(1).sum()
+        hits += float((flags[:, 0].argmax(-1) == flags_t[:, 0]).float().mean(1).sum())
+        n += len(reg)
+    actor.train()
+    out = {k: float(err[j] / max(n, 1)) for j, k in enumerate(REG_SLICES)}
+    out["flag_accuracy"] = hits / max(n, 1)
+    return out
+
+
+REG_SLICES = {"arm_l1_rad": slice(0, ARM_DOF), "gripper_l1": slice(ARM_DOF, ARM_DOF + GRIPPERS),
+              "height_l1_m": slice(ARM_DOF + GRIPPERS, ARM_DOF + GRIPPERS + 1)}  # fmt: skip
+REG_SLICES_N = len(REG_SLICES)
+
+
+def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: DistContext):
+    """(actor, tokenizer, vla meta, peft model or None) for the pretrained VLA or --vla none."""
+    if cfg.from_scratch:
+        tok_path = run_path / "tokenizer.json"
+        tokenizer = (InstructionTokenizer.load(tok_path, cfg.max_text) if tok_path.is_file()
+                     else InstructionTokenizer.train(demos.instruction, cfg.vocab_size, cfg.max_text))  # fmt: skip
+        arch = VlaArch(image_size=demos.image_size, patch=cfg.patch, width=cfg.width, depth=cfg.depth,
+                       heads=cfg.heads, vocab=tokenizer.vocab_size, max_text=cfg.max_text, pad_id=tokenizer.pad_id,
+                       head_tokens=DEFAULT_HEADS)  # fmt: skip
+        torch.manual_seed(cfg.seed)
+        vla: nn.Module = LatentVLA(arch)
+        meta: dict[str, Any] = {"pretrained": None}
+    else:
+        from wbvla_cli.vla.train import load_vla
+
+        vla, tokenizer, vmeta = load_vla(cfg.vla)  # type: ignore[assignment]
+        arch = vla.arch  # type: ignore[assignment]
+        meta = {"pretrained": str(cfg.vla), "heads": vmeta["heads"]}
+        torch.manual_seed(cfg.seed)
+    if dist.is_main and not (run_path / "tokenizer.json").is_file():
+        with run.artifact("tokenizer.json") as tmp:
+            tokenizer.save(tmp)
+    for p in vla.out.parameters():  # type: ignore[union-attr]  # the code heads are not read by the decoder
+        p.requires_grad_(False)
+    peft_model = None
+    if not cfg.from_scratch and cfg.lora_rank > 0:
+        peft_model = M.add_lora(vla, cfg.lora_rank, cfg.lora_alpha, tuple(cfg.lora_targets))
+    decoder = M.ActionDecoder(arch.width, cfg.decoder_width, cfg.chunk, cfg.use_state)
+    return M.Actor(vla, decoder).to(dist.device), tokenizer, arch, meta, peft_model
+
+
+def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: Demos,
+          dist: DistContext | None = None) -> dict[str, Any]:  # fmt: skip
+    dist = dist or DistContext(device=cfg.device)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    norm = normalisation(demos)
+    actor, tokenizer, arch, meta, peft_model = build_actor(cfg, demos, run_path, run, dist)
+    if arch.image_size != demos.image_size:
+        from wbvla_cli.errors import ConfigError
+
+        raise ConfigError(
+            f"the VLA reads {arch.image_size}px images, the demonstrations hold {demos.image_size}px"
+        )
+    enc = Encoded(demos, norm, tokenizer, cfg.chunk)
+    train_idx, val_all = demos.index("train"), demos.index("val")
+    if len(val_all) == 0:  # no held-out clip: score on training steps, said in val.json
+        val_all = train_idx
+    val_idx = val_all[np.linspace(0, len(val_all) - 1, min(cfg.val_limit, len(val_all))).astype(int)]
+    loop = cfg.loop()
+    opt = adamw(actor, loop, no_decay=lambda n, p: "pos" in n or "query" in n or "embed" in n or "text" in n)
+    task = FinetuneTask(cfg, actor, enc, train_idx, val_idx, dist)
+    fitted = fit(task, opt, loop, run=run, run_path=run_path, resumed=resumed, dist=dist,
+                 progress=ui.progress, description="finetune")  # fmt: skip
+    if not dist.is_main:
+        return {}
+    val = evaluate(actor, enc, val_idx, cfg, dist.device)
+    trainable = sum(p.numel() for p in actor.parameters() if p.requires_grad)
+    total = sum(p.numel() for p in actor.parameters())
+    write_artifacts(run, cfg, actor, peft_model, arch, meta, norm, demos, val, fitted.steps)
+    return {"steps": fitted.steps, "val": val, "seconds": fitted.seconds, "parameters": total,
+            "trainable_parameters": trainable, "train_steps": int(len(train_idx)), "val_steps": int(len(val_idx)),
+            "demos": len(demos.frames), "tasks": sorted(set(demos.task))}  # fmt: skip
+
+
+def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: VlaArch, meta, norm,
+                    demos: Demos, val: dict[str, float], steps: int) -> None:  # fmt: skip
+    from peft import get_peft_model_state_dict
+
+    from wbvla_cli.robots import registry
+    from wbvla_cli.runs import save_tensors
+
+    lora = None
+    if peft_model is not None and cfg.export == "adapter":
+        lora = {k: v.detach().clone() for k, v in get_peft_model_state_dict(peft_model).items()}
+        peft_model.unload()  # the base weights, LoRA layers removed
+    elif peft_model is not None:
+        peft_model.merge_and_unload()  # LoRA folded into the weights
+    state = {f"vla.{k}": v for k, v in actor.vla.state_dict().items()}
+    state.update({f"decoder.{k}": v for k, v in actor.decoder.state_dict().items()})
+    with run.artifact("policy.safetensors") as tmp:
+        save_tensors(tmp, state)
+    if lora is not None:
+        with run.artifact("lora.safetensors") as tmp:
+            save_tensors(tmp, lora)
+    robot = registry.get(demos.robot)
+    run.write_json("policy.json", {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "robot": demos.robot,
+        "image_size": demos.image_size, "image_layout": "HWC uint8 RGB (head camera)",
+        "instruction_format": "the task instruction as given, lower-cased, word-level tokens",
+        "tokenizer": "tokenizer.json",
+        "action_layout": {"arm": list(robot.arms), "gripper": ["left", "right"],
+                          "command": ["s_x", "s_y", "s_psi", "h_star"]},
+        "state_layout": {"arm_joints": list(robot.arms), "stance_height": "m"} if cfg.use_state else None,
+        "rates_hz": {"vla": VLA_RATE_HZ, "lmo": LMO_RATE_HZ}, "control_dt": CONTROL_DT,
+        "chunk": cfg.chunk, "ensemble": cfg.ensemble, "use_state": cfg.use_state,
+        "decoder_width": cfg.decoder_width, "arch": arch.to_json(), "normalisation": norm,
+        "export": cfg.export if peft_model is not None else "full",
+        "lora": {"rank": cfg.lora_rank, "alpha": cfg.lora_alpha, "targets": list(cfg.lora_targets)}
+        if peft_model is not None else None,
+        "vla": meta, "steps": steps, "tasks": sorted(set(demos.task)),
+    })  # fmt: skip
+    run.write_json("val.json", {"steps": steps, "val": val})
+    _curves(run)
+
+
+def _curves(run) -> None:
+    from wbvla_cli.plotting import _plt
+
+    ms = run.read_metrics()
+    tr = [m for m in ms if "loss_l1" in m]
+    va = [m for m in ms if "val_arm_l1_rad" in m]
+    if not tr:
+        return
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(11, 3.6))
+    for key in ("loss_l1", "loss_flag_ce"):
+        ax[0].plot([m["step"] for m in tr], [m[key] for m in tr], label=key[5:])
+    ax[0].set_xlabel("step")
+    ax[0].legend(fontsize=8)
+    for key in ("val_arm_l1_rad", "val_flag_accuracy"):
+        if va:
+            ax[1].plot([m["step"] for m in va], [m[key] for m in va], "o-", label=key[4:])
+    ax[1].set_xlabel("step")
+    ax[1].legend(fontsize=8)
+    fig.suptitle("finetune")
+    fig.tight_layout()
+    with run.artifact("curves.png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+
+
+def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[M.Actor, InstructionTokenizer, dict]:
+    """(actor, tokenizer, sidecar) of a complete finetune run, from its files alone (no pickle)."""
+    from safetensors.torch import load_file
+
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.runs import open_parent
+
+    info = open_parent(run_dir, "finetune")
+    meta = json.loads(info.artifact("policy.json").read_text())
+    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+        raise ConfigError(f"{info.path}/policy.json is not a wbvla policy of format version {FORMAT_VERSION}")
+    arch = VlaArch.from_json(meta["arch"])
+    vla = LatentVLA(arch)
+    decoder = M.ActionDecoder(
+        arch.width, int(meta["decoder_width"]), int(meta["chunk"]), bool(meta["use_state"])
+    )
+    state = load_file(str(info.artifact("policy.safetensors")), device=device)
+    vla.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("vla.")})
+    decoder.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("decoder.")})
+    if meta["export"] == "adapter":
+        from peft import set_peft_model_state_dict
+
+        lora = meta["lora"]
+        pm = M.add_lora(vla, int(lora["rank"]), float(lora["alpha"]), tuple(lora["targets"]))
+        set_peft_model_state_dict(pm, load_file(str(info.artifact("lora.safetensors")), device=device))
+    actor = M.Actor(vla, decoder).to(device)
+    actor.eval()
+    return actor, InstructionTokenizer.load(info.artifact("tokenizer.json"), arch.max_text), meta

@@ -1,0 +1,199 @@
+"""finetune end to end on tiny demonstrations: LoRA on a pretrained VLA (merged and adapter exports), the
+w/o-LAM and no-state ablations, the policy artifact reloaded from its files, temporal ensembling, the policy
+driving a task-suite episode, bad input refused in one line without a run directory."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tests.conftest import assert_one_line_error, run_cli, run_cli_here
+
+FT = ["--batch-size", "8", "--val-every", "5", "--threads", "1", "--decoder-width", "32", "--chunk", "3"]
+
+
+@pytest.fixture(scope="session")
+def demo_store(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("demos")
+    p = run_cli_here("collect-ego", "--synthetic", "teleop", "--task", "cart-pushing", "--episodes", "3",
+                     "--size", "64", "--workers", "1", "--seed", "5", "--runs-root", str(root), "--json",
+                     "--quiet")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    return Path(json.loads(p.stdout)["store"])
+
+
+@pytest.fixture(scope="session")
+def vla_run(lams, loco_store, mani_store, tmp_path_factory) -> str:
+    root = tmp_path_factory.mktemp("vla")
+    p = run_cli_here("pretrain-vla", "--lam-loco", lams["loco"], "--lam-mani", lams["mani"], "--data",
+                     str(loco_store), str(mani_store), "--steps", "3", "--width", "32", "--depth", "1", "--heads",
+                     "2", "--batch-size", "8", "--no-language-only", "--threads", "1", "--runs-root", str(root),
+                     "--json", "--quiet")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)["run_dir"]
+
+
+def _finetune(root: Path, *args: str) -> dict:
+    p = run_cli_here("finetune", *args, "--steps", "8", *FT, "--runs-root", str(root), "--json", "--quiet")
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)
+
+
+@pytest.fixture(scope="session")
+def lora_run(vla_run, demo_store, tmp_path_factory) -> dict:
+    return _finetune(tmp_path_factory.mktemp("ft"), "--vla", vla_run, "--data", str(demo_store))
+
+
+def test_lora_finetune_writes_a_policy_that_reloads_from_its_files(lora_run, vla_run):
+    from wbvla_cli.finetune.train import load_policy
+
+    run = Path(lora_run["run_dir"])
+    assert lora_run["steps"] == 8 and set(lora_run["val"]) >= {"arm_l1_rad", "flag_accuracy"}
+    assert (
+        0 < lora_run["trainable_parameters"] < lora_run["parameters"]
+    )  # LoRA: the VLA's base weights frozen
+    for f in ("policy.json", "policy.safetensors", "tokenizer.json", "val.json", "curves.png", "COMPLETE"):
+        assert (run / f).is_file(), f
+    meta = json.loads((run / "policy.json").read_text())
+    assert meta["format"] == "wbvla-policy" and meta["export"] == "merged" and meta["image_size"] == 64
+    assert len(meta["action_layout"]["arm"]) == 14 and meta["action_layout"]["command"][-1] == "h_star"
+    assert meta["vla"]["pretrained"] == vla_run
+    inputs = json.loads((run / "manifest.json").read_text())["inputs"]
+    assert {i.get("role") for i in inputs} == {"demos", "vla"}
+    actor, tok, _ = load_policy(run)
+    reg, flags = actor(torch.zeros(2, 64, 64, 3, dtype=torch.uint8), torch.from_numpy(tok(["push the cart"] * 2)),
+                       torch.zeros(2, 15))  # fmt: skip
+    assert reg.shape == (2, 3, 17) and flags.shape == (2, 3, 3, 3)
+    # merged export: no LoRA layers are left in the saved VLA
+    from safetensors import safe_open
+
+    with safe_open(str(run / "policy.safetensors"), "pt") as f:
+        assert not any("lora" in k for k in f.keys())
+
+
+def test_adapter_export_matches_the_merged_weights(vla_run, demo_store, lora_run, tmp_path):
+    """The same training, exported as base + LoRA, predicts what the merged export predicts."""
+    from wbvla_cli.finetune.train import load_policy
+
+    out = _finetune(tmp_path, "--vla", vla_run, "--data", str(demo_store), "--export", "adapter")
+    run = Path(out["run_dir"])
+    assert (run / "lora.safetensors").is_file()
+    a, tok, _ = load_policy(run)
+    m, _, _ = load_policy(lora_run["run_dir"])
+    x = (torch.from_numpy(np.random.default_rng(0).integers(0, 255, (2, 64, 64, 3), dtype=np.uint8)),
+         torch.from_numpy(tok(["push the cart"] * 2)), torch.randn(2, 15))  # fmt: skip
+    with torch.no_grad():
+        ra, fa = a(*x)
+        rm, fm = m(*x)
+    # merging changes only the order of the arithmetic: float32 rounding, nothing more
+    assert torch.allclose(ra, rm, atol=1e-3) and torch.allclose(fa, fm, atol=1e-3)
+
+
+def test_ablations_run_with_the_same_architecture(demo_store, lora_run, tmp_path):
+    none = _finetune(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                     "--heads", "2")  # fmt: skip
+    assert (
+        none["trainable_parameters"] > 0.8 * none["parameters"]
+    )  # full finetuning (only the code heads rest)
+    meta = json.loads((Path(none["run_dir"]) / "policy.json").read_text())
+    assert meta["vla"]["pretrained"] is None and meta["export"] == "full"
+    assert meta["arch"]["head_tokens"] == [["mani", 4, 16], ["loco", 4, 16]]  # the pretrained VLA's layout
+    nostate = _finetune(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                        "--heads", "2", "--no-state")  # fmt: skip
+    m2 = json.loads((Path(nostate["run_dir"]) / "policy.json").read_text())
+    assert m2["use_state"] is False and m2["state_layout"] is None
+
+
+def test_temporal_ensembling_averages_the_predictions_for_a_tick(lora_run):
+    """Feeding chunk predictions by hand: the executed action is the exp(-m i) average, oldest first."""
+    from wbvla_cli.contracts import EpisodeStart
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+
+    pol = FinetunedPolicy(lora_run["run_dir"])
+    start = EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
+                         np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64)  # fmt: skip
+    pol.reset(start)
+    H = pol.chunk
+    fake = iter([np.full((H, 17), float(k)) for k in (1.0, 2.0, 3.0)])
+
+    def predict(obs):
+        r = next(fake)
+        r[:, 14:16] = 0.5
+        r[:, 16] = 0.6
+        p = np.zeros((H, 3, 3))
+        p[..., 1] = 1.0
+        return r, p
+
+    pol.predict = predict  # type: ignore[method-assign]
+    arms = [pol.act(None).arm[0] for _ in range(3)]  # type: ignore[arg-type]
+    w = np.exp(-pol.m * np.arange(3))
+    assert arms[0] == pytest.approx(1.0)
+    assert arms[1] == pytest.approx((w[0] * 1 + w[1] * 2) / w[:2].sum())
+    assert arms[2] == pytest.approx((w[0] * 1 + w[1] * 2 + w[2] * 3) / w.sum())
+
+
+def test_the_policy_drives_a_task_episode_from_robot_observations(lora_run):
+    """A short episode through the task suite's loop: the finetuned policy sees images and proprioception
+    only, and its actions pass the episode's action checks (or it fails with a recorded reason)."""
+    from wbvla_cli import tasks
+    from wbvla_cli.robots import registry
+    from wbvla_cli.tasks import executors, policies
+    from wbvla_cli.tasks.episode import run_episode
+    from wbvla_cli.tasks.world import TaskWorld
+
+    robot = registry.get("x2")
+    task = tasks.get("cart-pushing")
+    pol = policies.make(lora_run["run_dir"], task, robot)
+    assert pol.needs_image and not getattr(pol, "privileged", False)
+    layout = dataclasses.replace(task.layout(np.random.default_rng([0, 0]), "default", 0), max_seconds=1.0)
+    world = TaskWorld(robot, layout)
+    try:
+        r = run_episode(task, world, pol, executors.make("kinematic", robot), variant="default", seed=0,
+                        episode=0, image_size=64)  # fmt: skip
+    finally:
+        world.close()
+    assert r.steps >= 5 and "policy" not in r.reason and "range" not in r.reason, r.reason
+
+
+def test_eval_sim_refuses_a_policy_at_another_image_size(lora_run, tmp_path):
+    p = run_cli("eval-sim", "--metric", "tasks", "--task", "cart-pushing", "--policy", lora_run["run_dir"],
+                "--episodes", "1", "--runs-root", str(tmp_path / "runs"))  # fmt: skip
+    assert_one_line_error(p, "reads 64px head images")
+    assert not (tmp_path / "runs").exists()
+
+
+def test_bad_input_is_one_line_and_leaves_no_run(vla_run, demo_store, loco_store, lams, tmp_path):
+    import shutil
+
+    import h5py
+
+    other = tmp_path / "other-layout"  # the same demos with a 7-joint arm: another robot's action layout
+    shutil.copytree(demo_store, other)
+    for seg in (other / "segments").glob("*.h5"):
+        with h5py.File(seg, "r+") as f:
+            data = f["arm_targets"][:, :7]
+            del f["arm_targets"]
+            f["arm_targets"] = data
+    small = run_cli_here("collect-ego", "--synthetic", "teleop", "--task", "cart-pushing", "--episodes", "1",
+                         "--size", "48", "--workers", "1", "--runs-root", str(tmp_path / "small"), "--json",
+                         "--quiet")  # fmt: skip
+    assert small.returncode == 0, small.stderr
+    root = tmp_path / "runs"
+    base = ["finetune", "--runs-root", str(root), "--steps", "2"]
+    assert_one_line_error(run_cli(*base, "--vla", lams["loco"], "--data", str(demo_store)), "train-lam")
+    assert_one_line_error(
+        run_cli_here(*base, "--vla", vla_run, "--data", str(loco_store)), "no task demonstrations"
+    )
+    assert_one_line_error(run_cli_here(*base, "--data", str(demo_store)), "--vla")
+    assert_one_line_error(run_cli_here(*base, "--vla", vla_run, "--data", str(tmp_path / "nope")), "nope")
+    assert_one_line_error(run_cli_here(*base, "--vla", vla_run, "--data", str(demo_store), "--lora-target", "qkv"),
+                          "--lora-target qkv")  # fmt: skip
+    assert_one_line_error(run_cli_here(*base, "--vla", vla_run, "--data", str(other)), "action layout")
+    assert_one_line_error(run_cli_here(*base, "--vla", vla_run, "--data", json.loads(small.stdout)["store"]),
+                          "reads 64px images")  # fmt: skip
+    assert not root.exists()
