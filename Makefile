@@ -48,6 +48,8 @@ demo: install
 	$(BIN)/wbvla eval-sim --metric accuracy --policy stand --policy "$$(ls -d $(RUNS)/train-lmo/*-demo* | tail -n 1)" --trials 2 --runs-root $(RUNS) --name demo
 	$(BIN)/wbvla eval-sim --metric coms --policy stand --policy "$$(ls -d $(RUNS)/train-lmo/*-demo* | tail -n 1)" --trials 2 --arm-motion $(RUNS)/arm_motion_x2.h5 --runs-root $(RUNS) --name demo
 	$(BIN)/wbvla collect-ego --synthetic teleop --task cart-pushing --episodes 2 --runs-root $(RUNS) --name demo
+	$(BIN)/wbvla finetune --vla "$$(ls -d $(RUNS)/pretrain-vla/*-demo* | tail -n 1)" --data "$$(ls -d $(RUNS)/collect-ego/*-demo | tail -n 1)" --steps 20 --batch-size 8 --val-every 10 --runs-root $(RUNS) --name demo
+	$(BIN)/wbvla eval-sim --metric tasks --task cart-pushing --episodes 1 --policy "$$(ls -d $(RUNS)/finetune/*-demo* | tail -n 1)" --runs-root $(RUNS) --name demo-vla
 	$(BIN)/wbvla eval-sim --metric tasks --task all --episodes 1 --runs-root $(RUNS) --name demo-tasks
 	@echo "demo runs written under $(RUNS)/"
 

@@ -82,7 +82,11 @@ def test_adapter_export_matches_the_merged_weights(vla_run, demo_store, lora_run
 
     out = _finetune(tmp_path, "--vla", vla_run, "--data", str(demo_store), "--export", "adapter")
     run = Path(out["run_dir"])
-    assert (run / "lora.safetensors").is_file()
+    from safetensors.numpy import load_file
+
+    lora = load_file(str(run / "lora.safetensors"))
+    assert lora and all("lora" in k for k in lora)
+    assert max(np.abs(v).max() for k, v in lora.items() if "lora_B" in k) > 0  # trained (B starts at zero)
     a, tok, _ = load_policy(run)
     m, _, _ = load_policy(lora_run["run_dir"])
     x = (torch.from_numpy(np.random.default_rng(0).integers(0, 255, (2, 64, 64, 3), dtype=np.uint8)),
@@ -90,8 +94,8 @@ def test_adapter_export_matches_the_merged_weights(vla_run, demo_store, lora_run
     with torch.no_grad():
         ra, fa = a(*x)
         rm, fm = m(*x)
-    # merging changes only the order of the arithmetic: float32 rounding, nothing more
-    assert torch.allclose(ra, rm, atol=1e-3) and torch.allclose(fa, fm, atol=1e-3)
+    # the adapter is merged at load: the same weights as the merged export (same seed, same batches)
+    assert torch.allclose(ra, rm, atol=1e-6) and torch.allclose(fa, fm, atol=1e-6)
 
 
 def test_ablations_run_with_the_same_architecture(demo_store, lora_run, tmp_path):
@@ -114,7 +118,7 @@ def test_temporal_ensembling_averages_the_predictions_for_a_tick(lora_run):
     from wbvla_cli.contracts import EpisodeStart
     from wbvla_cli.finetune.policy import FinetunedPolicy
 
-    pol = FinetunedPolicy(lora_run["run_dir"])
+    pol = FinetunedPolicy.load(lora_run["run_dir"])
     start = EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
                          np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64)  # fmt: skip
     pol.reset(start)
@@ -197,3 +201,44 @@ def test_bad_input_is_one_line_and_leaves_no_run(vla_run, demo_store, loco_store
     assert_one_line_error(run_cli_here(*base, "--vla", vla_run, "--data", json.loads(small.stdout)["store"]),
                           "reads 64px images")  # fmt: skip
     assert not root.exists()
+
+
+@pytest.mark.slow
+def test_ddp_with_gloo_matches_one_process(vla_run, demo_store, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from safetensors.numpy import load_file
+
+    common = [
+        "finetune",
+        "--vla",
+        vla_run,
+        "--data",
+        str(demo_store),
+        "--steps",
+        "4",
+        *FT,
+        "--json",
+        "--quiet",
+    ]
+    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
+    one = subprocess.run([sys.executable, "-m", "wbvla_cli", *common, "--runs-root", str(tmp_path / "one")],
+                         env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert one.returncode == 0, one.stderr
+    two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+                          "29533", "-m", "wbvla_cli", *common, "--runs-root", str(tmp_path / "two")],
+                         env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert two.returncode == 0, two.stderr
+    a = json.loads(one.stdout)
+    b = json.loads([ln for ln in two.stdout.splitlines() if ln.startswith("{")][0])
+    wa = load_file(str(Path(a["run_dir"]) / "policy.safetensors"))
+    wb = load_file(str(Path(b["run_dir"]) / "policy.safetensors"))
+    assert set(wa) == set(wb)
+    moved = 0
+    for k in wa:
+        np.testing.assert_allclose(wa[k], wb[k], atol=2e-4, rtol=1e-3, err_msg=k)
+    init = load_file(str(Path(vla_run) / "vla.safetensors"))
+    moved = sum(not np.allclose(wa[f"vla.{k}"], v) for k, v in init.items() if f"vla.{k}" in wa)
+    assert moved > 0  # LoRA, merged, changed the trunk it was trained on

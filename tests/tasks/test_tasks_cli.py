@@ -76,6 +76,11 @@ def test_a_policy_that_outputs_nan_fails_its_episodes_and_the_evaluation_goes_on
     lines = [json.loads(x) for x in (Path(out["run_dir"]) / "episodes.jsonl").read_text().splitlines()]
     bad = [r for r in lines if r["policy"] == "nanpolicy:make"]
     assert len(bad) == 4 and all("non-finite" in r["reason"] for r in bad)
+    # the failures are tabulated per task by kind, and the successes are not
+    fails = out["policies"]["nanpolicy:make"]["failures"]
+    assert fails == {t: {"non-finite action": 1} for t in fails} and len(fails) == 4
+    assert all(not v for v in out["policies"]["scripted"]["failures"].values())
+    assert "non-finite action" in (Path(out["run_dir"]) / "failures.md").read_text()
 
 
 def _size_config(tmp_path: Path) -> Path:
@@ -180,3 +185,19 @@ def test_bad_input(tmp_path, lmo_run):
     p = run_cli_here("collect-ego", "--synthetic", "loco", "--task", "cart-pushing", "--runs-root", root)
     assert_one_line_error(p, "--synthetic teleop")
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").rglob("COMPLETE"))
+
+
+@pytest.mark.parametrize(
+    ("reason", "kind"),
+    [
+        ("time limit (60 s) reached before grasp-bag", "timed out before grasp-bag"),
+        ("the robot fell", "fell"),
+        ("arm target out of range: l_shoulder = 3.100 rad, limits [-2.00, 2.00]", "arm target out of range"),
+        ("the policy raised ValueError: boom", "policy error"),
+        ("", ""),
+    ],
+)
+def test_failure_reasons_are_grouped_by_kind(reason, kind):
+    from wbvla_cli.tasks.evaluate import failure_kind
+
+    assert failure_kind(reason) == kind

@@ -24,7 +24,9 @@ eval_sim = stage_command(
         Option("tasks.executor", "--executor", "tasks: kinematic (default) or lmo:RUN."),
         Option("tasks.episodes", "--episodes", "tasks: episodes per task."),
         Option("tasks.videos", "--videos", "tasks: episodes per task recorded as MP4 (default 1)."),
-        Option("tasks.size", "--size", "tasks: head-camera side in px given to image policies (default 128)."),
+        Option(
+            "tasks.size", "--size", "tasks: head-camera side in px given to image policies (default 128)."
+        ),
         Option("trials", "--trials", "accuracy/coms: trials per table cell."),
         Option("robot", "--robot", "Robot for built-in policies (x2 default)."),
         Option(

@@ -11,9 +11,15 @@ from wbvla_cli.stage import Option
 finetune = stage_command(
     FinetuneStage(),
     [
-        Option("vla", "--vla", "A pretrain-vla run, or none (the same VLA from scratch: the w/o-LAM ablation)."),
-        Option("data", "--data", "Demonstration stores (or collect-ego runs); several may follow one --data.",
-               type=list[Path]),  # fmt: skip
+        Option(
+            "vla", "--vla", "A pretrain-vla run, or none (the same VLA from scratch: the w/o-LAM ablation)."
+        ),
+        Option(
+            "data",
+            "--data",
+            "Demonstration stores (or collect-ego runs); several may follow one --data.",
+            type=list[Path],
+        ),  # fmt: skip
         Option("lora_rank", "--lora-rank", "LoRA rank on the VLA (0: full finetuning)."),
         Option("lora_alpha", "--lora-alpha", "LoRA alpha."),
         Option("lora_targets", "--lora-target", "Linear layers of the VLA given LoRA adapters. Repeatable."),

@@ -30,12 +30,10 @@ class FinetunedPolicy:
     needs_image = True
     privileged = False
 
-    def __init__(self, run_dir: str | Path, device: str = "cpu"):
-        from wbvla_cli.finetune.train import load_policy
+    def __init__(self, actor, tokenizer, meta: dict, device: str = "cpu"):
         from wbvla_cli.robots import registry
 
-        self.actor, self.tokenizer, self.meta = load_policy(run_dir, device)
-        self.device = device
+        self.actor, self.tokenizer, self.meta, self.device = actor, tokenizer, meta, device
         self.robot = registry.get(self.meta["robot"])
         order = list(self.robot.actuated_joints)
         self.arm_idx = np.array([order.index(j) for j in self.meta["action_layout"]["arm"]])
@@ -45,6 +43,13 @@ class FinetunedPolicy:
         )
         self.chunk, self.m = int(self.meta["chunk"]), float(self.meta["ensemble"])
         self.image_size = int(self.meta["image_size"])
+
+    @classmethod
+    def load(cls, run_dir: str | Path, device: str = "cpu") -> FinetunedPolicy:
+        """The policy of a complete finetune run, from its files."""
+        from wbvla_cli.finetune.train import load_policy
+
+        return cls(*load_policy(run_dir, device), device=device)
 
     def reset(self, start: EpisodeStart) -> None:
         if start.robot != self.meta["robot"]:

@@ -143,7 +143,11 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
     if not cfg.from_scratch and cfg.lora_rank > 0:
         peft_model = M.add_lora(vla, cfg.lora_rank, cfg.lora_alpha, tuple(cfg.lora_targets))
     decoder = M.ActionDecoder(arch.width, cfg.decoder_width, cfg.chunk, cfg.use_state)
-    return M.Actor(vla, decoder).to(dist.device), tokenizer, arch, meta, peft_model
+    actor = M.Actor(vla, decoder).to(dist.device)
+    # training mode matters: in eval mode with frozen weights torch's encoder layer takes its fused fast path,
+    # which reads linear1/linear2 weights directly and would bypass the LoRA layers
+    actor.train()
+    return actor, tokenizer, arch, meta, peft_model
 
 
 def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: Demos,
@@ -272,6 +276,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[M.Actor, Inst
         lora = meta["lora"]
         pm = M.add_lora(vla, int(lora["rank"]), float(lora["alpha"]), tuple(lora["targets"]))
         set_peft_model_state_dict(pm, load_file(str(info.artifact("lora.safetensors")), device=device))
+        # merged for inference: torch's fused encoder fast path (eval mode) would bypass unmerged LoRA layers
+        vla = pm.merge_and_unload()  # type: ignore[operator]
     actor = M.Actor(vla, decoder).to(device)
     actor.eval()
     return actor, InstructionTokenizer.load(info.artifact("tokenizer.json"), arch.max_text), meta

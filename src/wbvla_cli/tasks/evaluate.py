@@ -161,7 +161,7 @@ def run_tasks(run, cfg: TaskEvalConfig, policy_specs: list[str], robot, seed: in
                         with run.artifact(rel) as tmp:
                             write_mp4(tmp, np.asarray(frames), POLICY_HZ)
                     advance(1)
-            per_policy[pname] = summarise(results, names)
+            per_policy[pname] = {**summarise(results, names), "failures": failures(results, names)}
     with run.artifact("episodes.jsonl") as tmp:
         tmp.write_text("\n".join(lines) + "\n")
     head, rows, drows = table_rows(per_policy, names)
@@ -174,6 +174,13 @@ def run_tasks(run, cfg: TaskEvalConfig, policy_specs: list[str], robot, seed: in
         tmp.write_text(
             f"# Mean duration of successful subgoals (simulated s); {title}\n\n" + markdown(head[:-1], drows)
         )
+    fl = [f"# Failed episodes by reason; {title}", ""]
+    for pname, s in per_policy.items():
+        fl += [f"## {pname}", "", "| task | reason | episodes |", "|---|---|---|"]
+        fl += [f"| {t} | {k} | {n} |" for t, kinds in s["failures"].items() for k, n in sorted(kinds.items())]
+        fl.append("")
+    with run.artifact("failures.md") as tmp:
+        tmp.write_text("\n".join(fl) + "\n")
     with run.artifact("tasks.png") as tmp:
         plot(tmp, per_policy, names)
     if sheet_rows:
@@ -183,6 +190,35 @@ def run_tasks(run, cfg: TaskEvalConfig, policy_specs: list[str], robot, seed: in
                "seed": seed, "policies": per_policy}  # fmt: skip
     run.write_json("results.json", summary)
     return summary
+
+
+def failure_kind(reason: str) -> str:
+    """A failed episode's reason, grouped (paper App. failure statistics): what failed, not the numbers."""
+    import re
+
+    if not reason:
+        return ""
+    m = re.match(r"time limit \(.*\) reached before (\S+)", reason)
+    if m:
+        return f"timed out before {m.group(1)}"
+    for prefix, kind in (("the robot fell", "fell"), ("arm target out of range", "arm target out of range"),
+                         ("gripper closure out of", "gripper out of range"), ("locomotion flags", "flags out of range"),
+                         ("stance height", "stance height out of range"), ("the policy raised", "policy error"),
+                         ("the simulation diverged", "simulation diverged"), ("the policy output a non-finite",
+                         "non-finite action")):  # fmt: skip
+        if reason.startswith(prefix):
+            return kind
+    return reason.split(":")[0]
+
+
+def failures(results: list[EpisodeResult], names: list[str]) -> dict[str, dict[str, int]]:
+    """{task: {failure kind: episodes}} of the failed episodes."""
+    out: dict[str, dict[str, int]] = {n: {} for n in names}
+    for r in results:
+        k = failure_kind(r.reason) if not r.success else ""
+        if k:
+            out[r.task][k] = out[r.task].get(k, 0) + 1
+    return out
 
 
 def table_rows(

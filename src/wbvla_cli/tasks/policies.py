@@ -90,7 +90,7 @@ def make(spec: str, task, robot):
     check(spec, robot.name)
     from wbvla_cli.finetune.policy import FinetunedPolicy
 
-    return FinetunedPolicy(spec)
+    return FinetunedPolicy.load(spec)
 
 
 def input_entry(spec: str) -> dict:

@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# The finetune measurement on these CPUs (docs/vla.md): teleop demonstrations of the four tasks, the
+# LAM-pretrained VLA finetuned with LoRA beside the same architecture from scratch (--vla none), each at the
+# same --minutes budget, then both evaluated closed loop in the task suite (paper Table 2 protocol).
+#   bash examples/vla_finetune_run.sh RUNS_ROOT PRETRAIN_VLA_RUN [MINUTES] [EPISODES] [SEEDS]
+# Legs already in RUNS_ROOT are reused (demos; finetune runs by name).
+set -euo pipefail
+ROOT=$1
+VLA=$2
+MIN=${3:-20}
+EPISODES=${4:-25}
+SEEDS=${5:-0}
+THREADS=${THREADS:-1}
+DEMOS=${DEMOS:-50}
+ROWS=${ROWS:-lam none}
+W=${WBVLA:-wbvla}
+last() { ls -d "$ROOT/$1"/*-"$2" 2>/dev/null | tail -n 1; }
+TASKS="bag-packing box-loading cart-pushing pick-place"
+for t in $TASKS; do
+  [ -n "$(last collect-ego demo-$t)" ] || $W collect-ego --synthetic teleop --task "$t" --episodes "$DEMOS" \
+    --workers 1 --seed 100 --runs-root "$ROOT" --name "demo-$t" --quiet
+done
+STORES=$(for t in $TASKS; do echo "$(last collect-ego demo-$t)"; done)
+for seed in $SEEDS; do
+  for row in $ROWS; do
+    name="$row-s$seed"
+    if [ -z "$(last finetune "$name")" ]; then
+      src=$VLA; [ "$row" = none ] && src=none
+      $W finetune --vla "$src" --data $STORES --steps 100000 --minutes "$MIN" --threads "$THREADS" \
+        --seed "$seed" --val-every 250 --checkpoint-every 250 --runs-root "$ROOT" --name "$name" --json
+    fi
+  done
+done
+for seed in $SEEDS; do
+  for row in $ROWS; do
+    $W eval-sim --metric tasks --task all --policy "$(last finetune "$row-s$seed")" --executor kinematic \
+      --episodes "$EPISODES" --runs-root "$ROOT" --name "tasks-$row-s$seed" --threads "$THREADS" --json
+  done
+done
