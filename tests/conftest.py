@@ -160,3 +160,39 @@ def _tiny_lam(root: Path, kind: str, store: Path) -> str:
 def lams(loco_store, mani_store, tmp_path_factory):
     root = tmp_path_factory.mktemp("vla_lams")
     return {"loco": _tiny_lam(root, "loco", loco_store), "mani": _tiny_lam(root, "mani", mani_store)}
+
+
+# ----------------------------------------------------------------- demonstrations, a pretrained VLA, a finetune run
+FT = ["--batch-size", "8", "--val-every", "5", "--threads", "1", "--decoder-width", "32", "--chunk", "3"]
+
+
+@pytest.fixture(scope="session")
+def demo_store(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("demos")
+    p = run_cli_here("collect-ego", "--synthetic", "teleop", "--task", "cart-pushing", "--episodes", "3",
+                     "--size", "64", "--workers", "1", "--seed", "5", "--runs-root", str(root), "--json",
+                     "--quiet")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    return Path(json.loads(p.stdout)["store"])
+
+
+@pytest.fixture(scope="session")
+def vla_run(lams, loco_store, mani_store, tmp_path_factory) -> str:
+    root = tmp_path_factory.mktemp("vla")
+    p = run_cli_here("pretrain-vla", "--lam-loco", lams["loco"], "--lam-mani", lams["mani"], "--data",
+                     str(loco_store), str(mani_store), "--steps", "3", "--width", "32", "--depth", "1", "--heads",
+                     "2", "--batch-size", "8", "--no-language-only", "--threads", "1", "--runs-root", str(root),
+                     "--json", "--quiet")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)["run_dir"]
+
+
+def finetune_run(root: Path, *args: str) -> dict:
+    p = run_cli_here("finetune", *args, "--steps", "8", *FT, "--runs-root", str(root), "--json", "--quiet")
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)
+
+
+@pytest.fixture(scope="session")
+def lora_run(vla_run, demo_store, tmp_path_factory) -> dict:
+    return finetune_run(tmp_path_factory.mktemp("ft"), "--vla", vla_run, "--data", str(demo_store))

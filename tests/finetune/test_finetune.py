@@ -12,41 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.conftest import assert_one_line_error, run_cli, run_cli_here
-
-FT = ["--batch-size", "8", "--val-every", "5", "--threads", "1", "--decoder-width", "32", "--chunk", "3"]
-
-
-@pytest.fixture(scope="session")
-def demo_store(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("demos")
-    p = run_cli_here("collect-ego", "--synthetic", "teleop", "--task", "cart-pushing", "--episodes", "3",
-                     "--size", "64", "--workers", "1", "--seed", "5", "--runs-root", str(root), "--json",
-                     "--quiet")  # fmt: skip
-    assert p.returncode == 0, p.stderr
-    return Path(json.loads(p.stdout)["store"])
-
-
-@pytest.fixture(scope="session")
-def vla_run(lams, loco_store, mani_store, tmp_path_factory) -> str:
-    root = tmp_path_factory.mktemp("vla")
-    p = run_cli_here("pretrain-vla", "--lam-loco", lams["loco"], "--lam-mani", lams["mani"], "--data",
-                     str(loco_store), str(mani_store), "--steps", "3", "--width", "32", "--depth", "1", "--heads",
-                     "2", "--batch-size", "8", "--no-language-only", "--threads", "1", "--runs-root", str(root),
-                     "--json", "--quiet")  # fmt: skip
-    assert p.returncode == 0, p.stderr
-    return json.loads(p.stdout)["run_dir"]
-
-
-def _finetune(root: Path, *args: str) -> dict:
-    p = run_cli_here("finetune", *args, "--steps", "8", *FT, "--runs-root", str(root), "--json", "--quiet")
-    assert p.returncode == 0, p.stderr
-    return json.loads(p.stdout)
-
-
-@pytest.fixture(scope="session")
-def lora_run(vla_run, demo_store, tmp_path_factory) -> dict:
-    return _finetune(tmp_path_factory.mktemp("ft"), "--vla", vla_run, "--data", str(demo_store))
+from tests.conftest import FT, assert_one_line_error, finetune_run, run_cli, run_cli_here
 
 
 def test_lora_finetune_writes_a_policy_that_reloads_from_its_files(lora_run, vla_run):
@@ -80,7 +46,7 @@ def test_adapter_export_matches_the_merged_weights(vla_run, demo_store, lora_run
     """The same training, exported as base + LoRA, predicts what the merged export predicts."""
     from wbvla_cli.finetune.train import load_policy
 
-    out = _finetune(tmp_path, "--vla", vla_run, "--data", str(demo_store), "--export", "adapter")
+    out = finetune_run(tmp_path, "--vla", vla_run, "--data", str(demo_store), "--export", "adapter")
     run = Path(out["run_dir"])
     from safetensors.numpy import load_file
 
@@ -99,7 +65,7 @@ def test_adapter_export_matches_the_merged_weights(vla_run, demo_store, lora_run
 
 
 def test_ablations_run_with_the_same_architecture(demo_store, lora_run, tmp_path):
-    none = _finetune(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+    none = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
                      "--heads", "2")  # fmt: skip
     assert (
         none["trainable_parameters"] > 0.8 * none["parameters"]
@@ -107,7 +73,7 @@ def test_ablations_run_with_the_same_architecture(demo_store, lora_run, tmp_path
     meta = json.loads((Path(none["run_dir"]) / "policy.json").read_text())
     assert meta["vla"]["pretrained"] is None and meta["export"] == "full"
     assert meta["arch"]["head_tokens"] == [["mani", 4, 16], ["loco", 4, 16]]  # the pretrained VLA's layout
-    nostate = _finetune(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+    nostate = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
                         "--heads", "2", "--no-state")  # fmt: skip
     m2 = json.loads((Path(nostate["run_dir"]) / "policy.json").read_text())
     assert m2["use_state"] is False and m2["state_layout"] is None

@@ -17,6 +17,7 @@ from wbvla_cli.cli import finetune as finetune_cmd
 from wbvla_cli.cli import lam as lam_cmd
 from wbvla_cli.cli import lmo as lmo_cmd
 from wbvla_cli.cli import robots as robots_cmd
+from wbvla_cli.cli import serve as serve_cmd
 from wbvla_cli.cli import sim as sim_cmd
 from wbvla_cli.cli import vla as vla_cmd
 from wbvla_cli.errors import WbvlaError
@@ -77,6 +78,10 @@ app.command(
     help="Evaluate with the paper's MuJoCo protocols: locomotion accuracy or CoM sway of controllers "
     "(--metric accuracy|coms), or closed-loop task success of task policies (--metric tasks).",
 )(evalsim_cmd.eval_sim)
+app.command(
+    "serve",
+    help="Serve the finetuned VLA over ZeroMQ (--role vla), or run the 50 Hz robot side against it (--role robot).",
+)(serve_cmd.serve)
 app.command("arm-motion", help="Write the built-in arm-motion clip library in the aligned_joints.h5 layout.")(
     lmo_cmd.arm_motion
 )

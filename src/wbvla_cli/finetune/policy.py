@@ -73,11 +73,22 @@ class FinetunedPolicy:
             np.float32
         )
         s = torch.from_numpy((state - self.s_mean) / self.s_std)[None].to(self.device)
-        img = torch.from_numpy(np.ascontiguousarray(obs.head_rgb))[None].to(self.device)
+        img = torch.from_numpy(np.array(obs.head_rgb, dtype=np.uint8))[None].to(self.device)  # a writable copy
         reg, flags = self.actor(img, self.text, s if self.meta["use_state"] else None)
         return reg[0].cpu().numpy() * self.r_std + self.r_mean, flags[0].softmax(-1).cpu().numpy()
 
     def act(self, obs: RobotObservation) -> WholeBodyAction:
+        return self.act_chunk(obs)[0]
+
+    def _action(self, r: np.ndarray, pr: np.ndarray) -> WholeBodyAction:
+        arm = np.clip(r[:ARM_DOF], self.lo, self.hi)
+        grip = np.clip(r[ARM_DOF : ARM_DOF + GRIPPERS], 0.0, 1.0)
+        flags = np.argmax(pr, -1).astype(np.float64) - 1.0  # classes 0, 1, 2 -> -1, 0, 1
+        h = float(np.clip(r[ARM_DOF + GRIPPERS], self.h_lo, self.h_hi))
+        return WholeBodyAction(arm, grip, np.concatenate([flags, [h]]))
+
+    def act_chunk(self, obs: RobotObservation) -> tuple[WholeBodyAction, list[WholeBodyAction]]:
+        """The ensembled action for this tick, and the raw chunk (this tick's prediction for t, t+1, ...)."""
         reg, probs = self.predict(obs)
         while len(self.pending) < self.chunk:
             self.pending.append([])
@@ -88,8 +99,4 @@ class FinetunedPolicy:
         w /= w.sum()
         r = sum(wi * p[0] for wi, p in zip(w, preds, strict=True))
         pr = sum(wi * p[1] for wi, p in zip(w, preds, strict=True))
-        arm = np.clip(r[:ARM_DOF], self.lo, self.hi)
-        grip = np.clip(r[ARM_DOF : ARM_DOF + GRIPPERS], 0.0, 1.0)
-        flags = np.argmax(pr, -1).astype(np.float64) - 1.0  # classes 0, 1, 2 -> -1, 0, 1
-        h = float(np.clip(r[ARM_DOF + GRIPPERS], self.h_lo, self.h_hi))
-        return WholeBodyAction(arm, grip, np.concatenate([flags, [h]]))
+        return self._action(r, pr), [self._action(reg[i], probs[i]) for i in range(self.chunk)]

@@ -24,6 +24,12 @@ def check(spec: str, robot_name: str) -> int:
         if spec.startswith("python:"):
             _factory(spec)
         return 0
+    if spec.startswith("zmq:"):  # a policy server: its handshake says what it drives
+        meta = _remote_meta(spec)
+        if meta["robot"] != robot_name:
+            raise ConfigError(f"--policy {spec}: serves a policy of robot '{meta['robot']}', the task suite runs "
+                              f"robot '{robot_name}'")  # fmt: skip
+        return int(meta["image_size"])
     p = Path(spec)
     if not p.exists():
         from wbvla_cli.config import suggest
@@ -58,6 +64,18 @@ def check(spec: str, robot_name: str) -> int:
     return int(meta.get("image_size", 0))
 
 
+def _remote_meta(spec: str) -> dict:
+    from wbvla_cli.serve.client import PolicyClient, ServerError, secret_from_env
+
+    c = PolicyClient(spec[4:], secret_from_env(), timeout_ms=3000)
+    try:
+        return c.hello()
+    except (TimeoutError, ServerError) as e:
+        raise ConfigError(f"--policy {spec}: no policy server answers ({e})") from None
+    finally:
+        c.close()
+
+
 def _factory(spec: str):
     parts = spec.split(":")
     if len(parts) != 3 or not parts[1] or not parts[2]:
@@ -87,6 +105,10 @@ def make(spec: str, task, robot):
         if not hasattr(pol, "needs_image"):
             pol.needs_image = True
         return pol
+    if spec.startswith("zmq:"):
+        from wbvla_cli.serve.remote import RemotePolicy
+
+        return RemotePolicy(spec[4:])
     check(spec, robot.name)
     from wbvla_cli.finetune.policy import FinetunedPolicy
 
@@ -95,7 +117,7 @@ def make(spec: str, task, robot):
 
 def input_entry(spec: str) -> dict:
     """The manifest entry of a task policy read as a parent (a run by its manifest hash)."""
-    if spec == "scripted" or spec.startswith("python:"):
+    if spec == "scripted" or spec.startswith(("python:", "zmq:")):
         return {"policy": spec}
     from wbvla_cli.runs import RunInfo
 

@@ -1,0 +1,83 @@
+"""The robot side's link to the policy server: a DEALER socket, one request at a time, a receive timeout
+that is applied, and a fresh socket after a timeout (so a lost reply never wedges the link).
+Imports numpy, pyzmq and msgpack only."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from typing import Any
+
+import zmq
+
+from wbvla_cli.serve import wire
+
+SECRET_ENV = "WBVLA_SERVE_SECRET"
+
+
+def secret_from_env() -> bytes | None:
+    """The shared secret, from the environment (never a command-line argument: process lists show those)."""
+    s = os.environ.get(SECRET_ENV, "")
+    return s.encode() if s else None
+
+
+class ServerError(RuntimeError):
+    """The server answered with an error (its text names the problem)."""
+
+
+class PolicyClient:
+    def __init__(self, connect: str, secret: bytes | None = None, timeout_ms: int = 1000,
+                 max_bytes: int = wire.MAX_BYTES):  # fmt: skip
+        self.connect, self.secret, self.timeout_ms, self.max_bytes = (
+            connect,
+            secret,
+            int(timeout_ms),
+            max_bytes,
+        )
+        self.ctx: zmq.Context = zmq.Context.instance()
+        self.sock: zmq.Socket | None = None
+        self.ids = itertools.count(1)
+        self.reconnects = 0
+        self._open()
+
+    def _open(self) -> None:
+        if self.sock is not None:
+            self.sock.close(linger=0)
+        s = self.ctx.socket(zmq.DEALER)
+        s.setsockopt(zmq.LINGER, 0)
+        s.setsockopt(zmq.SNDHWM, 4)
+        s.setsockopt(zmq.RCVHWM, 4)
+        s.setsockopt(zmq.MAXMSGSIZE, self.max_bytes + 4096)
+        s.connect(self.connect)
+        self.sock = s
+
+    def request(self, msg: dict[str, Any], timeout_ms: int | None = None) -> dict[str, Any]:
+        """Send one request and wait for its reply; TimeoutError after the timeout (the socket is renewed)."""
+        assert self.sock is not None
+        rid = next(self.ids)
+        self.sock.send_multipart(wire.frames(wire.pack({**msg, "id": rid}), self.secret))
+        deadline = time.monotonic() + (self.timeout_ms if timeout_ms is None else timeout_ms) / 1e3
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not self.sock.poll(max(1, int(left * 1e3))):
+                self.reconnects += 1
+                self._open()
+                raise TimeoutError(f"no reply from {self.connect} within {self.timeout_ms} ms")
+            try:
+                reply = wire.unpack(wire.open_frames(self.sock.recv_multipart(), self.secret), self.max_bytes)
+            except wire.WireError:
+                continue  # not a reply of this server: dropped
+            if reply.get("id") != rid:
+                continue  # a late reply to an earlier, timed-out request
+            if not reply.get("ok"):
+                raise ServerError(str(reply.get("error", "the server answered with an error")))
+            return reply
+
+    def hello(self) -> dict[str, Any]:
+        return self.request({"kind": "hello"})["meta"]
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close(linger=0)
+            self.sock = None

@@ -1,0 +1,293 @@
+"""serve: the wire format refuses what it should, the server survives 10,000 hostile messages, the robot side
+imports without torch or MuJoCo, an episode through the wire equals one in process, the watchdog stands the
+robot when the server dies and the loop resumes when it returns, authentication refuses strangers."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from tests.conftest import assert_one_line_error, run_cli_here
+from wbvla_cli.serve import wire
+
+
+@pytest.fixture(scope="module")
+def policy(lora_run):
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+
+    return FinetunedPolicy.load(lora_run["run_dir"])
+
+
+@pytest.fixture
+def server(policy):
+    from wbvla_cli.serve.server import PolicyServer
+
+    srv = PolicyServer(policy, "tcp://127.0.0.1:0")
+    stop = threading.Event()
+    t = threading.Thread(target=srv.serve, kwargs={"stop": stop}, daemon=True)
+    t.start()
+    yield srv
+    stop.set()
+    t.join(timeout=2)
+    srv.close()
+
+
+def _start(policy):
+    r = policy.robot
+    lo = np.array(
+        [r.joint_range(j)[0] if hasattr(r, "joint_range") else -3.0 for j in r.arms], dtype=np.float64
+    )
+    return {"instruction": "push the cart forward", "robot": r.name, "arm_default": np.zeros(14),
+            "arm_lower": np.minimum(lo, -3.0), "arm_upper": np.full(14, 3.0), "stance_height": 0.7}  # fmt: skip
+
+
+def _obs(meta, rng, **over):
+    s, j = meta["image_size"], meta["joints"]
+    o = {"image": rng.integers(0, 255, (s, s, 3), dtype=np.uint8), "joint_pos": rng.normal(size=j) * 0.1,
+         "joint_vel": np.zeros(j), "base_quat": np.array([1.0, 0, 0, 0]), "stance_height": 0.7, "time": 0.0,
+         "instruction": "push the cart forward"}  # fmt: skip
+    o.update(over)
+    return o
+
+
+def test_wire_round_trips_arrays_and_refuses_bad_ones():
+    a = np.arange(12, dtype=np.float32).reshape(3, 4)
+    back = wire.unpack(wire.pack({"a": a, "n": 3, "s": "x"}))
+    assert np.array_equal(back["a"], a) and back["a"].dtype == np.float32 and back["n"] == 3
+    for bad, fragment in (
+        (msgpack.packb({"a": {"__nd__": ["<f4", [3, 4], b"\0" * 7]}}), "needs 48 bytes"),
+        (msgpack.packb({"a": {"__nd__": ["|O", [1], b"\0" * 8]}}), "dtype"),
+        (msgpack.packb({"a": {"__nd__": ["<f4", [-1], b""]}}), "shape"),
+        (msgpack.packb([1, 2]), "is a map"),
+        (b"\xc1\xff\x00", "not a msgpack"),
+        (b"\x00" * (wire.MAX_BYTES + 1), "over the"),
+    ):
+        with pytest.raises(wire.WireError, match=fragment):
+            wire.unpack(bad)
+
+
+def test_the_server_survives_hostile_messages_and_counts_them(policy):
+    """10,000 fuzzed messages through the request handler: every one answered, none raises, the server
+    still acts correctly afterwards, and memory stays bounded."""
+    import tracemalloc
+
+    from wbvla_cli.serve.server import PolicyServer
+
+    srv = PolicyServer(policy, "tcp://127.0.0.1:0")
+    rng = np.random.default_rng(0)
+    meta = srv.meta
+    good = wire.pack({"kind": "act", "id": 1, "obs": _obs(meta, rng)})
+    assert not srv.handle(good)["ok"]  # act before reset is refused
+    assert srv.handle(wire.pack({"kind": "reset", "id": 2, "start": _start(policy)}))["ok"]
+    variants = [
+        lambda: good[: int(rng.integers(0, len(good)))],  # truncated
+        lambda: bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8)),  # garbage
+        lambda: wire.pack(
+            {"kind": "act", "id": 3, "obs": _obs(meta, rng, image=np.zeros((8, 8, 3), np.uint8))}
+        ),
+        lambda: wire.pack(
+            {"kind": "act", "id": 4, "obs": _obs(meta, rng, joint_pos=np.full(meta["joints"], np.nan))}
+        ),
+        lambda: wire.pack(
+            {"kind": "act", "id": 5, "obs": _obs(meta, rng, image=np.zeros((64, 64, 3), np.float32))}
+        ),
+        lambda: wire.pack({"kind": "act", "id": 6, "obs": _obs(meta, rng, time="soon")}),
+        lambda: wire.pack({"kind": "act", "id": 7, "obs": [1, 2, 3]}),
+        lambda: wire.pack({"kind": "launch", "id": 8}),
+        lambda: wire.pack({"kind": "reset", "id": 9, "start": {"robot": "g1"}}),
+        lambda: wire.pack({"kind": "act", "id": "x"}),
+        lambda: msgpack.packb({"kind": "act", "obs": {"image": {"__nd__": ["|u1", [64, 64, 3], b"\0"]}}}),
+        lambda: msgpack.packb({1: 2}),
+        lambda: msgpack.packb(msgpack.ExtType(1, b"evil")),
+    ]
+    tracemalloc.start()
+    base = None
+    for i in range(10_000):
+        reply = srv.handle(variants[i % len(variants)]())
+        assert reply["ok"] is False and isinstance(reply["error"], str) and reply["error"]
+        if i == 1000:
+            base = tracemalloc.get_traced_memory()[0]
+    grown = tracemalloc.get_traced_memory()[0] - (base or 0)
+    tracemalloc.stop()
+    assert grown < 2 << 20, grown  # bounded: no per-message growth
+    assert sum(srv.counts.values()) >= 10_000
+    ok = srv.handle(wire.pack({"kind": "act", "id": 10, "obs": _obs(meta, rng)}))
+    assert ok["ok"] and ok["chunk"]["arm"].shape == (meta["chunk"], 14) and ok["timing"]["infer_ms"] > 0
+    srv.close()
+
+
+def test_hostile_bytes_on_the_socket_do_not_stop_the_server(server, policy):
+    import zmq
+
+    from wbvla_cli.serve.client import PolicyClient
+
+    s = zmq.Context.instance().socket(zmq.DEALER)
+    s.setsockopt(zmq.LINGER, 0)
+    s.connect(server.endpoint)
+    for payload in ([b"\xc1"], [b"a", b"b", b"c"], [b""], [wire.pack({"kind": "act"})]):
+        s.send_multipart(payload)
+    s.close()  # a client that disconnects with requests in flight
+    c = PolicyClient(server.endpoint, timeout_ms=2000)
+    assert c.hello()["robot"] == policy.meta["robot"]
+    health = c.request({"kind": "health"})
+    assert health["errors"] and health["served"] >= 1
+    c.close()
+
+
+def test_authentication_refuses_unauthenticated_peers(policy):
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.serve.client import PolicyClient
+    from wbvla_cli.serve.server import PolicyServer
+
+    with pytest.raises(ConfigError, match="shared secret"):
+        PolicyServer(policy, "tcp://0.0.0.0:0")
+    srv = PolicyServer(policy, "tcp://127.0.0.1:0", secret=b"s3cret")
+    stop = threading.Event()
+    t = threading.Thread(target=srv.serve, kwargs={"stop": stop}, daemon=True)
+    t.start()
+    try:
+        with pytest.raises(TimeoutError):
+            PolicyClient(srv.endpoint, secret=None, timeout_ms=300).hello()
+        with pytest.raises(TimeoutError):
+            PolicyClient(srv.endpoint, secret=b"wrong", timeout_ms=300).hello()
+        assert (
+            PolicyClient(srv.endpoint, secret=b"s3cret", timeout_ms=2000).hello()["robot"]
+            == srv.meta["robot"]
+        )
+        assert any("unauthenticated" in k for k in srv.counts)
+    finally:
+        stop.set()
+        t.join(timeout=2)
+        srv.close()
+
+
+def test_the_robot_side_imports_without_torch_or_mujoco():
+    code = ("import sys\nimport wbvla_cli.serve.robot, wbvla_cli.serve.client, wbvla_cli.serve.remote\n"
+            "import wbvla_cli.lmo.runtime, wbvla_cli.lmo.export\n"
+            "bad = [m for m in ('torch', 'mujoco', 'cv2', 'h5py', 'matplotlib') if m in sys.modules]\n"
+            "assert not bad, bad\nassert 'onnxruntime' not in sys.modules or True\nprint('clean')\n")  # fmt: skip
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and "clean" in p.stdout, p.stderr
+
+
+def test_an_episode_through_the_wire_equals_the_in_process_one(server, lora_run):
+    """Same seed, same policy: the actions recorded through the wire are the in-process ones."""
+    from wbvla_cli import tasks
+    from wbvla_cli.robots import registry
+    from wbvla_cli.serve.remote import RemotePolicy
+    from wbvla_cli.tasks import executors, policies
+    from wbvla_cli.tasks.episode import run_episode
+    from wbvla_cli.tasks.world import TaskWorld
+
+    robot = registry.get("x2")
+    task = tasks.get("cart-pushing")
+
+    def episode(pol):
+        layout = dataclasses.replace(
+            task.layout(np.random.default_rng([0, 0]), "default", 0), max_seconds=1.5
+        )
+        world = TaskWorld(robot, layout)
+        rows = []
+        try:
+            r = run_episode(task, world, pol, executors.make("kinematic", robot), variant="default", seed=0,
+                            episode=0, image_size=64, recorder=lambda o, a, g, c, f: rows.append(np.r_[a, g, c]))  # fmt: skip
+        finally:
+            world.close()
+        return r, np.asarray(rows)
+
+    r1, a1 = episode(policies.make(lora_run["run_dir"], task, robot))
+    remote = RemotePolicy(server.endpoint)
+    r2, a2 = episode(remote)
+    assert r1.steps == r2.steps >= 10 and r1.reason == r2.reason
+    np.testing.assert_allclose(a1, a2, atol=1e-6)
+    assert all(t["infer_ms"] > 0 for t in remote.timing)
+
+
+class FakeRobot:
+    """A robot without physics: proprioception at rest, the commands it was given recorded with their time."""
+
+    def __init__(self, image_size: int, joints: int, arms: tuple[str, ...]):
+        self.size, self.j, self.arms = image_size, joints, arms
+        self.t0 = time.monotonic()
+        self.applied: list[tuple[float, np.ndarray]] = []
+
+    def start(self):
+        from wbvla_cli.contracts import EpisodeStart
+
+        return EpisodeStart("push the cart forward", "x2", self.arms, np.zeros(14), np.full(14, -3.0),
+                            np.full(14, 3.0), 0.7, self.size)  # fmt: skip
+
+    def observe(self, with_image):
+        from wbvla_cli.contracts import Proprioception, RobotObservation
+
+        img = np.zeros((self.size, self.size, 3), np.uint8) if with_image else None
+        return RobotObservation(time.monotonic() - self.t0, img, Proprioception(np.zeros(self.j), np.zeros(self.j),
+                                np.array([1.0, 0, 0, 0]), 0.7), "push the cart forward")  # fmt: skip
+
+    def apply(self, action):
+        self.applied.append((time.monotonic(), np.asarray(action.command, np.float64).copy()))
+
+
+def test_watchdog_stands_the_robot_when_the_server_dies_and_resumes_when_it_returns(policy):
+    """The server is killed mid-stream: within 100 ms past the due command (plus one period) the loop commands
+    the safe stand; a new server on the same endpoint brings fresh commands back."""
+    from wbvla_cli.serve.client import PolicyClient
+    from wbvla_cli.serve.robot import RobotLoop
+    from wbvla_cli.serve.server import PolicyServer
+
+    srv = PolicyServer(policy, "tcp://127.0.0.1:0")
+    endpoint = srv.endpoint
+    stop = threading.Event()
+    t = threading.Thread(target=srv.serve, kwargs={"stop": stop}, daemon=True)
+    t.start()
+    robot = FakeRobot(srv.meta["image_size"], srv.meta["joints"], tuple(policy.meta["action_layout"]["arm"]))
+    loop = RobotLoop(robot, PolicyClient(endpoint, timeout_ms=150), watchdog_s=0.1)
+    killed: dict[str, float] = {}
+
+    def chaos():
+        time.sleep(1.0)
+        stop.set()
+        t.join()
+        srv.close()
+        killed["at"] = time.monotonic()
+        time.sleep(0.8)
+        srv2 = PolicyServer(policy, endpoint)
+        stop2 = threading.Event()
+        killed["srv2"] = srv2  # type: ignore[assignment]
+        threading.Thread(target=srv2.serve, kwargs={"stop": stop2}, daemon=True).start()
+        killed["stop2"] = stop2  # type: ignore[assignment]
+
+    threading.Thread(target=chaos, daemon=True).start()
+    stats = loop.run(3.2)
+    killed["stop2"].set()  # type: ignore[attr-defined]
+    time.sleep(0.1)
+    killed["srv2"].close()  # type: ignore[attr-defined]
+    events = [(ts, e) for ts, e in stats.events if e.startswith(("watchdog", "fresh"))]
+    assert events and events[0][1].startswith("watchdog"), stats.events
+    stand_at = events[0][0]
+    reaction = stand_at - killed["at"]
+    # the last reply came at most one 100 ms tick before the kill: stand <= 100 ms tick + 100 ms + a period
+    assert reaction <= 0.1 + 0.1 + 0.02 + 0.05, reaction
+    assert stats.past_due_ms and stats.past_due_ms[0] <= 100 + 20 + 30  # watchdog + a period (+ CI slack)
+    assert any(e.startswith("fresh") for _, e in events), stats.events  # resumed with the new server
+    stood = [c for ts, c in robot.applied if stand_at <= ts < stand_at + 0.3]
+    assert stood and all(np.allclose(c[:3], 0) and c[3] == pytest.approx(0.7) for c in stood)
+    periods = np.asarray(stats.periods_ms)
+    assert np.median(periods) == pytest.approx(20.0, abs=1.0)
+
+
+def test_serve_refuses_bad_roles_and_missing_servers(lora_run, tmp_path):
+    assert_one_line_error(run_cli_here("serve", "--role", "robot"), "--sim")
+    assert_one_line_error(run_cli_here("serve"), "--policy")
+    assert_one_line_error(run_cli_here("serve", "--role", "boss"), "--role")
+    p = run_cli_here("serve", "--role", "robot", "--connect", "tcp://127.0.0.1:1", "--sim", "cart-pushing",
+                     "--runs-root", str(tmp_path))  # fmt: skip
+    assert_one_line_error(p, "no policy server answers")
+    assert not any(tmp_path.iterdir())
