@@ -126,7 +126,7 @@ def test_hf_backbone_refuses_other_directories(lams, loco_store, tmp_path):
             str(tmp_path / "runs"), "--backbone", "hf"]  # fmt: skip
     for path, fragment in ((bert, "not a vision-language model"), (empty, "no config.json"),
                            (tmp_path / "missing", "no such directory")):  # fmt: skip
-        p = run_cli(*base, "--backbone-path", str(path))
+        p = run_cli_here(*base, "--backbone-path", str(path))
         assert_one_line_error(p, fragment)
-    assert_one_line_error(run_cli(*base), "--backbone-path")
+    assert_one_line_error(run_cli(*base), "--backbone-path")  # one through a fresh interpreter
     assert not (tmp_path / "runs").exists()

@@ -73,7 +73,8 @@ class FinetunedPolicy:
             np.float32
         )
         s = torch.from_numpy((state - self.s_mean) / self.s_std)[None].to(self.device)
-        img = torch.from_numpy(np.array(obs.head_rgb, dtype=np.uint8))[None].to(self.device)  # a writable copy
+        frame = np.array(obs.head_rgb, dtype=np.uint8)  # a writable copy (wire arrays are read-only)
+        img = torch.from_numpy(frame)[None].to(self.device)
         reg, flags = self.actor(img, self.text, s if self.meta["use_state"] else None)
         return reg[0].cpu().numpy() * self.r_std + self.r_mean, flags[0].softmax(-1).cpu().numpy()
 
