@@ -49,6 +49,19 @@ def run_cli_here(*args: str) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(["wbvla", *args], rc, out.getvalue(), err.getvalue())
 
 
+def one_and_two_processes(args: list[str], root: Path, port: int) -> tuple[dict, dict]:
+    """The --json results of ``wbvla ARGS`` in one process and under torchrun with two (gloo)."""
+    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
+    one = subprocess.run([sys.executable, "-m", "wbvla_cli", *args, "--runs-root", str(root / "one")],
+                         env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert one.returncode == 0, one.stderr
+    two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+                          str(port), "-m", "wbvla_cli", *args, "--runs-root", str(root / "two")],
+                         env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert two.returncode == 0, two.stderr
+    return json.loads(one.stdout), json.loads([ln for ln in two.stdout.splitlines() if ln.startswith("{")][0])
+
+
 def assert_one_line_error(proc: subprocess.CompletedProcess, *fragments: str) -> None:
     assert proc.returncode != 0, proc.stdout
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]

@@ -95,3 +95,28 @@ def training_curves(path: str | Path, rows: list[dict]) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=90, format="png")
     plt.close(fig)
+
+
+def loss_and_val_curves(run, title: str, train_keys: list[str], val_keys: list[str],
+                        ylabels: tuple[str, str] = ("", ""), label=lambda k: k) -> None:  # fmt: skip
+    """Two panels into the run's ``curves.png``: training scalars per logged step, held-out scalars per
+    evaluation. Keys a row lacks are skipped; nothing is written before the first logged step."""
+    ms = run.read_metrics()
+    if not any(k in m for m in ms for k in train_keys):
+        return
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(11, 3.6))
+    for i, (keys, style) in enumerate(((train_keys, "-"), (val_keys, "o-"))):
+        for key in keys:
+            pts = [(m["step"], m[key]) for m in ms if key in m]
+            if pts:
+                ax[i].plot(*zip(*pts, strict=True), style, label=label(key))
+        ax[i].set_xlabel("step")
+        ax[i].set_ylabel(ylabels[i])
+        if ax[i].get_legend_handles_labels()[0]:
+            ax[i].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    with run.artifact("curves.png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)

@@ -12,7 +12,14 @@ import numpy as np
 import pytest
 import torch
 
-from tests.conftest import FT, assert_one_line_error, finetune_run, run_cli, run_cli_here
+from tests.conftest import (
+    FT,
+    assert_one_line_error,
+    finetune_run,
+    one_and_two_processes,
+    run_cli,
+    run_cli_here,
+)
 
 
 def test_lora_finetune_writes_a_policy_that_reloads_from_its_files(lora_run, vla_run):
@@ -171,10 +178,6 @@ def test_bad_input_is_one_line_and_leaves_no_run(vla_run, demo_store, loco_store
 
 @pytest.mark.slow
 def test_ddp_with_gloo_matches_one_process(vla_run, demo_store, tmp_path):
-    import os
-    import subprocess
-    import sys
-
     from safetensors.numpy import load_file
 
     common = [
@@ -189,16 +192,7 @@ def test_ddp_with_gloo_matches_one_process(vla_run, demo_store, tmp_path):
         "--json",
         "--quiet",
     ]
-    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
-    one = subprocess.run([sys.executable, "-m", "wbvla_cli", *common, "--runs-root", str(tmp_path / "one")],
-                         env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
-    assert one.returncode == 0, one.stderr
-    two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
-                          "29533", "-m", "wbvla_cli", *common, "--runs-root", str(tmp_path / "two")],
-                         env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
-    assert two.returncode == 0, two.stderr
-    a = json.loads(one.stdout)
-    b = json.loads([ln for ln in two.stdout.splitlines() if ln.startswith("{")][0])
+    a, b = one_and_two_processes(common, tmp_path, 29533)
     wa = load_file(str(Path(a["run_dir"]) / "policy.safetensors"))
     wb = load_file(str(Path(b["run_dir"]) / "policy.safetensors"))
     assert set(wa) == set(wb)

@@ -5,14 +5,12 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.conftest import assert_one_line_error, run_cli, run_cli_here
+from tests.conftest import assert_one_line_error, one_and_two_processes, run_cli, run_cli_here
 
 VLA = [
     "--width",
@@ -166,16 +164,7 @@ def test_ddp_with_gloo_matches_one_process(lams, loco_store, mani_store, tmp_pat
 
     common = ["pretrain-vla", "--lam-loco", lams["loco"], "--lam-mani", lams["mani"], "--data", str(loco_store),
               str(mani_store), "--steps", "4", *VLA, "--no-language-only", "--json", "--quiet"]  # fmt: skip
-    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
-    one = subprocess.run([sys.executable, "-m", "wbvla_cli", *common, "--runs-root", str(tmp_path / "one")],
-                         env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
-    assert one.returncode == 0, one.stderr
-    two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
-                          "29531", "-m", "wbvla_cli", *common, "--runs-root", str(tmp_path / "two")],
-                         env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
-    assert two.returncode == 0, two.stderr
-    a = json.loads(one.stdout)
-    b = json.loads([ln for ln in two.stdout.splitlines() if ln.startswith("{")][0])
+    a, b = one_and_two_processes(common, tmp_path, 29531)
     assert a["world_size"] == 1 and b["world_size"] == 2
     wa = load_file(os.path.join(a["run_dir"], "vla.safetensors"))
     wb = load_file(os.path.join(b["run_dir"], "vla.safetensors"))

@@ -107,13 +107,15 @@ def _robot_of(run: str) -> str:
 
 def _robot(connect: str, sim: str, executor: str, episodes: int, realtime: bool, seconds: float, watchdog_ms: float,
            runs_root: str, seed: int, json_out: bool) -> None:  # fmt: skip
+    from wbvla_cli.serve.client import fetch_meta
+
     if not realtime:  # the protocol's episodes, through the wire
         from wbvla_cli.cli.app import main
 
         args = ["eval-sim", "--metric", "tasks", "--task", sim, "--policy", f"zmq:{connect}", "--executor",
                 executor, "--episodes", str(episodes), "--runs-root", runs_root, "--seed", str(seed),
                 "--name", "serve"]  # fmt: skip
-        meta = _hello(connect)
+        meta = fetch_meta(connect)
         args += ["--size", str(meta["image_size"])]
         main([*args, *(["--json"] if json_out else [])])
         return
@@ -123,7 +125,7 @@ def _robot(connect: str, sim: str, executor: str, episodes: int, realtime: bool,
     from wbvla_cli.serve.robot import RobotLoop
     from wbvla_cli.serve.sim_robot import SimRobot
 
-    meta = _hello(connect)
+    meta = fetch_meta(connect)
     robot = SimRobot(sim, executor, seed=seed, image_size=int(meta["image_size"]))
     client = PolicyClient(connect, secret_from_env(), timeout_ms=500)
     log = None if json_out else (lambda s: typer.echo(s, err=True))
@@ -141,15 +143,3 @@ def _robot(connect: str, sim: str, executor: str, episodes: int, realtime: bool,
            "period_jitter_ms_p99": round(float(np.percentile(np.abs(p - 20.0), 99)), 3),
            "events": [e for _, e in stats.events][:20]}  # fmt: skip
     typer.echo(json.dumps(out) if json_out else "\n".join(f"{k}: {v}" for k, v in out.items()))
-
-
-def _hello(connect: str) -> dict:
-    from wbvla_cli.serve.client import PolicyClient, ServerError, secret_from_env
-
-    c = PolicyClient(connect, secret_from_env(), timeout_ms=3000)
-    try:
-        return c.hello()
-    except (TimeoutError, ServerError) as e:
-        raise ConfigError(f"no policy server answers at {connect} ({e})") from None
-    finally:
-        c.close()

@@ -226,29 +226,10 @@ def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: 
 
 
 def _curves(run) -> None:
-    from wbvla_cli.plotting import _plt
+    from wbvla_cli.plotting import loss_and_val_curves
 
-    ms = run.read_metrics()
-    tr = [m for m in ms if "loss_l1" in m]
-    va = [m for m in ms if "val_arm_l1_rad" in m]
-    if not tr:
-        return
-    plt = _plt()
-    fig, ax = plt.subplots(1, 2, figsize=(11, 3.6))
-    for key in ("loss_l1", "loss_flag_ce"):
-        ax[0].plot([m["step"] for m in tr], [m[key] for m in tr], label=key[5:])
-    ax[0].set_xlabel("step")
-    ax[0].legend(fontsize=8)
-    for key in ("val_arm_l1_rad", "val_flag_accuracy"):
-        if va:
-            ax[1].plot([m["step"] for m in va], [m[key] for m in va], "o-", label=key[4:])
-    ax[1].set_xlabel("step")
-    ax[1].legend(fontsize=8)
-    fig.suptitle("finetune")
-    fig.tight_layout()
-    with run.artifact("curves.png") as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
+    loss_and_val_curves(run, "finetune", ["loss_l1", "loss_flag_ce"], ["val_arm_l1_rad", "val_flag_accuracy"],
+                        ("loss", "held-out"), label=lambda k: k.split("_", 1)[1])  # fmt: skip
 
 
 def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[M.Actor, InstructionTokenizer, dict]:

@@ -81,3 +81,16 @@ class PolicyClient:
         if self.sock is not None:
             self.sock.close(linger=0)
             self.sock = None
+
+
+def fetch_meta(connect: str, timeout_ms: int = 3000) -> dict[str, Any]:
+    """The handshake of the server at ``connect``; a one-line ConfigError when none answers."""
+    from wbvla_cli.errors import ConfigError
+
+    c = PolicyClient(connect, secret_from_env(), timeout_ms=timeout_ms)
+    try:
+        return c.hello()
+    except (TimeoutError, ServerError) as e:
+        raise ConfigError(f"no policy server answers at {connect} ({e})") from None
+    finally:
+        c.close()

@@ -65,15 +65,12 @@ def check(spec: str, robot_name: str) -> int:
 
 
 def _remote_meta(spec: str) -> dict:
-    from wbvla_cli.serve.client import PolicyClient, ServerError, secret_from_env
+    from wbvla_cli.serve.client import fetch_meta
 
-    c = PolicyClient(spec[4:], secret_from_env(), timeout_ms=3000)
     try:
-        return c.hello()
-    except (TimeoutError, ServerError) as e:
-        raise ConfigError(f"--policy {spec}: no policy server answers ({e})") from None
-    finally:
-        c.close()
+        return fetch_meta(spec[4:])
+    except ConfigError as e:
+        raise ConfigError(f"--policy {spec}: {e}") from None
 
 
 def _factory(spec: str):

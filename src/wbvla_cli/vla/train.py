@@ -260,31 +260,19 @@ def table(heads: dict[str, dict[str, Any]], steps: int, n_val: int) -> str:
 
 
 def _curves(run) -> None:
-    from wbvla_cli.plotting import _plt
+    from wbvla_cli.plotting import loss_and_val_curves
 
     ms = run.read_metrics()
-    tr = [m for m in ms if "loss_vla" in m]
-    va = [m for m in ms if any(k.startswith("val_top1_") for k in m)]
-    if not tr:
-        return
-    plt = _plt()
-    fig, ax = plt.subplots(1, 2, figsize=(11, 3.6))
-    for key in [k for k in tr[-1] if k.startswith("loss_")]:
-        ax[0].plot([m["step"] for m in tr], [m[key] for m in tr], label=key[5:].replace("_", " "))
-    ax[0].set_xlabel("step")
-    ax[0].set_ylabel("cross-entropy (sum over heads)")
-    ax[0].legend(fontsize=8)
-    for key in sorted({k for m in va for k in m if k.startswith("val_top1_")}):
-        pts = [(m["step"], m[key]) for m in va if key in m]
-        ax[1].plot(*zip(*pts, strict=True), "o-", label=key[9:].replace("_lang", " (language only)"))
-    ax[1].set_xlabel("step")
-    ax[1].set_ylabel("held-out top-1")
-    ax[1].legend(fontsize=8)
-    fig.suptitle("pretrain-vla")
-    fig.tight_layout()
-    with run.artifact("curves.png") as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
+    train = sorted({k for m in ms if "loss_vla" in m for k in m if k.startswith("loss_")})
+    val = sorted({k for m in ms for k in m if k.startswith("val_top1_")})
+
+    def name(k: str) -> str:
+        short = k[5:] if k.startswith("loss_") else k[9:]
+        return short.replace("_lang", " (language only)").replace("_", " ")
+
+    loss_and_val_curves(
+        run, "pretrain-vla", train, val, ("cross-entropy (sum over heads)", "held-out top-1"), name
+    )
 
 
 def load_vla(
