@@ -129,15 +129,20 @@ def test_hostile_bytes_on_the_socket_do_not_stop_the_server(server, policy):
     from wbvla_cli.serve.client import PolicyClient
 
     s = zmq.Context.instance().socket(zmq.DEALER)
-    s.setsockopt(zmq.LINGER, 0)
+    s.setsockopt(zmq.LINGER, 2000)  # close() delivers what was sent, then the client is gone
     s.connect(server.endpoint)
     for payload in ([b"\xc1"], [b"a", b"b", b"c"], [b""], [wire.pack({"kind": "act"})]):
         s.send_multipart(payload)
-    s.close()  # a client that disconnects with requests in flight
+    s.close()  # a client that disconnects with requests in flight (their replies go nowhere)
     c = PolicyClient(server.endpoint, timeout_ms=2000)
     assert c.hello()["robot"] == policy.meta["robot"]
-    health = c.request({"kind": "health"})
-    assert health["errors"] and health["served"] >= 1
+    deadline = time.monotonic() + 5.0
+    while True:  # the four bad messages are counted once the server has read them
+        health = c.request({"kind": "health"})
+        if sum(health["errors"].values()) >= 4 or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    assert sum(health["errors"].values()) >= 4 and health["served"] >= 1, health
     c.close()
 
 
