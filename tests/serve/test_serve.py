@@ -292,6 +292,7 @@ def test_serve_refuses_bad_roles_and_missing_servers(lora_run, tmp_path):
     assert_one_line_error(run_cli_here("serve", "--role", "robot"), "--sim")
     assert_one_line_error(run_cli_here("serve"), "--policy")
     assert_one_line_error(run_cli_here("serve", "--role", "boss"), "--role")
+    assert_one_line_error(run_cli_here("serve", "--policy", str(tmp_path / "nope")), "not found")
     p = run_cli_here("serve", "--role", "robot", "--connect", "tcp://127.0.0.1:1", "--sim", "cart-pushing",
                      "--runs-root", str(tmp_path))  # fmt: skip
     assert_one_line_error(p, "no policy server answers")

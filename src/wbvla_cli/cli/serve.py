@@ -61,9 +61,7 @@ def serve(
         raise ConfigError("--role vla needs --policy RUN (a finetune run)")
     from wbvla_cli.finetune.policy import FinetunedPolicy
     from wbvla_cli.serve.server import PolicyServer
-    from wbvla_cli.tasks import policies
 
-    policies.check(policy, _robot_of(policy))
     server = PolicyServer(FinetunedPolicy.load(policy), "tcp://127.0.0.1:0" if sim else bind, secret)
     if not sim:
         typer.echo(f"serving {policy} on {server.endpoint} (Ctrl-C stops)", err=True)
@@ -94,15 +92,6 @@ def serve(
         stop.set()
         t.join(timeout=2.0)
         server.close()
-
-
-def _robot_of(run: str) -> str:
-    from pathlib import Path
-
-    p = Path(run) / "policy.json"
-    if not p.is_file():
-        raise ConfigError(f"--policy {run}: not a finetune run (no policy.json)")
-    return str(json.loads(p.read_text()).get("robot", ""))
 
 
 def _robot(connect: str, sim: str, executor: str, episodes: int, realtime: bool, seconds: float, watchdog_ms: float,

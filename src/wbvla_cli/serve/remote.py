@@ -5,9 +5,8 @@ Imports numpy, pyzmq and msgpack only."""
 
 from __future__ import annotations
 
-import numpy as np
-
 from wbvla_cli.contracts import EpisodeStart, RobotObservation, WholeBodyAction
+from wbvla_cli.serve import wire
 from wbvla_cli.serve.client import PolicyClient, secret_from_env
 
 PREFIX = "zmq:"
@@ -24,17 +23,9 @@ class RemotePolicy:
         self.timing: list[dict[str, float]] = []
 
     def reset(self, start: EpisodeStart) -> None:
-        self.client.request({"kind": "reset", "start": {
-            "instruction": start.instruction, "robot": start.robot,
-            "arm_default": np.asarray(start.arm_default, np.float64), "arm_lower": np.asarray(start.arm_lower, np.float64),
-            "arm_upper": np.asarray(start.arm_upper, np.float64), "stance_height": float(start.stance_height)}})  # fmt: skip
+        self.client.request(wire.start_message(start))
 
     def act(self, obs: RobotObservation) -> WholeBodyAction:
-        p = obs.proprio
-        reply = self.client.request({"kind": "act", "obs": {
-            "image": obs.head_rgb, "joint_pos": np.asarray(p.joint_pos, np.float64),
-            "joint_vel": np.asarray(p.joint_vel, np.float64), "base_quat": np.asarray(p.base_quat, np.float64),
-            "stance_height": float(p.stance_height), "time": float(obs.time), "instruction": obs.instruction}})  # fmt: skip
+        reply = self.client.request(wire.observation_message(obs))
         self.timing.append(reply.get("timing", {}))
-        a = reply["action"]
-        return WholeBodyAction.from_wire(a)
+        return WholeBodyAction.from_wire(reply["action"])

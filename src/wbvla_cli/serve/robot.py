@@ -27,6 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from wbvla_cli.contracts import LMO_RATE_HZ, VLA_RATE_HZ, EpisodeStart, RobotObservation, WholeBodyAction
+from wbvla_cli.serve import wire
 
 
 class Robot(Protocol):
@@ -93,13 +94,6 @@ class LoopStats:
             log(what)
 
 
-def _observation_msg(obs: RobotObservation) -> dict[str, Any]:
-    p = obs.proprio
-    return {"image": obs.head_rgb, "joint_pos": np.asarray(p.joint_pos, np.float64),
-            "joint_vel": np.asarray(p.joint_vel, np.float64), "base_quat": np.asarray(p.base_quat, np.float64),
-            "stance_height": float(p.stance_height), "time": float(obs.time), "instruction": obs.instruction}  # fmt: skip
-
-
 def _actions(chunk: dict[str, Any]) -> list[WholeBodyAction]:
     arm, grip, cmd = (np.asarray(chunk[k], np.float64) for k in ("arm", "gripper", "command"))
     return [
@@ -137,7 +131,7 @@ class Link(threading.Thread):
             except queue.Empty:
                 continue
             try:
-                reply = self.client.request({"kind": "act", "obs": _observation_msg(obs)})
+                reply = self.client.request(wire.observation_message(obs))
                 self.latest.put(Chunk(float(reply["t_obs"]), time.monotonic(), _actions(reply["chunk"])))
                 self.stats.replies += 1
                 backoff = 0.05
@@ -167,10 +161,7 @@ class RobotLoop:
         from wbvla_cli.serve.client import ServerError
 
         start = self.robot.start()
-        reset = {"kind": "reset", "start": {
-            "instruction": start.instruction, "robot": start.robot, "arm_default": np.asarray(start.arm_default, np.float64),
-            "arm_lower": np.asarray(start.arm_lower, np.float64), "arm_upper": np.asarray(start.arm_upper, np.float64),
-            "stance_height": float(start.stance_height)}}  # fmt: skip
+        reset = wire.start_message(start)
         try:
             self.client.request(reset)
         except (TimeoutError, ServerError) as e:

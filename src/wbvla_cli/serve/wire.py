@@ -31,7 +31,7 @@ class WireError(ValueError):
 def _encode(o: Any) -> Any:
     if isinstance(o, np.ndarray):
         a = np.ascontiguousarray(o)
-        if a.dtype.str not in DTYPES and a.dtype != np.uint8:
+        if a.dtype.str not in DTYPES:
             a = a.astype(np.float32 if a.dtype.kind == "f" else np.int64)
         return {"__nd__": [a.dtype.str, list(a.shape), a.tobytes()]}
     if isinstance(o, np.generic):
@@ -108,6 +108,24 @@ def open_frames(parts: list[bytes], secret: bytes | None) -> bytes:
     if len(parts) != 1:
         raise WireError(f"a message is one frame, got {len(parts)}")
     return parts[0]
+
+
+# ----------------------------------------------------------------------------- robot-side messages
+def start_message(start) -> dict[str, Any]:
+    """The ``reset`` request of an :class:`~wbvla_cli.contracts.EpisodeStart`."""
+    return {"kind": "reset", "start": {
+        "instruction": start.instruction, "robot": start.robot, "arm_default": np.asarray(start.arm_default, np.float64),
+        "arm_lower": np.asarray(start.arm_lower, np.float64), "arm_upper": np.asarray(start.arm_upper, np.float64),
+        "stance_height": float(start.stance_height)}}  # fmt: skip
+
+
+def observation_message(obs) -> dict[str, Any]:
+    """The ``act`` request of a :class:`~wbvla_cli.contracts.RobotObservation` (float64 on the wire: exact)."""
+    p = obs.proprio
+    return {"kind": "act", "obs": {
+        "image": obs.head_rgb, "joint_pos": np.asarray(p.joint_pos, np.float64),
+        "joint_vel": np.asarray(p.joint_vel, np.float64), "base_quat": np.asarray(p.base_quat, np.float64),
+        "stance_height": float(p.stance_height), "time": float(obs.time), "instruction": obs.instruction}}  # fmt: skip
 
 
 # ----------------------------------------------------------------------------- observations
