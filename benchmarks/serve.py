@@ -1,13 +1,16 @@
 """serve on loopback, in one run: wire overhead against raw pyzmq, round trip, loop jitter, watchdog reaction.
 
-    python benchmarks/serve.py --json [--requests 2000] [--loop-seconds 5]
+    python benchmarks/serve.py --json [--requests 3000] [--loop-seconds 5]
 
-- raw: a DEALER sends the packed bytes of a 224x224x3 observation to a ROUTER thread that echoes 200 bytes
-  back (the size of an action reply); ours: the same observation through PolicyClient and PolicyServer (msgpack,
-  validation, the reply with its chunk) with a policy that answers a fixed chunk (inference excluded).
-  ``overhead_ratio`` = our p50 / raw p50 (target <= 1.3); ``rtt_p99_ms`` ours (target <= 2 ms).
+Both servers run in their own process, as on a robot (the VLA on its workstation, the loop onboard).
+
+- raw: a DEALER sends the frames of a 224x224x3 observation message (the bytes ours sends) to a ROUTER process
+  that answers with as many bytes as our reply; ours: the same observation through PolicyClient and
+  PolicyServer (encoding, validation against the metadata, the reply with its chunk) with a policy that answers
+  a fixed chunk (inference excluded). The two alternate request by request, so machine noise falls on both
+  alike. ``overhead_ratio`` = our p50 / raw p50 (target <= 1.3); ``rtt_p99_ms`` ours (target <= 2 ms).
 - the 50 Hz robot loop on a robot without physics for --loop-seconds: |period - 20 ms| p99 (target <= 2 ms).
-- the watchdog: the server is stopped mid-stream; the time from the last reply's due time (last reply +
+- the watchdog: the server process is killed mid-stream; the time from the last reply's due time (last reply +
   100 ms) to the safe-stand command (target <= 100 ms + one 20 ms period).
 """
 
@@ -15,13 +18,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import sys
-import threading
 import time
-from types import SimpleNamespace
 
 import numpy as np
 import zmq
+
+SIZE = 224
 
 
 class FixedPolicy:
@@ -50,78 +54,81 @@ def _obs(size: int, joints: int, t: float = 0.0) -> dict:
             "instruction": "pick up the snack bag"}  # fmt: skip
 
 
+def _start() -> dict:
+    return {"instruction": "x", "robot": "x2", "arm_default": np.zeros(14), "arm_lower": -np.ones(14),
+            "arm_upper": np.ones(14), "stance_height": 0.7}  # fmt: skip
+
+
 def _pct(x: list[float], q: float) -> float:
     return round(float(np.percentile(np.asarray(x) * 1e3, q)), 3)
 
 
-def raw_rtt(body: bytes, n: int) -> list[float]:
-    ctx = zmq.Context.instance()
-    router = ctx.socket(zmq.ROUTER)
+def ours_server(endpoints) -> None:
+    from wbvla_cli.serve.server import PolicyServer
+
+    srv = PolicyServer(FixedPolicy(SIZE), "tcp://127.0.0.1:0")
+    endpoints.put(srv.endpoint)
+    srv.serve()
+
+
+def raw_server(endpoints, reply_bytes: int) -> None:
+    router = zmq.Context.instance().socket(zmq.ROUTER)
     port = router.bind_to_random_port("tcp://127.0.0.1")
-    stop = threading.Event()
-
-    def echo():
-        while not stop.is_set():
-            if router.poll(50):
-                ident, _ = router.recv_multipart()
-                router.send_multipart([ident, b"\0" * 200])
-
-    t = threading.Thread(target=echo, daemon=True)
-    t.start()
-    d = ctx.socket(zmq.DEALER)
-    d.connect(f"tcp://127.0.0.1:{port}")
-    out = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        d.send(body)
-        d.recv()
-        out.append(time.perf_counter() - t0)
-    stop.set()
-    t.join()
-    d.close(linger=0)
-    router.close(linger=0)
-    return out
+    endpoints.put(f"tcp://127.0.0.1:{port}")
+    reply = b"\0" * reply_bytes
+    while True:  # the same socket calls as ours, without the protocol
+        parts = router.recv_multipart(copy=False)
+        router.send_multipart([parts[0], reply], zmq.NOBLOCK)
 
 
 def main(argv: list[str] | None = None) -> int:
     from wbvla_cli.serve import wire
     from wbvla_cli.serve.client import PolicyClient
     from wbvla_cli.serve.robot import RobotLoop
-    from wbvla_cli.serve.server import PolicyServer
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--requests", type=int, default=2000)
+    ap.add_argument("--requests", type=int, default=3000)
     ap.add_argument("--loop-seconds", type=float, default=5.0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    size = 224
-    pol = FixedPolicy(size)
+    mp_ctx = mp.get_context("spawn")
+    pol = FixedPolicy(SIZE)
     joints = len(pol.robot.actuated_joints)
-    obs = _obs(size, joints)
-    body = wire.pack({"kind": "act", "id": 1, "obs": obs})
-    raw = raw_rtt(body, args.requests)
-
-    srv = PolicyServer(pol, "tcp://127.0.0.1:0")
-    stop = threading.Event()
-    th = threading.Thread(target=srv.serve, kwargs={"stop": stop}, daemon=True)
-    th.start()
-    c = PolicyClient(srv.endpoint, timeout_ms=2000)
-    start = {"instruction": "x", "robot": "x2", "arm_default": np.zeros(14), "arm_lower": -np.ones(14),
-             "arm_upper": np.ones(14), "stance_height": 0.7}  # fmt: skip
-    c.request({"kind": "reset", "start": start})
-    ours = []
-    for _ in range(args.requests):
+    obs = _obs(SIZE, joints)
+    q = mp_ctx.Queue()
+    ours_p = mp_ctx.Process(target=ours_server, args=(q,), daemon=True)
+    ours_p.start()
+    c = PolicyClient(q.get(timeout=60), timeout_ms=2000)
+    c.request({"kind": "reset", "start": _start()})
+    reply_bytes = sum(
+        len(memoryview(f).cast("B")) for f in wire.encode(c.request({"kind": "act", "obs": obs}))
+    )
+    raw_p = mp_ctx.Process(target=raw_server, args=(q, reply_bytes), daemon=True)
+    raw_p.start()
+    d = zmq.Context.instance().socket(zmq.DEALER)
+    d.connect(q.get(timeout=60))
+    frames = wire.encode({"kind": "act", "id": 1, "obs": obs})
+    raw, ours = [], []
+    for i in range(args.requests + 200):  # alternating; the first 200 of each warm up
         t0 = time.perf_counter()
+        d.send_multipart(frames, copy=False)
+        d.recv()
+        t1 = time.perf_counter()
         c.request({"kind": "act", "obs": obs})
-        ours.append(time.perf_counter() - t0)
+        t2 = time.perf_counter()
+        if i >= 200:
+            raw.append(t1 - t0)
+            ours.append(t2 - t1)
     c.close()
+    d.close(linger=0)
+    raw_p.kill()
 
     class Robot:  # no physics: the loop's own timing
         def start(self):
             from wbvla_cli.contracts import EpisodeStart
 
             return EpisodeStart(
-                "x", "x2", tuple(pol.robot.arms), np.zeros(14), -np.ones(14), np.ones(14), 0.7, size
+                "x", "x2", tuple(pol.robot.arms), np.zeros(14), -np.ones(14), np.ones(14), 0.7, SIZE
             )
 
         def observe(self, with_image):
@@ -134,24 +141,22 @@ def main(argv: list[str] | None = None) -> int:
         def apply(self, action):
             pass
 
-    loop = RobotLoop(Robot(), PolicyClient(srv.endpoint, timeout_ms=150), watchdog_s=0.1)
-    stopped = SimpleNamespace(at=None)
+    loop = RobotLoop(Robot(), PolicyClient(c.connect, timeout_ms=150), watchdog_s=0.1)
+    import threading
 
     def kill():
         time.sleep(args.loop_seconds - 1.0)
-        stop.set()
-        th.join()
-        srv.close()
-        stopped.at = time.monotonic()
+        ours_p.kill()  # the VLA process dies mid-stream
 
     threading.Thread(target=kill, daemon=True).start()
     stats = loop.run(args.loop_seconds)
     jitter = np.abs(np.asarray(stats.periods_ms[: int((args.loop_seconds - 1.2) * 50)]) - 20.0)
     reaction = stats.past_due_ms[0] if stats.past_due_ms else None  # from the due time of the missing reply
     out = {
-        "image": [size, size, 3], "message_bytes": len(body), "requests": args.requests,
-        "raw_p50_ms": _pct(raw, 50), "rtt_p50_ms": _pct(ours, 50), "rtt_p99_ms": _pct(ours, 99),
-        "overhead_ratio": round(float(np.median(ours) / np.median(raw)), 3),
+        "image": [SIZE, SIZE, 3], "message_bytes": sum(len(memoryview(f).cast("B")) for f in frames),
+        "frames": len(frames), "requests": args.requests,
+        "raw_p50_ms": _pct(raw, 50), "raw_p99_ms": _pct(raw, 99), "rtt_p50_ms": _pct(ours, 50),
+        "rtt_p99_ms": _pct(ours, 99), "overhead_ratio": round(float(np.median(ours) / np.median(raw)), 3),
         "loop_jitter_p99_ms": round(float(np.percentile(jitter, 99)), 3),
         "watchdog_past_due_ms": None if reaction is None else round(reaction, 1),
         "targets": {"overhead_ratio": 1.3, "rtt_p99_ms": 2.0, "loop_jitter_p99_ms": 2.0,

@@ -16,16 +16,19 @@ def test_action_round_trips_through_its_wire_form_and_refuses_bad_arrays():
         np.linspace(-1, 1, C.ARM_DOF), np.array([0.0, 1.0]), np.array([1.0, 0.0, -1.0, 0.62])
     )
     wire = a.to_wire()
-    assert set(wire) == {"arm", "gripper", "command"} and all(v.dtype == np.float32 for v in wire.values())
-    b = C.WholeBodyAction.from_wire(wire)
+    assert wire.shape == (C.WIRE_DIM,) == (20,) and wire.dtype == np.float64
+    b = C.WholeBodyAction.from_wire(wire.astype(np.float32))
     np.testing.assert_allclose(b.arm, a.arm, atol=1e-6)
     assert b.flags.tolist() == [1.0, 0.0, -1.0] and b.stance_height == pytest.approx(0.62)
-    with pytest.raises(ValueError, match="shape"):
-        C.WholeBodyAction.from_wire({**wire, "arm": np.zeros(7)})
+    assert np.array_equal(C.WholeBodyAction.from_wire(wire).gripper, a.gripper)
+    with pytest.raises(
+        ValueError, match=r"shape \(19,\); expected \(20,\) = arm 14 \| gripper 2 \| command 4"
+    ):
+        C.WholeBodyAction.from_wire(wire[:19])
+    bad = wire.copy()
+    bad[15] = np.nan
     with pytest.raises(ValueError, match="not finite"):
-        C.WholeBodyAction.from_wire({**wire, "gripper": np.array([np.nan, 0.0])})
-    with pytest.raises(ValueError, match="no 'command'"):
-        C.WholeBodyAction.from_wire({"arm": wire["arm"], "gripper": wire["gripper"]})
+        C.WholeBodyAction.from_wire(bad)
     t = C.WholeBodyAction.coerce((np.zeros(14), np.zeros(2), np.zeros(4)))
     assert t.arm.shape == (14,)
     with pytest.raises(TypeError):

@@ -18,7 +18,7 @@ Named constants where a number is a contract between parts.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, Protocol, runtime_checkable
 
@@ -106,8 +106,8 @@ class WholeBodyAction:
     """One whole-body action: arm joint targets, gripper closures and the LMO locomotion command.
 
     ``command`` is (s_x, s_y, s_psi, h*): the flags in {-1, 0, 1} (forward/backward, left/right, turn
-    left/right) and the stance height in m. ``to_wire`` / ``from_wire`` give plain float arrays for a
-    message; ``from_wire`` refuses wrong shapes and non-finite values in one line.
+    left/right) and the stance height in m. ``to_wire`` / ``from_wire`` give one float vector of
+    :data:`WIRE_DIM` for a message; ``from_wire`` refuses wrong shapes and non-finite values in one line.
     """
 
     arm: np.ndarray  # (ARM_DOF,) rad
@@ -139,22 +139,28 @@ class WholeBodyAction:
     def stance_height(self) -> float:
         return float(self.command[3])
 
-    def to_wire(self) -> dict[str, np.ndarray]:
-        return {name: np.asarray(getattr(self, name), dtype=np.float32) for name, _ in self.FIELDS}
+    def to_wire(self) -> np.ndarray:
+        """(WIRE_DIM,) float64, the fields one after another in :attr:`FIELDS` order (arm | gripper | command)."""
+        out = np.empty(WIRE_DIM)
+        out[:ARM_DOF], out[ARM_DOF : ARM_DOF + GRIPPERS], out[ARM_DOF + GRIPPERS :] = (
+            self.arm,
+            self.gripper,
+            self.command,
+        )
+        return out
 
     @classmethod
-    def from_wire(cls, d: Mapping[str, Any]) -> WholeBodyAction:
-        out = {}
-        for name, n in cls.FIELDS:
-            if name not in d:
-                raise ValueError(f"action has no '{name}'")
-            a = np.asarray(d[name], dtype=np.float64)
-            if a.shape != (n,):
-                raise ValueError(f"action '{name}' has shape {a.shape}; expected ({n},)")
-            if not np.isfinite(a).all():
-                raise ValueError(f"action '{name}' is not finite")
-            out[name] = a
-        return cls(**out)
+    def from_wire(cls, v: Any) -> WholeBodyAction:
+        a = np.asarray(v, dtype=np.float64)
+        if a.shape != (WIRE_DIM,):
+            layout = " | ".join(f"{name} {n}" for name, n in cls.FIELDS)
+            raise ValueError(f"action vector has shape {a.shape}; expected ({WIRE_DIM},) = {layout}")
+        if not np.isfinite(a).all():
+            raise ValueError("action vector is not finite")
+        return cls(a[:ARM_DOF].copy(), a[ARM_DOF : ARM_DOF + GRIPPERS].copy(), a[ARM_DOF + GRIPPERS :].copy())
+
+
+WIRE_DIM = ARM_DOF + GRIPPERS + COMMAND_DIM  # an action on the wire: arm targets | grippers | command
 
 
 # ---------------------------------------------------------------------------- the three interfaces

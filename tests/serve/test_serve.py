@@ -59,18 +59,42 @@ def _obs(meta, rng, **over):
 
 def test_wire_round_trips_arrays_and_refuses_bad_ones():
     a = np.arange(12, dtype=np.float32).reshape(3, 4)
-    back = wire.unpack(wire.pack({"a": a, "n": 3, "s": "x"}))
+    img = np.arange(64 * 64 * 3, dtype=np.uint8).reshape(64, 64, 3)
+    frames = wire.encode({"a": a, "img": img, "n": 3, "s": "x"})
+    assert len(frames) == 2 and frames[1] is img  # the large array travels from its own memory
+    back = wire.decode([bytes(memoryview(f).cast("B")) for f in frames])
     assert np.array_equal(back["a"], a) and back["a"].dtype == np.float32 and back["n"] == 3
+    assert np.array_equal(back["img"], img) and back["img"].dtype == np.uint8
+    ref = {"__nd__": ["|u1", [2], 1]}
     for bad, fragment in (
-        (msgpack.packb({"a": {"__nd__": ["<f4", [3, 4], b"\0" * 7]}}), "needs 48 bytes"),
-        (msgpack.packb({"a": {"__nd__": ["|O", [1], b"\0" * 8]}}), "dtype"),
-        (msgpack.packb({"a": {"__nd__": ["<f4", [-1], b""]}}), "shape"),
-        (msgpack.packb([1, 2]), "is a map"),
-        (b"\xc1\xff\x00", "not a msgpack"),
-        (b"\x00" * (wire.MAX_BYTES + 1), "over the"),
+        ([msgpack.packb({"a": {"__nd__": ["<f4", [3, 4], b"\0" * 7]}})], "needs 48 bytes"),
+        ([msgpack.packb({"a": {"__nd__": ["|O", [1], b"\0" * 8]}})], "dtype"),
+        ([msgpack.packb({"a": {"__nd__": ["<f4", [-1], b""]}})], "shape"),
+        ([msgpack.packb({"a": {"__nd__": ["<f4", [1], "text"]}})], "neither bytes nor a frame"),
+        ([msgpack.packb({"a": ref})], "not an unused frame"),  # index past the frames
+        ([msgpack.packb({"a": ref, "b": ref}), b"\0\0"], "not an unused frame"),  # one frame, two arrays
+        ([msgpack.packb({"a": 1}), b"\0\0"], "belong to no array"),
+        ([msgpack.packb({"a": ref}), b"\0\0\0"], "needs 2 bytes"),
+        ([msgpack.packb({1: 2})], "not a msgpack"),
+        ([msgpack.packb([1, 2])], "is a map"),
+        ([b"\xc1\xff\x00"], "not a msgpack"),
+        ([b"\x00" * (wire.MAX_BYTES + 1)], "over the"),
+        ([b"\x80"] * (wire.MAX_FRAMES + 1), "1 to 8 frames"),
+        ([], "1 to 8 frames"),
     ):
         with pytest.raises(wire.WireError, match=fragment):
-            wire.unpack(bad)
+            wire.decode(bad)
+
+
+def test_the_mac_covers_every_frame_and_where_frames_are_cut():
+    frames = [b"head", b"abcdef"]
+    signed = wire.sign(list(frames), b"k")
+    assert list(wire.verify(signed, b"k")) == frames
+    for forged in ([signed[0], b"head", b"abcdeX"], [signed[0], b"heada", b"bcdef"], [signed[0], b"head"]):
+        with pytest.raises(wire.WireError, match="unauthenticated"):
+            wire.verify(forged, b"k")
+    with pytest.raises(wire.WireError, match="unauthenticated"):
+        wire.verify(signed, b"other")
 
 
 def test_the_server_survives_hostile_messages_and_counts_them(policy):
@@ -83,29 +107,32 @@ def test_the_server_survives_hostile_messages_and_counts_them(policy):
     srv = PolicyServer(policy, "tcp://127.0.0.1:0")
     rng = np.random.default_rng(0)
     meta = srv.meta
-    good = wire.pack({"kind": "act", "id": 1, "obs": _obs(meta, rng)})
+    good = wire.encode({"kind": "act", "id": 1, "obs": _obs(meta, rng)})
+    assert len(good) == 2  # the map and the image
     assert not srv.handle(good)["ok"]  # act before reset is refused
-    assert srv.handle(wire.pack({"kind": "reset", "id": 2, "start": _start(policy)}))["ok"]
+    assert srv.handle(wire.encode({"kind": "reset", "id": 2, "start": _start(policy)}))["ok"]
+    head, image = good[0], bytes(good[1])
+
+    def act(**over):
+        return wire.encode({"kind": "act", "id": 3, "obs": _obs(meta, rng, **over)})
+
     variants = [
-        lambda: good[: int(rng.integers(0, len(good)))],  # truncated
-        lambda: bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8)),  # garbage
-        lambda: wire.pack(
-            {"kind": "act", "id": 3, "obs": _obs(meta, rng, image=np.zeros((8, 8, 3), np.uint8))}
-        ),
-        lambda: wire.pack(
-            {"kind": "act", "id": 4, "obs": _obs(meta, rng, joint_pos=np.full(meta["joints"], np.nan))}
-        ),
-        lambda: wire.pack(
-            {"kind": "act", "id": 5, "obs": _obs(meta, rng, image=np.zeros((64, 64, 3), np.float32))}
-        ),
-        lambda: wire.pack({"kind": "act", "id": 6, "obs": _obs(meta, rng, time="soon")}),
-        lambda: wire.pack({"kind": "act", "id": 7, "obs": [1, 2, 3]}),
-        lambda: wire.pack({"kind": "launch", "id": 8}),
-        lambda: wire.pack({"kind": "reset", "id": 9, "start": {"robot": "g1"}}),
-        lambda: wire.pack({"kind": "act", "id": "x"}),
-        lambda: msgpack.packb({"kind": "act", "obs": {"image": {"__nd__": ["|u1", [64, 64, 3], b"\0"]}}}),
-        lambda: msgpack.packb({1: 2}),
-        lambda: msgpack.packb(msgpack.ExtType(1, b"evil")),
+        lambda: [head[: int(rng.integers(0, len(head)))], image],  # truncated map
+        lambda: [head, image[: int(rng.integers(0, len(image)))]],  # truncated image
+        lambda: [bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8))],  # garbage
+        lambda: [head, image, b"extra"],  # a frame no array owns
+        lambda: [head] * int(rng.integers(9, 20)),  # too many frames
+        lambda: act(image=np.zeros((8, 8, 3), np.uint8)),
+        lambda: act(joint_pos=np.full(meta["joints"], np.nan)),
+        lambda: act(image=np.zeros((64, 64, 3), np.float32)),
+        lambda: act(time="soon"),
+        lambda: wire.encode({"kind": "act", "id": 7, "obs": [1, 2, 3]}),
+        lambda: wire.encode({"kind": "launch", "id": 8}),
+        lambda: wire.encode({"kind": "reset", "id": 9, "start": {"robot": "g1"}}),
+        lambda: wire.encode({"kind": "act", "id": "x"}),
+        lambda: [msgpack.packb({"kind": "act", "obs": {"image": {"__nd__": ["|u1", [64, 64, 3], b"\0"]}}})],
+        lambda: [msgpack.packb({1: 2})],
+        lambda: [msgpack.packb(msgpack.ExtType(1, b"evil"))],
     ]
     tracemalloc.start()
     base = None
@@ -118,8 +145,13 @@ def test_the_server_survives_hostile_messages_and_counts_them(policy):
     tracemalloc.stop()
     assert grown < 2 << 20, grown  # bounded: no per-message growth
     assert sum(srv.counts.values()) >= 10_000
-    ok = srv.handle(wire.pack({"kind": "act", "id": 10, "obs": _obs(meta, rng)}))
-    assert ok["ok"] and ok["chunk"]["arm"].shape == (meta["chunk"], 14) and ok["timing"]["infer_ms"] > 0
+    ok = srv.handle(wire.encode({"kind": "act", "id": 10, "obs": _obs(meta, rng)}))
+    assert (
+        ok["ok"]
+        and ok["chunk"].shape == (meta["chunk"], 20)
+        and ok["action"].shape == (20,)
+        and ok["timing"]["infer_ms"] > 0
+    )
     srv.close()
 
 
@@ -131,7 +163,7 @@ def test_hostile_bytes_on_the_socket_do_not_stop_the_server(server, policy):
     s = zmq.Context.instance().socket(zmq.DEALER)
     s.setsockopt(zmq.LINGER, 2000)  # close() delivers what was sent, then the client is gone
     s.connect(server.endpoint)
-    for payload in ([b"\xc1"], [b"a", b"b", b"c"], [b""], [wire.pack({"kind": "act"})]):
+    for payload in ([b"\xc1"], [b"a", b"b", b"c"], [b""], wire.encode({"kind": "act"})):
         s.send_multipart(payload)
     s.close()  # a client that disconnects with requests in flight (their replies go nowhere)
     c = PolicyClient(server.endpoint, timeout_ms=2000)

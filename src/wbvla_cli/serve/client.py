@@ -50,22 +50,28 @@ class PolicyClient:
         s.setsockopt(zmq.RCVHWM, 4)
         s.setsockopt(zmq.MAXMSGSIZE, self.max_bytes + 4096)
         s.connect(self.connect)
-        self.sock = s
+        self.sock, self._rcvtimeo = s, -1
 
     def request(self, msg: dict[str, Any], timeout_ms: int | None = None) -> dict[str, Any]:
         """Send one request and wait for its reply; TimeoutError after the timeout (the socket is renewed)."""
         assert self.sock is not None
         rid = next(self.ids)
-        self.sock.send_multipart(wire.frames(wire.pack({**msg, "id": rid}), self.secret))
-        deadline = time.monotonic() + (self.timeout_ms if timeout_ms is None else timeout_ms) / 1e3
+        self.sock.send_multipart(wire.sign(wire.encode({**msg, "id": rid}), self.secret), copy=False)
+        limit_ms = wait_ms = self.timeout_ms if timeout_ms is None else int(timeout_ms)
+        deadline = time.monotonic() + wait_ms / 1e3
         while True:
-            left = deadline - time.monotonic()
-            if left <= 0 or not self.sock.poll(max(1, int(left * 1e3))):
+            if wait_ms != self._rcvtimeo:  # a blocking receive with a timeout: no poller per request
+                self.sock.setsockopt(zmq.RCVTIMEO, wait_ms)
+                self._rcvtimeo = wait_ms
+            try:
+                parts = self.sock.recv_multipart()
+            except zmq.Again:
                 self.reconnects += 1
                 self._open()
-                raise TimeoutError(f"no reply from {self.connect} within {self.timeout_ms} ms")
+                raise TimeoutError(f"no reply from {self.connect} within {limit_ms} ms") from None
+            wait_ms = max(1, int((deadline - time.monotonic()) * 1e3))  # what is left, if this one was not it
             try:
-                reply = wire.unpack(wire.open_frames(self.sock.recv_multipart(), self.secret), self.max_bytes)
+                reply = wire.decode(wire.verify(parts, self.secret), self.max_bytes)
             except wire.WireError:
                 continue  # not a reply of this server: dropped
             if reply.get("id") != rid:

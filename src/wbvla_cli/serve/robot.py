@@ -26,7 +26,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from wbvla_cli.contracts import LMO_RATE_HZ, VLA_RATE_HZ, EpisodeStart, RobotObservation, WholeBodyAction
+from wbvla_cli.contracts import (
+    LMO_RATE_HZ,
+    VLA_RATE_HZ,
+    WIRE_DIM,
+    EpisodeStart,
+    RobotObservation,
+    WholeBodyAction,
+)
 from wbvla_cli.serve import wire
 
 
@@ -94,12 +101,11 @@ class LoopStats:
             log(what)
 
 
-def _actions(chunk: dict[str, Any]) -> list[WholeBodyAction]:
-    arm, grip, cmd = (np.asarray(chunk[k], np.float64) for k in ("arm", "gripper", "command"))
-    return [
-        WholeBodyAction.from_wire({"arm": arm[i], "gripper": grip[i], "command": cmd[i]})
-        for i in range(len(arm))
-    ]
+def _actions(chunk: Any) -> list[WholeBodyAction]:
+    rows = np.asarray(chunk, np.float64)
+    if rows.ndim != 2 or len(rows) == 0:
+        raise ValueError(f"reply chunk has shape {rows.shape}; expected (chunk, {WIRE_DIM})")
+    return [WholeBodyAction.from_wire(row) for row in rows]
 
 
 class Link(threading.Thread):

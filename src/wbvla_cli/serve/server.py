@@ -6,8 +6,9 @@ Requests (msgpack maps, :mod:`wire`), each with an ``id`` echoed in its reply:
 - ``health``: requests served, errors by reason, uptime, the last inference time;
 - ``reset``: a new episode (``start``: instruction, robot, arm joints, default pose and limits, stance height);
 - ``act``: ``obs`` (head RGB, joint positions and velocities, base quaternion, stance height, time,
-  instruction) -> ``action`` (arm, gripper, command) for the tick, its ``chunk`` (one action per 10 Hz tick
-  ahead), ``t_obs`` and ``timing`` (queue and inference ms).
+  instruction) -> ``action`` for the tick (one float64 vector: arm | gripper | command, the layout named by
+  the handshake's ``action_vector``), its ``chunk`` ((chunk, 20) float32, one action per 10 Hz tick ahead),
+  ``t_obs`` and ``timing`` (queue and inference ms).
 
 Every message is validated before the model sees it; a bad one gets ``{"ok": false, "error": ...}`` naming the
 problem and the server keeps serving. Unauthenticated messages (a secret set, mac missing or wrong) are dropped
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 import zmq
 
+from wbvla_cli.contracts import ARM_DOF, EpisodeStart, Proprioception, RobotObservation, WholeBodyAction
 from wbvla_cli.serve import wire
 
 LOOPBACK = "tcp://127.0.0.1:5555"
@@ -65,12 +67,12 @@ class PolicyServer:
         self.endpoint = self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
 
     # ------------------------------------------------------------------ one request
-    def handle(self, body: bytes, t_recv: float | None = None) -> dict[str, Any]:
-        """The reply map to one message body (never raises on bad input)."""
+    def handle(self, frames: wire.Frames, t_recv: float | None = None) -> dict[str, Any]:
+        """The reply map to one message's frames (never raises on bad input)."""
         t_recv = time.perf_counter() if t_recv is None else t_recv
         rid = None
         try:
-            msg = wire.unpack(body, self.max_bytes)
+            msg = wire.decode(frames, self.max_bytes)
             rid = msg.get("id")
             if rid is not None and (isinstance(rid, bool) or not isinstance(rid, int)):
                 raise wire.WireError("request id is not an int")
@@ -95,8 +97,6 @@ class PolicyServer:
         return {"ok": True, "id": rid, **out}
 
     def _reset(self, start: Any) -> None:
-        from wbvla_cli.contracts import ARM_DOF, EpisodeStart
-
         if not isinstance(start, dict):
             raise wire.WireError("reset needs 'start' (a map)")
         arrays = {k: wire.finite_array(start, k, (ARM_DOF,), (np.float32, np.float64))
@@ -117,8 +117,6 @@ class PolicyServer:
         self.session = True
 
     def _act(self, obs: Any, t_recv: float) -> dict[str, Any]:
-        from wbvla_cli.contracts import Proprioception, RobotObservation
-
         if not self.session:
             raise wire.WireError("act before reset")
         o = wire.check_observation(obs, int(self.meta["image_size"]), self.joints)
@@ -130,9 +128,8 @@ class PolicyServer:
         self.last_infer_ms = (t1 - t0) * 1e3
         return {
             "t_obs": o["time"],
-            "action": {"arm": action.arm, "gripper": action.gripper, "command": action.command},
-            "chunk": {k: np.stack([getattr(a, k) for a in chunk]).astype(np.float32)
-                      for k in ("arm", "gripper", "command")},
+            "action": action.to_wire(),
+            "chunk": np.array([a.to_wire() for a in chunk], np.float32),
             "timing": {"queue_ms": (t0 - t_recv) * 1e3, "infer_ms": self.last_infer_ms},
         }  # fmt: skip
 
@@ -140,23 +137,27 @@ class PolicyServer:
     def serve(self, stop: threading.Event | None = None, max_requests: int | None = None) -> None:
         """Answer requests until ``stop`` is set (or ``max_requests`` replies were sent)."""
         n = 0
+        self.sock.setsockopt(
+            zmq.RCVTIMEO, 50
+        )  # wakes to check ``stop``; a blocking recv, no poller per message
         while not (stop is not None and stop.is_set()) and (max_requests is None or n < max_requests):
-            if not self.sock.poll(50):
+            try:
+                parts = self.sock.recv_multipart(copy=False)  # the image is read in place, not copied
+            except zmq.Again:
                 continue
-            parts = self.sock.recv_multipart()
             t_recv = time.perf_counter()
             if len(parts) < 2:
                 self.counts["malformed envelope"] += 1
                 continue
             ident, rest = parts[0], parts[1:]
             try:
-                body = wire.open_frames(rest, self.secret)
+                frames = wire.verify(rest, self.secret)
             except wire.WireError as e:
                 self.counts[_reason_key(str(e))] += 1
                 continue  # unauthenticated: no reply at all
-            reply = self.handle(body, t_recv)
+            reply = self.handle(frames, t_recv)
             try:
-                self.sock.send_multipart([ident, *wire.frames(wire.pack(reply), self.secret)], zmq.NOBLOCK)
+                self.sock.send_multipart([ident, *wire.sign(wire.encode(reply), self.secret)], zmq.NOBLOCK)
             except zmq.Again:
                 self.counts["reply dropped (peer not reading)"] += 1
             n += 1
@@ -182,6 +183,7 @@ def metadata(policy) -> dict[str, Any]:
         "wire_version": wire.VERSION, "wbvla": __version__, "policy_format": [m.get("format"), m.get("format_version")],
         "robot": m["robot"], "joints": len(policy.robot.actuated_joints), "image_size": int(m["image_size"]),
         "image_layout": m.get("image_layout", "HWC uint8 RGB"), "action_layout": m["action_layout"],
+        "action_vector": [[name, n] for name, n in WholeBodyAction.FIELDS],
         "chunk": int(m["chunk"]), "rates_hz": {"vla": VLA_RATE_HZ, "lmo": LMO_RATE_HZ}, "control_dt": CONTROL_DT,
         "max_bytes": wire.MAX_BYTES,
     }  # fmt: skip

@@ -1,11 +1,16 @@
-"""The wire format: msgpack maps with an explicit array encoding, checked before anything reads them.
+"""The wire format: a msgpack map with an explicit array encoding, in frames, checked before anything reads it.
 
-An array travels as ``{"__nd__": [dtype, shape, bytes]}`` with dtype one of :data:`DTYPES` (little-endian),
-shape a list of non-negative ints and ``len(bytes) == prod(shape) * itemsize``. Nothing else is decoded into
-objects (no pickle, no extension types). A message longer than its limit is refused before it is parsed.
+A message is one ZeroMQ multipart message: a msgpack map (frame 0), then one frame per large array. An array
+travels as ``{"__nd__": [dtype, shape, data]}`` with dtype one of :data:`DTYPES` (little-endian), shape a list
+of at most 4 non-negative ints, and data either the bytes themselves (arrays up to :data:`INLINE_BYTES`) or the
+index ``k >= 1`` of the frame that holds them (larger arrays: the head image goes from its own memory to the
+socket and is read in place on the other side, never copied through msgpack). Each extra frame is referenced by
+exactly one array and ``len(data) == prod(shape) * itemsize``. Nothing else is decoded into objects (no pickle,
+no extension types). A message longer than its limit or of more than :data:`MAX_FRAMES` frames is refused
+before it is parsed.
 
-With a shared secret every message is two frames, ``[mac, body]``, mac = HMAC-SHA256(secret, body); a message
-whose mac does not match is dropped and counted, never parsed.
+With a shared secret a message is ``[mac, *frames]``, mac = HMAC-SHA256 over every frame with its length; a
+message whose mac does not match is dropped and counted, never parsed.
 """
 
 from __future__ import annotations
@@ -13,101 +18,122 @@ from __future__ import annotations
 import hashlib
 import hmac
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import msgpack
 import numpy as np
 
-VERSION = 1
+VERSION = 2
 DTYPES = {"|u1": np.uint8, "<f4": np.float32, "<f8": np.float64, "<i4": np.int32, "<i8": np.int64}
 MAX_BYTES = 4 << 20  # a 224x224x3 frame is 150 KB; 4 MiB leaves room and bounds memory
-MAX_DEPTH = 8
+MAX_FRAMES = 8
+INLINE_BYTES = 4096  # arrays larger than this get their own frame
+
+Frames = Sequence[Any]  # bytes or anything with a contiguous buffer: memoryviews, arrays, zmq Frames
 
 
 class WireError(ValueError):
     """A message that is not what the protocol allows; its text names the problem in one line."""
 
 
-def _encode(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        a = np.ascontiguousarray(o)
-        if a.dtype.str not in DTYPES:
-            a = a.astype(np.float32 if a.dtype.kind == "f" else np.int64)
-        return {"__nd__": [a.dtype.str, list(a.shape), a.tobytes()]}
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(f"cannot send a {type(o).__name__}")
+def encode(obj: Any) -> list[Any]:
+    """The frames of a message: its msgpack map, then each large array's own memory (not copied)."""
+    extra: list[np.ndarray] = []
+
+    def default(o: Any) -> Any:
+        if isinstance(o, np.ndarray):
+            a = np.ascontiguousarray(o)
+            if a.dtype.str not in DTYPES:
+                a = a.astype(np.float32 if a.dtype.kind == "f" else np.int64)
+            if a.nbytes > INLINE_BYTES and len(extra) < MAX_FRAMES - 1:
+                extra.append(a)
+                return {"__nd__": [a.dtype.str, list(a.shape), len(extra)]}
+            return {"__nd__": [a.dtype.str, list(a.shape), a.tobytes()]}
+        if isinstance(o, np.generic):
+            return o.item()
+        raise TypeError(f"cannot send a {type(o).__name__}")
+
+    return [msgpack.packb(obj, default=default, use_bin_type=True), *extra]
 
 
-def pack(obj: Any) -> bytes:
-    return msgpack.packb(obj, default=_encode, use_bin_type=True)
+_ITEMSIZE = {k: np.dtype(v).itemsize for k, v in DTYPES.items()}
 
 
-def _array(spec: Any) -> np.ndarray:
-    if not (isinstance(spec, list) and len(spec) == 3):
-        raise WireError("an array is [dtype, shape, bytes]")
+def _array(spec: Any, frames: Frames, used: set[int]) -> np.ndarray:
+    if type(spec) is not list or len(spec) != 3:
+        raise WireError("an array is [dtype, shape, data]")
     dtype, shape, data = spec
     if dtype not in DTYPES:
         raise WireError(f"array dtype {dtype!r} not allowed (one of {', '.join(DTYPES)})")
-    if not (
-        isinstance(shape, list) and len(shape) <= 4 and all(isinstance(s, int) and s >= 0 for s in shape)
-    ):
+    if type(shape) is not list or len(shape) > 4 or not all(type(s) is int and s >= 0 for s in shape):
         raise WireError(f"array shape {shape!r} is not a list of at most 4 non-negative ints")
-    if not isinstance(data, bytes):
-        raise WireError("array data is not bytes")
-    want = math.prod(shape) * np.dtype(DTYPES[dtype]).itemsize
+    if type(data) is int:
+        if not 1 <= data < len(frames) or data in used:
+            raise WireError(f"array frame {data} is not an unused frame of this message")
+        used.add(data)
+        data = frames[data]
+    elif type(data) is not bytes:
+        raise WireError("array data is neither bytes nor a frame index")
+    want = math.prod(shape) * _ITEMSIZE[dtype]
     if len(data) != want:
         raise WireError(f"array of shape {shape} and dtype {dtype} needs {want} bytes, got {len(data)}")
     return np.frombuffer(data, dtype=DTYPES[dtype]).reshape(shape)
 
 
-def _decode(o: Any, depth: int = 0) -> Any:
-    if depth > MAX_DEPTH:
-        raise WireError("message nested too deeply")
-    if isinstance(o, dict):
-        if "__nd__" in o:
-            if len(o) != 1:
+def decode(frames: Frames, max_bytes: int = MAX_BYTES) -> dict[str, Any]:
+    """The message map of a message's frames; a WireError on anything malformed (never another exception)."""
+    if not 1 <= len(frames) <= MAX_FRAMES:
+        raise WireError(f"a message is 1 to {MAX_FRAMES} frames, got {len(frames)}")
+    frames = [
+        f if type(f) is bytes else memoryview(f).cast("B") for f in frames
+    ]  # zmq Frames, arrays: in place
+    size = sum(len(f) for f in frames)
+    if size > max_bytes:
+        raise WireError(f"message of {size} bytes over the {max_bytes}-byte limit")
+    used: set[int] = set()
+
+    def hook(m: dict[str, Any]) -> Any:  # each map as msgpack builds it: arrays become arrays, in one pass
+        if "__nd__" in m:
+            if len(m) != 1:
                 raise WireError("an array map has the single key __nd__")
-            return _array(o["__nd__"])
-        if not all(isinstance(k, str) for k in o):
-            raise WireError("map keys must be strings")
-        return {k: _decode(v, depth + 1) for k, v in o.items()}
-    if isinstance(o, list):
-        return [_decode(v, depth + 1) for v in o]
-    return o
+            return _array(m["__nd__"], frames, used)
+        return m
 
-
-def unpack(data: bytes, max_bytes: int = MAX_BYTES) -> dict[str, Any]:
-    """The message map; a WireError on anything malformed (never another exception type)."""
-    if len(data) > max_bytes:
-        raise WireError(f"message of {len(data)} bytes over the {max_bytes}-byte limit")
     try:
-        obj = msgpack.unpackb(data, raw=False, strict_map_key=True, max_bin_len=max_bytes, max_str_len=1 << 16,
-                              max_array_len=1 << 16, max_map_len=256, max_ext_len=0)  # fmt: skip
-    except Exception as e:  # msgpack raises several types for bad bytes
+        obj = msgpack.unpackb(frames[0], raw=False, strict_map_key=True, object_hook=hook, max_bin_len=max_bytes,
+                              max_str_len=1 << 16, max_array_len=1 << 16, max_map_len=256, max_ext_len=0)  # fmt: skip
+    except WireError:
+        raise
+    except Exception as e:  # msgpack raises several types for bad bytes (and for keys that are not strings)
         raise WireError(f"not a msgpack message ({type(e).__name__})") from None
-    if not isinstance(obj, dict):
+    if type(obj) is not dict:
         raise WireError("a message is a map")
-    return _decode(obj)
+    if len(used) != len(frames) - 1:
+        raise WireError(f"{len(frames) - 1 - len(used)} frame(s) of this message belong to no array")
+    return obj
 
 
-def mac(secret: bytes, body: bytes) -> bytes:
-    return hmac.new(secret, body, hashlib.sha256).digest()
+def mac(secret: bytes, frames: Frames) -> bytes:
+    h = hmac.new(secret, digestmod=hashlib.sha256)
+    for f in frames:  # each frame's length first, so frames cannot be re-cut without breaking the mac
+        h.update(memoryview(f).nbytes.to_bytes(8, "little"))
+        h.update(f)
+    return h.digest()
 
 
-def frames(body: bytes, secret: bytes | None) -> list[bytes]:
-    return [mac(secret, body), body] if secret else [body]
+def sign(frames: list[Any], secret: bytes | None) -> list[Any]:
+    """The frames as sent: a mac frame first when a secret is set."""
+    return [mac(secret, frames), *frames] if secret else frames
 
 
-def open_frames(parts: list[bytes], secret: bytes | None) -> bytes:
-    """The body of a received message, its mac checked when a secret is set."""
+def verify(parts: Sequence[Any], secret: bytes | None) -> Sequence[Any]:
+    """The message frames of what was received, its mac checked when a secret is set."""
     if secret:
-        if len(parts) != 2 or not hmac.compare_digest(parts[0], mac(secret, parts[1])):
+        if len(parts) < 2 or not hmac.compare_digest(bytes(parts[0]), mac(secret, parts[1:])):
             raise WireError("unauthenticated message (bad or missing mac)")
-        return parts[1]
-    if len(parts) != 1:
-        raise WireError(f"a message is one frame, got {len(parts)}")
-    return parts[0]
+        return parts[1:]
+    return parts
 
 
 # ----------------------------------------------------------------------------- robot-side messages
