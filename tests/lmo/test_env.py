@@ -99,7 +99,7 @@ def test_randomisation_curriculum_scales_ranges_and_rises_when_envs_survive():
     for _ in range(100):  # 2 s without falls (nominal dynamics, zero actions): one curriculum step
         env.step(torch.zeros(4, env.num_actions))
     assert env.dr_level == pytest.approx(0.25) and env.arm_gen.factor == pytest.approx(0.5)
-    assert env.curriculum_state() == {"dr_level": 0.25, "arm_range": 0.5}
+    assert env.curriculum_state() == {"dr_level": 0.25, "push_level": 1.0, "arm_range": 0.5}
 
 
 def test_mirror_is_an_involution_and_fixes_the_default_pose():
@@ -239,3 +239,88 @@ def test_nan_in_the_simulation_resets_that_env_only():
         and torch.isfinite(rew).all()
     )
     assert np.isfinite(env.sim.qvel).all()
+
+
+def test_wrench_pushes_are_held_for_their_duration_within_the_protocol_bounds_and_follow_the_push_level():
+    """The CoM-sway protocol's disturbance in training: a torso force up to 150 N and a yaw torque up to 30 N m
+    held for 0.2 s (10 control steps), then cleared; at push level 0 nothing is applied."""
+    dr = {"push_velocity_mps": 0.0, "push_force_n": 150.0, "push_torque_nm": 30.0, "push_duration_s": 0.2,
+          "push_interval_s": 1.0, "curriculum_start": 0.0}  # fmt: skip
+    env = make_env(n=16, arms={"mode": "default"}, dr=dr)
+    env.push_phase[:] = 0  # every env pushed at the same step
+    torso = env.scene.torso_id
+    seen = []
+    for _ in range(60):
+        env.step(torch.zeros(16, env.num_actions))
+        seen.append(env.sim._xfrc[:, torso].copy())
+    w = np.stack(seen)  # (steps, envs, 6)
+    on = np.abs(w).sum(axis=2) > 0
+    assert on.any(axis=0).sum() >= 12  # (uniform magnitudes: an env may draw almost nothing)
+    for e in np.flatnonzero(on.any(axis=0)):
+        runs = np.diff(np.r_[0, on[:, e].astype(int), 0])
+        assert set((np.flatnonzero(runs == -1) - np.flatnonzero(runs == 1)).tolist()) == {10}
+    assert np.hypot(w[..., 0], w[..., 1]).max() <= 150.0 + 1e-9 and np.abs(w[..., 2]).max() == 0.0
+    assert np.abs(w[..., 5]).max() <= 30.0 and np.abs(w[..., 3:5]).max() == 0.0
+    assert np.abs(w[..., 5]).max() > 5.0  # yaw torques, not only forces
+    calm = make_env(n=4, arms={"mode": "default"}, dr={**dr, "push_curriculum_start": 0.0})
+    calm.push_phase[:] = 0
+    for _ in range(55):
+        calm.step(torch.zeros(4, calm.num_actions))
+        assert np.abs(calm.sim._xfrc[:, torso]).max() == 0.0
+    assert calm.curriculum_state()["push_level"] == 0.0
+
+
+def test_recovery_latch_triggers_on_tilt_or_rate_and_holds():
+    from wbvla_cli.lmo.runtime import RecoveryLatch
+
+    latch = RecoveryLatch(3, tilt=0.1, rate=1.0, hold_steps=3)
+    g = np.array([[0.0, 0.0, -1.0], [0.2, 0.0, -0.98], [0.0, 0.0, -1.0]])
+    w = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.5]])
+    assert latch.update(g, w).tolist() == [False, True, True]
+    calm_g, calm_w = np.tile([0.0, 0.0, -1.0], (3, 1)), np.zeros((3, 3))
+    assert [latch.update(calm_g, calm_w).tolist() for _ in range(3)] == [[False, True, True]] * 2 + [
+        [False] * 3
+    ]
+    assert not RecoveryLatch(3, 0.0, 0.0, 3).update(g, w).any()
+
+
+def test_recovery_stepping_runs_the_clock_at_a_zero_command_when_pushed_and_the_runtime_agrees(tmp_path):
+    """A standing robot pushed hard: with recovery stepping the clock and the lift run although no flag is
+    on, and the robot-side runtime (from the exported sidecar) turns them on at the same steps."""
+    from wbvla_cli.lmo.config import PPOConfig
+    from wbvla_cli.lmo.export import ExportedPolicy, export_policy
+    from wbvla_cli.lmo.runtime import PolicyRunner, RobotState
+    from wbvla_cli.lmo.train import make_runner
+
+    still = {"p_still": 1.0, "still_s": [30.0, 30.0], "p_squat": 0.0}
+    kw = dict(n=4, arms={"mode": "default"}, gait_period_s=0.8, gait_reference_rad=0.6, commands=still)
+    dr = {"enabled": False}
+    env = make_env(**kw, dr=dr, recovery_tilt=0.08, recovery_rate=0.8, recovery_hold_s=0.4)
+    plain = make_env(**kw, dr=dr)
+    runner, _ = make_runner(env, PPOConfig(), tmp_path / "tb", lambda *a: None, "cpu")
+    export_policy(runner, env, tmp_path / "exp", "lmo", 1)
+    rt = PolicyRunner(ExportedPolicy(tmp_path / "exp"), env.robot, 4)
+    assert rt.recovery.enabled and rt.recovery.hold == 20
+    clock = slice(4, 6)
+    for e in (env, plain):
+        e.step(torch.zeros(4, e.num_actions))
+        assert not np.any(e.commands.flags) and not e.stepping.any()
+        e.sim.set_torso_wrench(np.tile([150.0, 0.0, 0.0], (4, 1)), np.tile([0.0, 0.0, 30.0], (4, 1)))
+    rt.observe(RobotState.from_sim(env.sim), env.commands.observation)
+    ran = np.zeros(4, dtype=bool)
+    for k in range(15):
+        for e in (env, plain):
+            e.step(torch.zeros(4, e.num_actions))
+            if k == 9:
+                e.sim.clear_wrenches()
+        obs = env.get_observations()
+        rt.prev_action[:] = 0.0
+        rt.observe(RobotState.from_sim(env.sim), env.commands.observation)
+        assert np.array_equal(rt.stepping, env.stepping)
+        assert np.array_equal(np.abs(obs["policy"][:, clock].numpy()).sum(axis=1) > 0, env.stepping)
+        ran |= env.stepping
+        assert (
+            not plain.stepping.any()
+            and not np.abs(plain.get_observations()["policy"][:, clock].numpy()).any()
+        )
+    assert ran.all()  # every pushed robot stepped to recover

@@ -35,6 +35,14 @@ class LmoRandomization:
     init_joint_scale: tuple[float, float] = (0.8, 1.2)
     push_velocity_mps: float = 0.5
     push_interval_s: float = 4.0
+    # pushes as the CoM-sway protocol applies them: a horizontal force up to push_force_n (uniform direction and
+    # magnitude) and a yaw torque up to push_torque_nm (uniform in +-), on the torso for push_duration_s, every
+    # push_interval_s; scaled by a push level that starts at push_curriculum_start and rises with the other
+    # curricula. 0 N and 0 N m: none (the velocity kicks above are the paper's table)
+    push_force_n: float = 0.0
+    push_torque_nm: float = 0.0
+    push_duration_s: float = 0.2
+    push_curriculum_start: float = 1.0
     action_lag_steps: tuple[int, int] = (2, 8)
     joint_lag_steps: tuple[int, int] = (0, 8)
     imu_lag_steps: tuple[int, int] = (1, 10)
@@ -61,6 +69,15 @@ class LmoRandomization:
             "dr lags must be <= 40 steps",
         )
         require(self.push_interval_s > 0, "dr.push_interval_s must be > 0")
+        require(
+            self.push_force_n >= 0 and self.push_torque_nm >= 0,
+            "dr.push_force_n and push_torque_nm must be >= 0",
+        )
+        require(
+            not (self.push_force_n or self.push_torque_nm) or 0 < self.push_duration_s < self.push_interval_s,
+            "dr.push_duration_s must lie in (0, push_interval_s)",
+        )
+        require(0.0 <= self.push_curriculum_start <= 1.0, "dr.push_curriculum_start must lie in [0, 1]")
         require(0.0 <= self.curriculum_start <= 1.0, "dr.curriculum_start must lie in [0, 1]")
 
     def at_level(self, level: float) -> LmoRandomization:
@@ -148,6 +165,12 @@ class LmoEnvConfig:
     # feet travel with the command, as far as the stance foot moves against the body at the cruise speed
     # (docs/lmo.md); (0, 0, 0): lift only
     gait_sweep_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # recovery stepping (lmo/runtime.py RecoveryLatch): the clock and the reference's lift also run at a zero
+    # command while the IMU reports a disturbance, |g_xy| above recovery_tilt or |w| above recovery_rate rad/s,
+    # and for recovery_hold_s after; the gait and stand-still terms then treat the robot as stepping. 0: off
+    recovery_tilt: float = 0.0
+    recovery_rate: float = 0.0
+    recovery_hold_s: float = 0.8
     ang_vel_scale: float = 0.25
     joint_vel_scale: float = 0.05
     qd_limit: float = 20.0
@@ -189,6 +212,15 @@ class LmoEnvConfig:
             self.gait_reference_rad == 0 or self.gait_period_s > 0,
             "gait_reference_rad needs gait_period_s > 0",
         )
+        require(
+            self.recovery_tilt >= 0 and self.recovery_rate >= 0,
+            "recovery_tilt and recovery_rate must be >= 0",
+        )
+        require(
+            not (self.recovery_tilt or self.recovery_rate) or self.gait_reference_rad > 0,
+            "recovery stepping (recovery_tilt, recovery_rate) needs gait_reference_rad > 0",
+        )
+        require(self.recovery_hold_s >= 0, "recovery_hold_s must be >= 0")
         for k in self.reward_weights:
             if k not in TERMS:
                 raise ConfigError(f"unknown reward term '{k}'{suggest(k, TERMS)}")

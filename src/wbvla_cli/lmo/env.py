@@ -38,7 +38,7 @@ from wbvla_cli.lmo.arm_motion import (
 )
 from wbvla_cli.lmo.commands import CommandSampler, ReferenceShaper, SegmentTracker
 from wbvla_cli.lmo.config import LmoEnvConfig
-from wbvla_cli.lmo.runtime import GaitReference
+from wbvla_cli.lmo.runtime import GaitReference, RecoveryLatch
 from wbvla_cli.lmo.symmetry import Mirror, joint_mirror
 from wbvla_cli.robots import registry
 from wbvla_cli.robots.posture import squat_pose
@@ -161,6 +161,11 @@ class LmoEnv(VecEnv):
         self.joint_delay = FractionalDelay(self.num_envs, 2 * n_obs_j, self.max_lag, cfg.decimation)
         self.push_steps = max(1, int(round(dr.push_interval_s / self.dt)))
         self.push_phase = np.zeros(self.num_envs, dtype=np.int64)
+        # torso wrench pushes (the CoM-sway protocol's kind): force and yaw torque held for push_duration_s
+        self.push_level = dr.push_curriculum_start if dr.enabled else 0.0
+        self.push_len = max(1, int(round(dr.push_duration_s / self.dt)))
+        self.push_left = np.zeros(self.num_envs, dtype=np.int64)
+        self.push_wrench = np.zeros((self.num_envs, 6))
 
         # ---- buffers
         L = self.num_actions
@@ -176,6 +181,9 @@ class LmoEnv(VecEnv):
         self.gait_on = cfg.gait_period_s > 0
         self.phase = self.rng.uniform(0.0, 1.0, self.num_envs)  # gait clock, strides
         self.stance_ref = np.ones((self.num_envs, 2), dtype=bool)
+        self.recovery = RecoveryLatch(self.num_envs, cfg.recovery_tilt, cfg.recovery_rate,
+                                      int(round(cfg.recovery_hold_s / self.dt)))  # fmt: skip
+        self.stepping = np.zeros(self.num_envs, dtype=bool)  # a flag is on, or recovering: the clock runs
         self.frame_dim = 4 + (2 if self.gait_on else 0) + 6 + 2 * n_obs_j + L
         self.gait_ref = (
             GaitReference.for_robot(robot, cfg.gait_reference_rad, cfg.gait_stance, cfg.gait_sweep_rad)
@@ -221,9 +229,7 @@ class LmoEnv(VecEnv):
         if self.gait_ref is not None:  # the stepping reference of the phase and flags the policy observed
             u = self.commands.observation
             direction = self.gait_ref.direction(u, cfg.commands.mode, self.sweep_speed)
-            targets[:, self.legs] += self.gait_ref(
-                self.phase, np.any(self.commands.flags != 0, axis=1), direction
-            )
+            targets[:, self.legs] += self.gait_ref(self.phase, self.stepping, direction)
         if self.arm_gen is not None:
             targets[:, self.arms] = self.arm_gen.step()
         if self.dr_cfg.enabled and self.dr_cfg.torque_injection > 0:
@@ -274,6 +280,9 @@ class LmoEnv(VecEnv):
         moving = np.any(flags != 0, axis=1)
         if self.gait_on:
             self.phase = (self.phase + self.dt / cfg.gait_period_s) % 1.0
+            # the clock runs while a flag is on or while the IMU says the robot was disturbed (recovery)
+            moving = moving | self.recovery.update(st["gravity"], st["ang_vel"])
+            self.stepping = moving
             legs_phase = np.stack([self.phase, (self.phase + 0.5) % 1.0], axis=1)
             self.stance_ref = np.where(moving[:, None], legs_phase < cfg.gait_stance, True)
 
@@ -326,6 +335,8 @@ class LmoEnv(VecEnv):
                 sim.qvel[push, d0] += mag * np.cos(ang)
                 sim.qvel[push, d0 + 1] += mag * np.sin(ang)
                 sim.batch.forward(push, stage=3)  # mjSTAGE_VEL: velocity-dependent quantities follow the push
+        if self.dr_cfg.enabled and (self.dr_cfg.push_force_n > 0 or self.dr_cfg.push_torque_nm > 0):
+            self._push_wrenches(ep, done)
 
         # ---- logging and resets
         log = self._log(st, flags, v_ref, done, time_out, fell & ~broken, broken)
@@ -338,6 +349,24 @@ class LmoEnv(VecEnv):
         return self._obs, torch.from_numpy(reward.astype(np.float32)), torch.from_numpy(done), extras
 
     # ------------------------------------------------------------------ pieces
+    def _push_wrenches(self, ep: np.ndarray, done: np.ndarray) -> None:
+        """Start a torso wrench where a push is due, hold it for push_duration_s, then clear it."""
+        dr = self.dr_cfg
+        start = np.flatnonzero(((ep + self.push_phase) % self.push_steps == 0) & ~done)
+        if start.size:
+            ang = self.rng.uniform(0, 2 * math.pi, start.size)
+            mag = self.push_level * self.rng.uniform(0, dr.push_force_n, start.size)
+            w = np.zeros((start.size, 6))
+            w[:, 0], w[:, 1] = mag * np.cos(ang), mag * np.sin(ang)
+            w[:, 5] = self.push_level * self.rng.uniform(-dr.push_torque_nm, dr.push_torque_nm, start.size)
+            self.push_wrench[start] = w
+            self.push_left[start] = self.push_len
+        on = (self.push_left > 0)[:, None]
+        self.sim.set_torso_wrench(
+            np.where(on, self.push_wrench[:, :3], 0.0), np.where(on, self.push_wrench[:, 3:], 0.0)
+        )
+        self.push_left = np.maximum(self.push_left - 1, 0)
+
     @staticmethod
     def _sim_randomization(dr) -> DomainRandomization:
         on = dr.enabled
@@ -362,7 +391,7 @@ class LmoEnv(VecEnv):
         self.randomizer.cfg = cfg
 
     def curriculum_state(self) -> dict[str, float]:
-        out = {"dr_level": self.dr_level}
+        out = {"dr_level": self.dr_level, "push_level": self.push_level}
         if isinstance(self.arm_gen, RandomArmTargets):
             out["arm_range"] = self.arm_gen.factor
         return out
@@ -372,6 +401,8 @@ class LmoEnv(VecEnv):
             self.set_dr_level(state["dr_level"])
         if "arm_range" in state and isinstance(self.arm_gen, RandomArmTargets):
             self.arm_gen.factor = float(state["arm_range"])
+        if "push_level" in state and self.dr_full.enabled:
+            self.push_level = float(state["push_level"])
 
     def _sole_corners(self) -> np.ndarray:
         """(2, 4, 3) sole corner points of each foot in its body frame, from its collision geoms' boxes."""
@@ -457,6 +488,9 @@ class LmoEnv(VecEnv):
                 self.rng.integers(dr.joint_lag_steps[0], dr.joint_lag_steps[1] + 1, n), ids
             )
         self.push_phase[ids] = self.rng.integers(0, self.push_steps, n)
+        self.push_left[ids] = 0
+        self.recovery.reset(ids)
+        self.stepping[ids] = False
         self.commands.reset(ids)
         self.phase[ids] = self.rng.uniform(0.0, 1.0, n)
         self.shaper.reset(ids, np.full(n, self.h_nom))
@@ -550,9 +584,8 @@ class LmoEnv(VecEnv):
 
     def gait_clock(self) -> np.ndarray:
         """(N, 2) sin and cos of the stride phase while a flag is on, zeros while standing."""
-        moving = np.any(self.commands.flags != 0, axis=1)[:, None]
         ang = 2 * math.pi * self.phase[:, None]
-        return np.concatenate([np.sin(ang), np.cos(ang)], axis=1) * moving
+        return np.concatenate([np.sin(ang), np.cos(ang)], axis=1) * self.stepping[:, None]
 
     def _log(self, st, flags, v_ref, done, time_out, fell, broken) -> dict[str, Any]:
         log: dict[str, Any] = {}
@@ -583,6 +616,9 @@ class LmoEnv(VecEnv):
         if isinstance(self.arm_gen, RandomArmTargets):
             log["Curriculum/arm_range"] = float(self.arm_gen.factor)
         log["Curriculum/dr_level"] = float(self.dr_level)
+        log["Curriculum/push_level"] = float(self.push_level)
+        if self.recovery.enabled:
+            log["Episode/recovering"] = float(np.mean(self.stepping & ~np.any(flags != 0, axis=1)))
         return log
 
     def _update_curriculum(self, falls: int) -> None:
@@ -600,6 +636,8 @@ class LmoEnv(VecEnv):
                 self.arm_gen.factor = min(1.0, self.arm_gen.factor + self.cfg.arms.curriculum_step)
             if self.dr_full.enabled and self.dr_level < 1.0:
                 self.set_dr_level(self.dr_level + self.dr_full.curriculum_step)
+            if self.dr_full.enabled and self.push_level < 1.0:
+                self.push_level = min(1.0, self.push_level + self.dr_full.curriculum_step)
         c["falls"] = c["env_steps"] = 0
 
     def _build_mirror(self, model) -> Mirror | None:
@@ -643,7 +681,9 @@ class LmoEnv(VecEnv):
             [{"name": "gait_clock", "size": 2, "fields": ["sin", "cos"], "scale": 1.0,
               "period_s": self.cfg.gait_period_s, "stance": self.cfg.gait_stance, "zero_when_still": True,
               "reference_rad": self.cfg.gait_reference_rad, "sweep_rad": list(self.cfg.gait_sweep_rad),
-              "sweep_speed": list(self.cfg.commands.cruise)}]
+              "sweep_speed": list(self.cfg.commands.cruise),
+              "recovery": {"tilt": self.cfg.recovery_tilt, "rate": self.cfg.recovery_rate,
+                           "hold_s": self.cfg.recovery_hold_s}}]
             if self.gait_on else []
         )  # fmt: skip
         return [

@@ -17,6 +17,41 @@ from wbvla_cli.contracts import CRUISE_SPEED
 from wbvla_cli.errors import ConfigError
 
 
+class RecoveryLatch:
+    """Recovery stepping: whether the gait clock and the stepping reference run although no flag is on.
+
+    A standing robot that is pushed must step to stay up, but at a zero command the reference is off and the
+    stand-still terms punish leg motion, so it never learns to. The latch turns stepping on while the IMU
+    reports a disturbance, the base tilted by more than ``tilt`` (|g_xy| of the projected gravity) or turning
+    faster than ``rate`` rad/s (|w|), and holds it for ``hold_steps`` control steps after the last such
+    reading. Computed from what a robot measures (the IMU), so the runtime reproduces the training env's
+    clock exactly. ``tilt`` and ``rate`` 0: off.
+    """
+
+    def __init__(self, n: int, tilt: float, rate: float, hold_steps: int):
+        self.tilt, self.rate, self.hold = float(tilt), float(rate), int(hold_steps)
+        self.left = np.zeros(n, dtype=np.int64)
+
+    @property
+    def enabled(self) -> bool:
+        return self.tilt > 0 or self.rate > 0
+
+    def update(self, gravity: np.ndarray, ang_vel: np.ndarray) -> np.ndarray:
+        """(N, 3) projected gravity and body rates (base frame, unscaled) -> (N,) bool: stepping to recover."""
+        if not self.enabled:
+            return np.zeros(len(gravity), dtype=bool)
+        hit = np.zeros(len(gravity), dtype=bool)
+        if self.tilt > 0:
+            hit |= np.hypot(gravity[:, 0], gravity[:, 1]) > self.tilt
+        if self.rate > 0:
+            hit |= np.linalg.norm(ang_vel, axis=1) > self.rate
+        self.left = np.where(hit, self.hold, np.maximum(self.left - 1, 0))
+        return self.left > 0
+
+    def reset(self, ids: np.ndarray) -> None:
+        self.left[ids] = 0
+
+
 class GaitReference:
     """The stepping reference of the gait clock, added to the leg PD targets while moving. (N,) phases -> (N, L).
 
@@ -147,6 +182,10 @@ class PolicyRunner:
                 )
             self.gait_ref = ref
         self.control_dt = 1.0 / float(meta.get("control_rate_hz", 50.0))
+        rec = (clock or {}).get("recovery") or {}
+        self.recovery = RecoveryLatch(num_envs, float(rec.get("tilt", 0.0)), float(rec.get("rate", 0.0)),
+                                      int(round(float(rec.get("hold_s", 0.0)) / self.control_dt)))  # fmt: skip
+        self.stepping = np.zeros(num_envs, dtype=bool)
         expect = 4 + (2 if clock else 0) + 6 + 2 * len(self.obs_idx) + len(self.act_idx)
         if expect != self.frame_dim:
             raise ConfigError(
@@ -164,16 +203,16 @@ class PolicyRunner:
         self.prev_action[ids] = 0.0
         self.phase[ids] = 0.0
         self._fresh[ids] = True
+        self.recovery.reset(ids)
+        self.stepping[ids] = False
 
     def frame(self, state: RobotState, command: np.ndarray) -> np.ndarray:
         """One observation frame (n, F); ``command`` (n, 4) is u_t in the sidecar's command fields."""
         jo = self.obs_idx
         parts = [command]
         if self.gait_period > 0:  # the training env's clock: sin, cos of the stride phase, zeros while still
-            still = 0.5 if self.mode == "discrete" else 1e-3
-            moving = np.any(np.abs(command[:, :3]) > still, axis=1)[:, None]
             ang = 2 * np.pi * self.phase[:, None]
-            parts.append(np.concatenate([np.sin(ang), np.cos(ang)], axis=1) * moving)
+            parts.append(np.concatenate([np.sin(ang), np.cos(ang)], axis=1) * self.stepping[:, None])
         return np.concatenate(
             [
                 *parts,
@@ -189,6 +228,9 @@ class PolicyRunner:
     def observe(self, state: RobotState, command: np.ndarray) -> np.ndarray:
         if self.gait_period > 0:
             self.phase = (self.phase + self.control_dt / self.gait_period) % 1.0
+            still = 0.5 if self.mode == "discrete" else 1e-3
+            moving = np.any(np.abs(command[:, :3]) > still, axis=1)
+            self.stepping = moving | self.recovery.update(state.gravity, state.ang_vel)
         f = self.frame(state, command)
         self.hist[:, 1:] = self.hist[:, :-1]
         self.hist[:, 0] = f
@@ -208,8 +250,6 @@ class PolicyRunner:
         self.prev_action[:] = a
         targets[:, self.act_idx] = self.default[self.act_idx] + self.scale * a
         if self.gait_ref is not None:
-            still = 0.5 if self.mode == "discrete" else 1e-3
-            moving = np.any(np.abs(command[:, :3]) > still, axis=1)
             direction = self.gait_ref.direction(command, self.mode, self.sweep_speed)
-            targets[:, self.act_idx] += self.gait_ref(self.phase, moving, direction)
+            targets[:, self.act_idx] += self.gait_ref(self.phase, self.stepping, direction)
         return targets, ok

@@ -161,7 +161,7 @@ def _scalar(extras: list[dict], key: str) -> float | None:
 LOGGED = (
     "Episode/fall_rate", "Episode/length_s", "Metrics/progress_x", "Metrics/progress_y", "Metrics/progress_yaw",
     "Metrics/track_err_x", "Metrics/still_speed", "Metrics/nan_resets", "Metrics/alive_s", "Curriculum/arm_range",
-    "Curriculum/dr_level",
+    "Curriculum/dr_level", "Curriculum/push_level", "Episode/recovering",
 )  # fmt: skip
 
 
