@@ -103,7 +103,9 @@ class BagPacking(Task):
             T.Grip({k: 1.0 for k in both}),
             T.Carry((0.0, 0.0, 0.10)),
             T.Walk(
-                "y", lambda w: float(w.to_base(w.body_pos("carton"))[1] - w.to_base(w.body_pos("bag"))[1])
+                "y",
+                lambda w: float(w.to_base(w.body_pos("carton"))[1] - w.to_base(w.body_pos("bag"))[1]),
+                keep_heading=True,
             ),
             T.Stance(lambda w: h - 0.15),
             T.Carry(

@@ -99,6 +99,9 @@ class BoxLoading(Task):
         def ahead(w: TaskWorld) -> float:
             return float(w.to_base(w.body_pos("trolley"))[0] - w.to_base(w.body_pos("box"))[0])
 
+        def beside(w: TaskWorld) -> float:
+            return float(w.to_base(w.body_pos("trolley"))[1] - w.to_base(w.body_pos("box"))[1])
+
         def down(w: TaskWorld):
             deck = w.body_pos("trolley")[2] - 0.04 + 2 * th[2]
             return (0.0, 0.0, deck + 0.02 - (w.body_pos("box")[2] - info["box_half"][2]))
@@ -115,7 +118,12 @@ class BoxLoading(Task):
             T.Stance(lambda w: h),
             T.Carry((0.0, 0.0, 0.04)),
             T.Walk("yaw", lambda w: wrap(heading - w.base_yaw), tol=0.03),
-            T.Walk("x", ahead, tol=0.04),
+            T.Walk(
+                "x",
+                ahead,
+                tol=0.04,
+                keep={"yaw": (lambda w: wrap(heading - w.base_yaw), 0.05), "y": (beside, 0.03)},
+            ),
             T.Carry(down, speed=0.1, timeout=3.0),
             T.Grip({k: 0.0 for k in both}, hold=False),
             T.Reach(

@@ -79,6 +79,13 @@ class CartPushing(Task):
                 tol=0.015,
             ),  # fmt: skip
             T.Grip({k: 1.0 for k in both}),
-            T.Walk("x", lambda w: PUSH_M + 0.25 - self._progress(w)[0], tol=0.05, timeout=30.0),
+            T.Walk(
+                "x",
+                lambda w: PUSH_M + 0.25 - self._progress(w)[0],
+                tol=0.05,
+                timeout=30.0,
+                keep_heading=True,
+                keep_line=True,
+            ),
             T.Wait(1.0),
         ]

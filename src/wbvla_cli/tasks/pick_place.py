@@ -149,12 +149,18 @@ class PickPlace(Task):
             return float(a - b)
 
         up = clear_above(info["table_top"] + 2 * info["bag_half"][2] + 0.16, back=0.0)
+        face = (lambda w: wrap(0.0 - w.base_yaw), 0.05)  # the operator keeps the robot facing the table
         ready = {"left": in_base(0.12, 0.25, h + 0.2), "right": in_base(0.12, -0.25, h + 0.2)}
         return [
             T.Reach({k: (lambda w, k=k: ready[k](w)) for k in ("left", "right")}),
             T.Walk("yaw", lambda w: wrap(0.0 - w.base_yaw), tol=0.03),
-            T.Walk("y", lambda w: rel(w, "bag", 1) + 0.25, tol=0.03),
-            T.Walk("x", lambda w: rel(w, "bag", 0) - 0.30, tol=0.03),
+            T.Walk("y", lambda w: rel(w, "bag", 1) + 0.25, tol=0.03, keep={"yaw": face}),
+            T.Walk(
+                "x",
+                lambda w: rel(w, "bag", 0) - 0.30,
+                tol=0.03,
+                keep={"yaw": face, "y": (lambda w: rel(w, "bag", 1) + 0.25, 0.03)},
+            ),  # fmt: skip
             T.Stance(lambda w: h - drop),
             T.Reach({"right": lambda w: up(w, "right")}),
             T.Reach({"right": lambda w: w.grasp_point("bag", "right") + np.array([0.0, 0.0, 0.08])}),
@@ -166,8 +172,13 @@ class PickPlace(Task):
             T.Grip({"right": 1.0}),
             T.Carry((0.0, 0.0, 0.12), hands=r),
             T.Stance(lambda w: h),
-            T.Walk("y", lambda w: rel(w, "basket", 1, "bag"), tol=0.03),
-            T.Walk("x", lambda w: rel(w, "basket", 0, "bag"), tol=0.04),
+            T.Walk("y", lambda w: rel(w, "basket", 1, "bag"), tol=0.03, keep={"yaw": face}),
+            T.Walk(
+                "x",
+                lambda w: rel(w, "basket", 0, "bag"),
+                tol=0.04,
+                keep={"yaw": face, "y": (lambda w: rel(w, "basket", 1, "bag"), 0.03)},
+            ),  # fmt: skip
             T.Stance(lambda w: h - 0.12),
             T.Carry(
                 lambda w: (
@@ -178,8 +189,13 @@ class PickPlace(Task):
                 hands=r,
                 speed=0.15,
             ),  # fmt: skip
-            T.Walk("y", lambda w: rel(w, "basket", 1, "bag"), tol=0.03),
-            T.Walk("x", lambda w: rel(w, "basket", 0, "bag"), tol=0.04),
+            T.Walk("y", lambda w: rel(w, "basket", 1, "bag"), tol=0.03, keep={"yaw": face}),
+            T.Walk(
+                "x",
+                lambda w: rel(w, "basket", 0, "bag"),
+                tol=0.04,
+                keep={"yaw": face, "y": (lambda w: rel(w, "basket", 1, "bag"), 0.03)},
+            ),  # fmt: skip
             T.Grip({"right": 0.0}, hold=False),
             T.Carry((0.0, 0.0, 0.08), hands=r),
             T.Stance(lambda w: h),

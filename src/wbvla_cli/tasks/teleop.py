@@ -157,9 +157,20 @@ class Grip(Phase):
         return op.world.time - self.t0 >= self.wait
 
 
+AXES = {"x": 0, "y": 1, "yaw": 2}
+
+
 @dataclass
 class Walk(Phase):
-    """Drive one axis (x, y or yaw) until ``error(world)`` (signed, heading frame) is within tol."""
+    """Drive one axis (x, y or yaw) until ``error(world)`` (signed, heading frame) is within tol.
+
+    An operator watching the robot also holds the other axes: ``keep`` maps an axis to (error, tol), and
+    ``keep_heading`` holds the heading the phase started with (within ``heading_tol``). When a kept error
+    leaves twice its tol the operator corrects it first, one flag at a time as the LMO interface takes them,
+    until it is back within tol, then resumes the walk; ``keep_line`` holds the base on the line it started on.
+    A correction that has not got there after ``max_correct_s`` is dropped for the rest of the phase. A controller that drifts or turns away while walking
+    is steered back, as a person at the joystick would; a kinematic executor never drifts, so it never
+    triggers."""
 
     axis: str
     error: Callable[[TaskWorld], float]
@@ -168,14 +179,62 @@ class Walk(Phase):
     settle: float = 0.6
     timeout: float = 25.0
     max_nudges: int = 3
+    keep: Mapping[str, tuple[Callable[[TaskWorld], float], float]] = field(default_factory=dict)
+    keep_heading: bool = False
+    heading_tol: float = 0.05
+    keep_line: bool = False  # hold the base on the line it started on (x walks: lateral drift)
+    line_tol: float = 0.04
+    max_correct_s: float = 3.0  # a correction that does not get there in this long is given up for the phase
 
     def start(self, op: ScriptedTeleop) -> None:
         super().start(op)
-        self.k = {"x": 0, "y": 1, "yaw": 2}[self.axis]
+        self.k = AXES[self.axis]
         self.still_since: float | None = None
         self.nudges = 0
+        self.correcting: str | None = None
+        self.kept = dict(self.keep)
+        yaw0, p0 = op.world.base_yaw, op.world.base_pos
+        if self.keep_heading and self.axis != "yaw":
+            self.kept["yaw"] = (lambda w: math.remainder(yaw0 - w.base_yaw, math.tau), self.heading_tol)
+        if self.keep_line and self.axis == "x":
+
+            def off_line(
+                w: TaskWorld,
+            ) -> float:  # minus the lateral offset from the start line, heading frame
+                d = w.base_pos - p0
+                return -float(-math.sin(yaw0) * d[0] + math.cos(yaw0) * d[1])
+
+            self.kept["y"] = (off_line, self.line_tol)
+
+    def _correct(self, op: ScriptedTeleop) -> bool:
+        """Command a correction of a kept axis if one is due; True while correcting."""
+        w = op.world
+        if self.correcting is not None:
+            fn, tol = self.kept[self.correcting]
+            e = float(fn(w))
+            if abs(e) > tol and w.time - self.correct_t0 < self.max_correct_s:
+                op.state.command[:3] = 0.0
+                op.state.command[AXES[self.correcting]] = math.copysign(1.0, e)
+                return True
+            if abs(e) > tol:  # not getting there (the axis does not move that error): stop trying
+                del self.kept[self.correcting]
+            self.correcting = None
+        for ax, (fn, tol) in self.kept.items():
+            e = float(fn(w))
+            if abs(e) > 2 * tol:
+                self.correcting, self.correct_t0 = ax, w.time
+                self.still_since = None
+                op.state.command[:3] = 0.0
+                op.state.command[AXES[ax]] = math.copysign(1.0, e)
+                return True
+        return False
 
     def step(self, op: ScriptedTeleop) -> bool:
+        if self.timed_out(op):
+            op.state.command[:3] = 0.0
+            return True
+        if self._correct(op):
+            return False
         e = float(self.error(op.world))
         flag = 0.0 if abs(e) <= max(self.tol, self.coast) else math.copysign(1.0, e)
         op.state.command[:3] = 0.0
@@ -192,9 +251,6 @@ class Walk(Phase):
                     return True
                 self.nudges += 1
                 op.state.command[self.k] = math.copysign(1.0, e)
-        if self.timed_out(op):
-            op.state.command[:3] = 0.0
-            return True
         return False
 
 
