@@ -192,6 +192,7 @@ class Walk(Phase):
         self.still_since: float | None = None
         self.nudges = 0
         self.correcting: str | None = None
+        self.correct_t0 = 0.0
         self.kept = dict(self.keep)
         yaw0, p0 = op.world.base_yaw, op.world.base_pos
         if self.keep_heading and self.axis != "yaw":
