@@ -149,7 +149,7 @@ class PickPlace(Task):
             return float(a - b)
 
         up = clear_above(info["table_top"] + 2 * info["bag_half"][2] + 0.16, back=0.0)
-        face = (lambda w: wrap(0.0 - w.base_yaw), 0.05)  # the operator keeps the robot facing the table
+        face = (lambda w: wrap(0.0 - w.base_yaw), 0.1)  # the operator keeps the robot facing the table
         ready = {"left": in_base(0.12, 0.25, h + 0.2), "right": in_base(0.12, -0.25, h + 0.2)}
         return [
             T.Reach({k: (lambda w, k=k: ready[k](w)) for k in ("left", "right")}),

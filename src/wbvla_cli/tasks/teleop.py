@@ -181,9 +181,9 @@ class Walk(Phase):
     max_nudges: int = 3
     keep: Mapping[str, tuple[Callable[[TaskWorld], float], float]] = field(default_factory=dict)
     keep_heading: bool = False
-    heading_tol: float = 0.05
+    heading_tol: float = 0.1  # a stepping robot's heading wobbles by about +-0.1 rad per stride
     keep_line: bool = False  # hold the base on the line it started on (x walks: lateral drift)
-    line_tol: float = 0.04
+    line_tol: float = 0.06
     max_correct_s: float = 3.0  # a correction that does not get there in this long is given up for the phase
 
     def start(self, op: ScriptedTeleop) -> None:
