@@ -105,7 +105,6 @@ class BagPacking(Task):
             T.Walk(
                 "y",
                 lambda w: float(w.to_base(w.body_pos("carton"))[1] - w.to_base(w.body_pos("bag"))[1]),
-                keep_heading=True,
             ),
             T.Stance(lambda w: h - 0.15),
             T.Carry(

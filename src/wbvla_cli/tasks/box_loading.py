@@ -122,7 +122,7 @@ class BoxLoading(Task):
                 "x",
                 ahead,
                 tol=0.04,
-                keep={"yaw": (lambda w: wrap(heading - w.base_yaw), 0.1), "y": (beside, 0.03)},
+                keep={"yaw": (lambda w: wrap(heading - w.base_yaw), 0.1), "y": (beside, 0.05)},
             ),
             T.Carry(down, speed=0.1, timeout=3.0),
             T.Grip({k: 0.0 for k in both}, hold=False),
