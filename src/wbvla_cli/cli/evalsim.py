@@ -36,5 +36,8 @@ eval_sim = stage_command(
             type=Path,
         ),  # fmt: skip
         Option("threads", "--threads", "Simulation threads."),
+        Option(
+            "backend", "--backend", "accuracy/coms: mujoco (C, CPU threads; default) or warp (MuJoCo Warp)."
+        ),
     ],
 )

@@ -24,6 +24,7 @@ from wbvla_cli.contracts import CRUISE_SPEED, MAX_SQUAT_DROP
 from wbvla_cli.evaluation import metrics as M
 from wbvla_cli.lmo.arm_motion import ClipLibrary, ClipPlayer
 from wbvla_cli.sim.batched import BatchedSim
+from wbvla_cli.sim.warp_backend import make_sim
 
 PRIMITIVES = ("forward_backward", "left_right", "turning")
 POSTURES = ("standing", "squatting")
@@ -113,12 +114,19 @@ def _start(sim: BatchedSim, rng: np.random.Generator, yaw: np.ndarray) -> None:
 
 
 def run_accuracy(
-    scene, controller, trials: int, cfg: AccuracyConfig, seed: int, threads: int, progress=None
+    scene,
+    controller,
+    trials: int,
+    cfg: AccuracyConfig,
+    seed: int,
+    threads: int,
+    progress=None,
+    backend: str = "mujoco",
 ) -> dict[str, Any]:
     """Returns per-primitive cells and the traces for plotting."""
     rng = np.random.default_rng(seed)
     n = len(PRIMITIVES) * trials
-    sim = BatchedSim(scene, n, threads=threads)
+    sim = make_sim(backend, scene, n, threads=threads)
     dt = sim.control_dt
     prim = np.repeat(np.arange(len(PRIMITIVES)), trials)
     sign = np.tile(np.where(np.arange(trials) % 2 == 0, 1.0, -1.0), len(PRIMITIVES))
@@ -185,10 +193,11 @@ def run_coms(
     seed: int,
     threads: int,
     progress=None,
+    backend: str = "mujoco",
 ) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     n = len(POSTURES) * trials
-    sim = BatchedSim(scene, n, threads=threads)
+    sim = make_sim(backend, scene, n, threads=threads)
     dt = sim.control_dt
     robot = scene.robot
     posture = np.repeat(np.arange(len(POSTURES)), trials)

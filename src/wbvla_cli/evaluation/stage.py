@@ -37,6 +37,7 @@ class EvalSimConfig:
     robot: str | None = None  # for built-in policies; exported ones name their robot
     arm_motion: str | None = None
     threads: int = 1
+    backend: str = "mujoco"  # accuracy/coms: the batched simulator (sim/warp_backend.py make_sim)
     seed: int = 0
     device: str = "cpu"
     accuracy: AccuracyConfig = AccuracyConfig()
@@ -53,6 +54,13 @@ class EvalSimConfig:
         require(len(self.policies) >= 1, "give at least one --policy")
         require(self.trials >= 1, f"trials must be >= 1 (got {self.trials})")
         require(self.threads >= 1, "threads must be >= 1")
+        require(
+            self.backend in ("mujoco", "warp"), f"--backend must be mujoco or warp (got {self.backend!r})"
+        )
+        require(
+            self.backend == "mujoco" or self.metric != "tasks",
+            "--backend warp runs the accuracy and coms protocols; the task suite runs in C MuJoCo",
+        )
 
 
 @dataclass
@@ -83,6 +91,10 @@ def prepare(cfg: EvalSimConfig) -> Prepared:
     robot_name = cfg.robot or (robots.pop() if robots else "x2")
     robot = registry.get(robot_name)
     scene = build_scene(robot)
+    if cfg.backend == "warp":
+        from wbvla_cli.sim.warp_backend import _import
+
+        _import()  # one line if MuJoCo Warp is not installed, before a run directory exists
     n = len(PRIMITIVES) * cfg.trials if cfg.metric == "accuracy" else len(POSTURES) * cfg.trials
     controllers: dict[str, Any] = {}
     for spec in cfg.policies:
@@ -123,11 +135,11 @@ def run_eval(run: Run, cfg: EvalSimConfig, prep: Prepared, ui) -> dict[str, Any]
     with ui.progress(f"eval-sim {cfg.metric}", int(round(steps)) * len(prep.controllers)) as advance:
         for name, ctl in prep.controllers.items():
             if cfg.metric == "accuracy":
-                out = run_accuracy(prep.scene, ctl, cfg.trials, cfg.accuracy, cfg.seed, cfg.threads, advance)
+                out = run_accuracy(prep.scene, ctl, cfg.trials, cfg.accuracy, cfg.seed, cfg.threads, advance,
+                                   backend=cfg.backend)  # fmt: skip
             else:
-                out = run_coms(
-                    prep.scene, ctl, cfg.trials, cfg.coms, prep.clips, cfg.seed, cfg.threads, advance
-                )
+                out = run_coms(prep.scene, ctl, cfg.trials, cfg.coms, prep.clips, cfg.seed, cfg.threads, advance,
+                               backend=cfg.backend)  # fmt: skip
             results[name] = out["cells"]
             traces[name] = out["traces"]
     head, rows = report.table_rows(cfg.metric, results)

@@ -43,7 +43,147 @@ def yaw_of(q: np.ndarray) -> np.ndarray:
     return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-class BatchedSim:
+class SimReads:
+    """What every backend reads the same way from its state arrays: ``_qpos`` (N, nq), ``_qvel`` (N, nv),
+    ``_xpos`` (N, nbody, 3), ``_xmat`` (N, nbody, 9), ``_subtree_com`` (N, nbody, 3), ``_sensordata`` (N, ns),
+    ``_actuator_force`` (N, nu); and ``scene``, ``model``, ``num_envs``, ``nj``, ``decimation``."""
+
+    scene: Scene
+    num_envs: int
+    nj: int
+    all_ids: np.ndarray
+    _qpos: np.ndarray
+    _qvel: np.ndarray
+    _xpos: np.ndarray
+    _xmat: np.ndarray
+    _subtree_com: np.ndarray
+    _sensordata: np.ndarray
+    _actuator_force: np.ndarray
+    model: mujoco.MjModel
+    decimation: int
+    _stand: np.ndarray | None
+
+    @property
+    def physics_dt(self) -> float:
+        return float(self.model.opt.timestep)
+
+    @property
+    def control_dt(self) -> float:
+        return self.physics_dt * self.decimation
+
+    def standing_qpos(self) -> np.ndarray:
+        if self._stand is None:
+            from wbvla_cli.robots.posture import standing_qpos
+
+            self._stand = standing_qpos(self.scene)
+        return self._stand
+
+    def _ids(self, env_ids: IdsLike) -> np.ndarray:
+        if env_ids is None:
+            return self.all_ids
+        ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.num_envs):
+            raise IndexError(f"env ids must lie in [0, {self.num_envs})")
+        return ids
+
+    @property
+    def base_pos(self) -> np.ndarray:
+        b = self.scene.base_qpos_adr
+        return self._qpos[:, b : b + 3].copy()
+
+    @property
+    def base_quat(self) -> np.ndarray:
+        b = self.scene.base_qpos_adr
+        return self._qpos[:, b + 3 : b + 7].copy()
+
+    @property
+    def base_rot(self) -> np.ndarray:
+        return quat_to_mat(self.base_quat)
+
+    @property
+    def base_yaw(self) -> np.ndarray:
+        return yaw_of(self.base_quat)
+
+    @property
+    def base_lin_vel_world(self) -> np.ndarray:
+        d = self.scene.base_dof_adr
+        return self._qvel[:, d : d + 3].copy()
+
+    @property
+    def base_lin_vel(self) -> np.ndarray:
+        """Base linear velocity in the base frame (N, 3)."""
+        return np.einsum("nji,nj->ni", self.base_rot, self.base_lin_vel_world)
+
+    @property
+    def base_ang_vel(self) -> np.ndarray:
+        """Base angular velocity in the base frame (N, 3) (MuJoCo's free-joint convention)."""
+        d = self.scene.base_dof_adr
+        return self._qvel[:, d + 3 : d + 6].copy()
+
+    @property
+    def projected_gravity(self) -> np.ndarray:
+        """Unit gravity direction in the base frame (N, 3); (0, 0, -1) when upright."""
+        return -self.base_rot[:, 2, :]
+
+    @property
+    def joint_pos(self) -> np.ndarray:
+        return self._qpos[:, self.scene.qpos_adr]
+
+    @property
+    def joint_vel(self) -> np.ndarray:
+        return self._qvel[:, self.scene.dof_adr]
+
+    @property
+    def actuator_force(self) -> np.ndarray:
+        """Actuator torques (N, J) of the last substep, in actuated-joint order."""
+        return self._actuator_force[:, : self.nj].copy()
+
+    def body_rot(self, body_ids: np.ndarray) -> np.ndarray:
+        """World rotation matrices (N, len(body_ids), 3, 3)."""
+        return self._xmat[:, body_ids].reshape(self.num_envs, len(body_ids), 3, 3)
+
+    @property
+    def com(self) -> np.ndarray:
+        """Whole-robot centre of mass (N, 3), world frame."""
+        return self._subtree_com[:, self.scene.pelvis_id].copy()
+
+    def body_pos(self, body_id: int) -> np.ndarray:
+        return self._xpos[:, body_id].copy()
+
+    @property
+    def torso_pos(self) -> np.ndarray:
+        return self.body_pos(self.scene.torso_id)
+
+    @property
+    def foot_pos(self) -> np.ndarray:
+        return self._xpos[:, self.scene.foot_ids].copy()
+
+    @property
+    def foot_force(self) -> np.ndarray:
+        """Net contact force on each foot (N, 2, 3), world frame, one physics substep behind."""
+        a = self.scene.foot_sensor_adr
+        # the sensor reports the force the foot exerts; negate for the ground reaction on the foot
+        return -np.stack([self._sensordata[:, i + 1 : i + 4] for i in a], axis=1)
+
+    @property
+    def foot_contact(self) -> np.ndarray:
+        """(N, 2) bool: the foot touches anything."""
+        a = self.scene.foot_sensor_adr
+        return np.stack([self._sensordata[:, i] > 0 for i in a], axis=1)
+
+    # ------------------------------------------------------------ disturbance
+    def set_body_wrench(
+        self, body_id: int, force: np.ndarray, torque: np.ndarray | None = None, env_ids: IdsLike = None
+    ) -> None:
+        raise NotImplementedError
+
+    def set_torso_wrench(
+        self, force: np.ndarray, torque: np.ndarray | None = None, env_ids: IdsLike = None
+    ) -> None:
+        self.set_body_wrench(self.scene.torso_id, force, torque, env_ids)
+
+
+class BatchedSim(SimReads):
     """N environments of ``scene``; control at ``1 / (timestep * decimation)`` Hz."""
 
     def __init__(
@@ -101,33 +241,10 @@ class BatchedSim:
 
     # ----------------------------------------------------------------- timing
     @property
-    def physics_dt(self) -> float:
-        return float(self.model.opt.timestep)
-
-    @property
-    def control_dt(self) -> float:
-        return self.physics_dt * self.decimation
-
-    @property
     def time(self) -> np.ndarray:
         return self._time.reshape(self.num_envs).copy()
 
     # ------------------------------------------------------------------ reset
-    def _ids(self, env_ids: IdsLike) -> np.ndarray:
-        if env_ids is None:
-            return self.all_ids
-        ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
-        if ids.size and (ids.min() < 0 or ids.max() >= self.num_envs):
-            raise IndexError(f"env ids must lie in [0, {self.num_envs})")
-        return ids
-
-    def standing_qpos(self) -> np.ndarray:
-        if self._stand is None:
-            from wbvla_cli.robots.posture import standing_qpos
-
-            self._stand = standing_qpos(self.scene)
-        return self._stand
-
     def reset(
         self, env_ids: IdsLike = None, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None
     ) -> None:
@@ -226,91 +343,6 @@ class BatchedSim:
     def qvel(self) -> np.ndarray:
         return self._qvel
 
-    @property
-    def base_pos(self) -> np.ndarray:
-        b = self.scene.base_qpos_adr
-        return self._qpos[:, b : b + 3].copy()
-
-    @property
-    def base_quat(self) -> np.ndarray:
-        b = self.scene.base_qpos_adr
-        return self._qpos[:, b + 3 : b + 7].copy()
-
-    @property
-    def base_rot(self) -> np.ndarray:
-        return quat_to_mat(self.base_quat)
-
-    @property
-    def base_yaw(self) -> np.ndarray:
-        return yaw_of(self.base_quat)
-
-    @property
-    def base_lin_vel_world(self) -> np.ndarray:
-        d = self.scene.base_dof_adr
-        return self._qvel[:, d : d + 3].copy()
-
-    @property
-    def base_lin_vel(self) -> np.ndarray:
-        """Base linear velocity in the base frame (N, 3)."""
-        return np.einsum("nji,nj->ni", self.base_rot, self.base_lin_vel_world)
-
-    @property
-    def base_ang_vel(self) -> np.ndarray:
-        """Base angular velocity in the base frame (N, 3) (MuJoCo's free-joint convention)."""
-        d = self.scene.base_dof_adr
-        return self._qvel[:, d + 3 : d + 6].copy()
-
-    @property
-    def projected_gravity(self) -> np.ndarray:
-        """Unit gravity direction in the base frame (N, 3); (0, 0, -1) when upright."""
-        return -self.base_rot[:, 2, :]
-
-    @property
-    def joint_pos(self) -> np.ndarray:
-        return self._qpos[:, self.scene.qpos_adr]
-
-    @property
-    def joint_vel(self) -> np.ndarray:
-        return self._qvel[:, self.scene.dof_adr]
-
-    @property
-    def actuator_force(self) -> np.ndarray:
-        """Actuator torques (N, J) of the last substep, in actuated-joint order."""
-        return self._actuator_force[:, : self.nj].copy()
-
-    def body_rot(self, body_ids: np.ndarray) -> np.ndarray:
-        """World rotation matrices (N, len(body_ids), 3, 3)."""
-        return self._xmat[:, body_ids].reshape(self.num_envs, len(body_ids), 3, 3)
-
-    @property
-    def com(self) -> np.ndarray:
-        """Whole-robot centre of mass (N, 3), world frame."""
-        return self._subtree_com[:, self.scene.pelvis_id].copy()
-
-    def body_pos(self, body_id: int) -> np.ndarray:
-        return self._xpos[:, body_id].copy()
-
-    @property
-    def torso_pos(self) -> np.ndarray:
-        return self.body_pos(self.scene.torso_id)
-
-    @property
-    def foot_pos(self) -> np.ndarray:
-        return self._xpos[:, self.scene.foot_ids].copy()
-
-    @property
-    def foot_force(self) -> np.ndarray:
-        """Net contact force on each foot (N, 2, 3), world frame, one physics substep behind."""
-        a = self.scene.foot_sensor_adr
-        # the sensor reports the force the foot exerts; negate for the ground reaction on the foot
-        return -np.stack([self._sensordata[:, i + 1 : i + 4] for i in a], axis=1)
-
-    @property
-    def foot_contact(self) -> np.ndarray:
-        """(N, 2) bool: the foot touches anything."""
-        a = self.scene.foot_sensor_adr
-        return np.stack([self._sensordata[:, i] > 0 for i in a], axis=1)
-
     # ------------------------------------------------------------ disturbance
     def set_body_wrench(
         self, body_id: int, force: np.ndarray, torque: np.ndarray | None = None, env_ids: IdsLike = None
@@ -319,11 +351,6 @@ class BatchedSim:
         ids = self._ids(env_ids)
         self._xfrc[ids, body_id, 0:3] = force
         self._xfrc[ids, body_id, 3:6] = 0.0 if torque is None else torque
-
-    def set_torso_wrench(
-        self, force: np.ndarray, torque: np.ndarray | None = None, env_ids: IdsLike = None
-    ) -> None:
-        self.set_body_wrench(self.scene.torso_id, force, torque, env_ids)
 
     def clear_wrenches(self, env_ids: IdsLike = None) -> None:
         self._xfrc[self._ids(env_ids)] = 0.0

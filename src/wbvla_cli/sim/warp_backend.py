@@ -1,0 +1,249 @@
+"""The batched simulator on MuJoCo Warp: N worlds of one scene stepped together by Warp kernels (GPU, or the
+CPU device for tests), behind the interface of :class:`~wbvla_cli.sim.batched.BatchedSim`.
+
+State lives in Warp arrays on the device; :meth:`WarpSim.tensor` gives any field as a torch tensor sharing that
+memory (``wp.to_torch``, no copy), and the numpy reads of the shared interface (``base_pos``, ``com``, ...) are
+views on the CPU device and copies on a GPU. Writes (reset, targets, wrenches, torques) go through the torch
+views, so they land on the device either way.
+
+Not supported, refused in one line rather than dropped: MuJoCo's native actuator delay (the actuator history
+is not in MuJoCo Warp 4.0: ``set_action_lag``) and the per-env model randomisation hooks (``expand``,
+``set_const``); the accuracy and CoM-sway protocols use neither. Install with ``pip install 'wbvla[warp]'``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wbvla_cli.errors import ConfigError
+from wbvla_cli.sim.batched import IdsLike, SimReads
+from wbvla_cli.sim.scene import Scene
+
+FIELDS = ("qpos", "qvel", "ctrl", "act", "qacc_warmstart", "xfrc_applied", "qfrc_applied", "time", "subtree_com",
+          "xpos", "xquat", "xmat", "sensordata", "actuator_force")  # fmt: skip
+
+
+def _import():
+    try:
+        import warp as wp
+
+        wp.config.log_level = wp.LOG_ERROR  # no banner or compile log on stdout (--json), no CUDA notice
+        import mujoco_warp as mjw
+    except ImportError:
+        raise ConfigError(
+            "--backend warp needs MuJoCo Warp: pip install 'wbvla[warp]' (mujoco-warp, warp-lang)"
+        ) from None
+    return wp, mjw
+
+
+def warp_available() -> bool:
+    try:
+        _import()
+    except ConfigError:
+        return False
+    return True
+
+
+class WarpSim(SimReads):
+    """N worlds of ``scene`` in MuJoCo Warp; control at ``1 / (timestep * decimation)`` Hz.
+
+    ``nconmax`` / ``njmax``: contact and constraint buffers per world (sized by hand in MuJoCo Warp; the
+    defaults cover a humanoid standing or walking on a plane, with margin)."""
+
+    backend = "warp"
+
+    def __init__(self, scene: Scene, num_envs: int, decimation: int = 4, device: str = "auto",
+                 nconmax: int = 48, njmax: int = 256):  # fmt: skip
+        import mujoco
+        import torch
+
+        if int(num_envs) < 1:
+            raise ConfigError(f"num_envs must be >= 1 (got {num_envs})")
+        if int(decimation) < 1:
+            raise ConfigError(f"decimation must be >= 1 (got {decimation})")
+        if scene.model.nhistory:
+            raise ConfigError("the scene has MuJoCo's native actuator delay (action_history), which MuJoCo Warp "
+                              "does not have: build it without action lag for --backend warp")  # fmt: skip
+        wp, mjw = _import()
+        self.wp, self.mjw, self.torch = wp, mjw, torch
+        if device == "auto":
+            device = "cuda" if wp.is_cuda_available() else "cpu"
+        if device not in ("cpu", "cuda"):
+            raise ConfigError(f"warp device must be cpu, cuda or auto (got {device!r})")
+        self.device = device
+        self.scene = scene
+        self.model = scene.model
+        self.num_envs = int(num_envs)
+        self.decimation = int(decimation)
+        self.nj = scene.num_joints
+        self.all_ids = np.arange(self.num_envs)
+        self.default_targets = scene.robot.default_vector()
+        self.actuation_offset = np.zeros((self.num_envs, self.nj))
+        self.failed = np.zeros(self.num_envs, dtype=bool)
+        self._stand: np.ndarray | None = None
+        d0 = mujoco.MjData(self.model)
+        d0.qpos[:] = self.standing_qpos()
+        mujoco.mj_forward(self.model, d0)
+        with wp.ScopedDevice(device):
+            self.mw = mjw.put_model(self.model)
+            self.dw = mjw.put_data(self.model, d0, nworld=self.num_envs, nconmax=nconmax, njmax=njmax)
+        self.t = {k: wp.to_torch(getattr(self.dw, k)) for k in FIELDS}
+        self._row0 = {k: self.t[k][0].clone() for k in ("qpos", "qvel", "act", "qacc_warmstart")}
+        self.reset()
+
+    # ----------------------------------------------------------------- device views
+    def tensor(self, field: str):
+        """A field of every world as a torch tensor on the device (shared memory: writes reach the simulation)."""
+        if field not in self.t:
+            self.t[field] = self.wp.to_torch(getattr(self.dw, field))
+        return self.t[field]
+
+    def _np(self, field: str) -> np.ndarray:
+        return getattr(self.dw, field).numpy()  # a view on the CPU device, a copy from a GPU
+
+    def _put(self, field: str, ids: np.ndarray, value) -> None:
+        t = self.t[field]
+        v = self.torch.as_tensor(np.array(value), dtype=t.dtype).to(t.device)
+        if len(ids) == self.num_envs:
+            t[:] = v
+        else:
+            t[self.torch.as_tensor(ids, device=t.device)] = v
+
+    # the reads of SimReads
+    _qpos = property(lambda self: self._np("qpos"))
+    _qvel = property(lambda self: self._np("qvel"))
+    _xpos = property(lambda self: self._np("xpos"))
+    _xmat = property(lambda self: self._np("xmat").reshape(self.num_envs, -1, 9))
+    _subtree_com = property(lambda self: self._np("subtree_com"))
+    _sensordata = property(lambda self: self._np("sensordata"))
+    _actuator_force = property(lambda self: self._np("actuator_force"))
+
+    @property
+    def time(self) -> np.ndarray:
+        return self._np("time").reshape(self.num_envs).astype(np.float64)
+
+    @property
+    def qpos(self) -> np.ndarray:
+        return self._qpos.astype(np.float64)
+
+    @property
+    def qvel(self) -> np.ndarray:
+        return self._qvel.astype(np.float64)
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self, env_ids: IdsLike = None, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None
+    ) -> None:
+        """Reset worlds to the standing pose (or ``qpos`` (n, nq)) at rest (or ``qvel``), targets at the pose."""
+        ids = self._ids(env_ids)
+        if ids.size == 0:
+            return
+        n = ids.size
+        q = np.broadcast_to(self.standing_qpos() if qpos is None else qpos, (n, self.model.nq))
+        self._put("qpos", ids, q)
+        self._put("qvel", ids, np.zeros((n, self.model.nv)) if qvel is None else qvel)
+        self._put("act", ids, np.zeros((n, self.model.na)))
+        self._put("qacc_warmstart", ids, np.zeros((n, self.model.nv)))
+        self._put("xfrc_applied", ids, np.zeros((n, self.model.nbody, 6)))
+        self._put("qfrc_applied", ids, np.zeros((n, self.model.nv)))
+        self._put("time", ids, np.zeros(n))
+        ctrl = (
+            q[:, self.scene.qpos_adr]
+            if qpos is not None
+            else np.broadcast_to(self.default_targets, (n, self.nj))
+        )
+        full = np.zeros((n, self.model.nu))
+        full[:, : self.nj] = ctrl
+        self._put("ctrl", ids, full)
+        self.failed[ids] = False
+        self.mjw.forward(self.mw, self.dw)  # derived quantities of every world (the others' are unchanged)
+
+    # ------------------------------------------------------------------- step
+    def step(self, joint_targets: np.ndarray, env_ids: IdsLike = None) -> None:
+        """Hold PD targets (N, J) for ``decimation`` physics steps (all worlds step: Warp has no subsets)."""
+        if env_ids is not None:
+            raise ConfigError("the warp backend steps every world together (no env_ids)")
+        targets = np.asarray(joint_targets, dtype=np.float64)
+        if targets.shape != (self.num_envs, self.nj):
+            raise ValueError(f"joint_targets must be ({self.num_envs}, {self.nj}), got {targets.shape}")
+        ctrl = self.t["ctrl"]
+        ctrl[:, : self.nj] = self.torch.as_tensor(targets + self.actuation_offset, dtype=ctrl.dtype).to(
+            ctrl.device
+        )
+        with self.wp.ScopedDevice(self.device):
+            for _ in range(self.decimation):
+                self.mjw.step(self.mw, self.dw)
+            self._derive()
+        q, v = self.t["qpos"], self.t["qvel"]
+        bad = ~(self.torch.isfinite(q).all(dim=1) & self.torch.isfinite(v).all(dim=1))
+        self.failed |= bad.cpu().numpy()
+
+    def _derive(self) -> None:
+        """Position and velocity quantities (and their sensors) at the new state, as the C backend's
+        ``mjSTAGE_VEL``; contact forces stay those of the last substep in both."""
+        m, d = self.mw, self.dw
+        self.mjw.fwd_position(m, d)
+        self.mjw.sensor_pos(m, d)
+        self.mjw.fwd_velocity(m, d)
+        self.mjw.sensor_vel(m, d)
+
+    # ------------------------------------------------------------------ state
+    def get_state(self, env_ids: IdsLike = None) -> np.ndarray:
+        """(n, nq + nv + nu) qpos, qvel and ctrl of the worlds (float64 copies)."""
+        ids = self._ids(env_ids)
+        return np.concatenate([self._np(k)[ids].astype(np.float64) for k in ("qpos", "qvel", "ctrl")], axis=1)
+
+    def set_state(self, states: np.ndarray, env_ids: IdsLike = None) -> None:
+        ids = self._ids(env_ids)
+        nq, nv = self.model.nq, self.model.nv
+        s = np.asarray(states, dtype=np.float64)
+        self._put("qpos", ids, s[:, :nq])
+        self._put("qvel", ids, s[:, nq : nq + nv])
+        self._put("ctrl", ids, s[:, nq + nv :])
+        self.mjw.forward(self.mw, self.dw)
+
+    # ------------------------------------------------------------ disturbance
+    def set_body_wrench(self, body_id: int, force: np.ndarray, torque: np.ndarray | None = None,
+                        env_ids: IdsLike = None) -> None:  # fmt: skip
+        ids = self._ids(env_ids)
+        w = np.zeros((ids.size, 6))
+        w[:, :3] = force
+        w[:, 3:] = 0.0 if torque is None else torque
+        t = self.t["xfrc_applied"]
+        t[self.torch.as_tensor(ids, device=t.device), int(body_id)] = self.torch.as_tensor(
+            w, dtype=t.dtype
+        ).to(t.device)
+
+    def clear_wrenches(self, env_ids: IdsLike = None) -> None:
+        ids = self._ids(env_ids)
+        self._put("xfrc_applied", ids, np.zeros((ids.size, self.model.nbody, 6)))
+
+    def set_joint_torque(self, tau: np.ndarray, env_ids: IdsLike = None) -> None:
+        ids = self._ids(env_ids)
+        t = self.t["qfrc_applied"]
+        rows = self.torch.as_tensor(ids, device=t.device)[:, None]
+        cols = self.torch.as_tensor(np.asarray(self.scene.dof_adr), device=t.device)[None, :]
+        t[rows, cols] = self.torch.as_tensor(np.asarray(tau), dtype=t.dtype).to(t.device)
+
+    # ------------------------------------------------------------ not in MuJoCo Warp
+    def set_action_lag(self, lag_steps: np.ndarray, env_ids: IdsLike = None) -> None:
+        raise ConfigError("the warp backend has no native actuator delay (action lag): use --backend mujoco")
+
+    def expand(self, field: str) -> np.ndarray:
+        raise ConfigError(
+            f"the warp backend has no per-env model field '{field}' (randomisation): use --backend mujoco"
+        )
+
+    def set_const(self, env_ids: IdsLike = None) -> None:
+        raise ConfigError("the warp backend has no per-env model randomisation: use --backend mujoco")
+
+
+def make_sim(backend: str, scene: Scene, num_envs: int, threads: int = 1, device: str = "auto", **kw):
+    """The batched simulator of ``backend`` (``mujoco``: C MuJoCo on CPU threads; ``warp``: MuJoCo Warp)."""
+    if backend == "mujoco":
+        from wbvla_cli.sim.batched import BatchedSim
+
+        return BatchedSim(scene, num_envs, threads=threads, **kw)
+    if backend == "warp":
+        return WarpSim(scene, num_envs, device=device, **kw)
+    raise ConfigError(f"unknown backend {backend!r} (mujoco or warp)")
