@@ -20,6 +20,7 @@ import argparse
 import json
 import multiprocessing as mp
 import sys
+import threading
 import time
 
 import numpy as np
@@ -142,7 +143,6 @@ def main(argv: list[str] | None = None) -> int:
             pass
 
     loop = RobotLoop(Robot(), PolicyClient(c.connect, timeout_ms=150), watchdog_s=0.1)
-    import threading
 
     def kill():
         time.sleep(args.loop_seconds - 1.0)

@@ -150,17 +150,20 @@ class PickPlace(Task):
 
         up = clear_above(info["table_top"] + 2 * info["bag_half"][2] + 0.16, back=0.0)
         face = (lambda w: wrap(0.0 - w.base_yaw), 0.1)  # the operator keeps the robot facing the table
+
+        def approach(dy, dx, tol_x: float) -> list:
+            """Sideways to ``dy`` = 0, then ahead to ``dx`` = 0, facing the table and holding the line."""
+            return [T.Walk("y", dy, tol=0.03, keep={"yaw": face}),
+                    T.Walk("x", dx, tol=tol_x, keep={"yaw": face, "y": (dy, 0.03)})]  # fmt: skip
+
+        def over_basket() -> list:  # the bag over the basket
+            return approach(lambda w: rel(w, "basket", 1, "bag"), lambda w: rel(w, "basket", 0, "bag"), 0.04)
+
         ready = {"left": in_base(0.12, 0.25, h + 0.2), "right": in_base(0.12, -0.25, h + 0.2)}
         return [
             T.Reach({k: (lambda w, k=k: ready[k](w)) for k in ("left", "right")}),
             T.Walk("yaw", lambda w: wrap(0.0 - w.base_yaw), tol=0.03),
-            T.Walk("y", lambda w: rel(w, "bag", 1) + 0.25, tol=0.03, keep={"yaw": face}),
-            T.Walk(
-                "x",
-                lambda w: rel(w, "bag", 0) - 0.30,
-                tol=0.03,
-                keep={"yaw": face, "y": (lambda w: rel(w, "bag", 1) + 0.25, 0.03)},
-            ),  # fmt: skip
+            *approach(lambda w: rel(w, "bag", 1) + 0.25, lambda w: rel(w, "bag", 0) - 0.30, tol_x=0.03),
             T.Stance(lambda w: h - drop),
             T.Reach({"right": lambda w: up(w, "right")}),
             T.Reach({"right": lambda w: w.grasp_point("bag", "right") + np.array([0.0, 0.0, 0.08])}),
@@ -172,13 +175,7 @@ class PickPlace(Task):
             T.Grip({"right": 1.0}),
             T.Carry((0.0, 0.0, 0.12), hands=r),
             T.Stance(lambda w: h),
-            T.Walk("y", lambda w: rel(w, "basket", 1, "bag"), tol=0.03, keep={"yaw": face}),
-            T.Walk(
-                "x",
-                lambda w: rel(w, "basket", 0, "bag"),
-                tol=0.04,
-                keep={"yaw": face, "y": (lambda w: rel(w, "basket", 1, "bag"), 0.03)},
-            ),  # fmt: skip
+            *over_basket(),
             T.Stance(lambda w: h - 0.12),
             T.Carry(
                 lambda w: (
@@ -189,13 +186,7 @@ class PickPlace(Task):
                 hands=r,
                 speed=0.15,
             ),  # fmt: skip
-            T.Walk("y", lambda w: rel(w, "basket", 1, "bag"), tol=0.03, keep={"yaw": face}),
-            T.Walk(
-                "x",
-                lambda w: rel(w, "basket", 0, "bag"),
-                tol=0.04,
-                keep={"yaw": face, "y": (lambda w: rel(w, "basket", 1, "bag"), 0.03)},
-            ),  # fmt: skip
+            *over_basket(),
             T.Grip({"right": 0.0}, hold=False),
             T.Carry((0.0, 0.0, 0.08), hands=r),
             T.Stance(lambda w: h),
