@@ -39,9 +39,11 @@ def test_lora_finetune_writes_a_policy_that_reloads_from_its_files(lora_run, vla
     inputs = json.loads((run / "manifest.json").read_text())["inputs"]
     assert {i.get("role") for i in inputs} == {"demos", "vla"}
     actor, tok, _ = load_policy(run)
-    reg, flags = actor(torch.zeros(2, 64, 64, 3, dtype=torch.uint8), torch.from_numpy(tok(["push the cart"] * 2)),
-                       torch.zeros(2, 15))  # fmt: skip
-    assert reg.shape == (2, 3, 17) and flags.shape == (2, 3, 3, 3)
+    reg, grip, flags = actor(torch.zeros(2, 64, 64, 3, dtype=torch.uint8),
+                             torch.from_numpy(tok(["push the cart"] * 2)), torch.zeros(2, 17))  # fmt: skip
+    assert reg.shape == (2, 3, 15) and grip.shape == (2, 3, 2) and flags.shape == (2, 3, 3, 3)
+    assert set(lora_run["val"]) >= {"gripper_accuracy", "gripper_switch_accuracy", "height_l1_m"}
+    assert meta["state_layout"]["gripper_joints"] == ["left_gripper", "right_gripper"]
     # merged export: no LoRA layers are left in the saved VLA
     from safetensors import safe_open
 
@@ -63,12 +65,11 @@ def test_adapter_export_matches_the_merged_weights(vla_run, demo_store, lora_run
     a, tok, _ = load_policy(run)
     m, _, _ = load_policy(lora_run["run_dir"])
     x = (torch.from_numpy(np.random.default_rng(0).integers(0, 255, (2, 64, 64, 3), dtype=np.uint8)),
-         torch.from_numpy(tok(["push the cart"] * 2)), torch.randn(2, 15))  # fmt: skip
+         torch.from_numpy(tok(["push the cart"] * 2)), torch.randn(2, 17))  # fmt: skip
     with torch.no_grad():
-        ra, fa = a(*x)
-        rm, fm = m(*x)
+        outs_a, outs_m = a(*x), m(*x)
     # the adapter is merged at load: the same weights as the merged export (same seed, same batches)
-    assert torch.allclose(ra, rm, atol=1e-6) and torch.allclose(fa, fm, atol=1e-6)
+    assert all(torch.allclose(u, v, atol=1e-6) for u, v in zip(outs_a, outs_m, strict=True))
 
 
 def test_ablations_run_with_the_same_architecture(demo_store, lora_run, tmp_path):
@@ -96,22 +97,30 @@ def test_temporal_ensembling_averages_the_predictions_for_a_tick(lora_run):
                          np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64)  # fmt: skip
     pol.reset(start)
     H = pol.chunk
-    fake = iter([np.full((H, 17), float(k)) for k in (1.0, 2.0, 3.0)])
+    fake = iter(
+        [(np.full((H, 15), float(k)), np.full((H, 2), g)) for k, g in ((1.0, 0.1), (2.0, 1.0), (3.0, 1.0))]
+    )
 
     def predict(obs):
-        r = next(fake)
-        r[:, 14:16] = 0.5
-        r[:, 16] = 0.6
+        r, g = next(fake)
+        r[:, 14] = 0.6
         p = np.zeros((H, 3, 3))
         p[..., 1] = 1.0
-        return r, p
+        return r, g, p
 
     pol.predict = predict  # type: ignore[method-assign]
-    arms = [pol.act(None).arm[0] for _ in range(3)]  # type: ignore[arg-type]
+    acts = [pol.act(None) for _ in range(3)]  # type: ignore[arg-type]
+    arms = [a.arm[0] for a in acts]
     w = np.exp(-pol.m * np.arange(3))
     assert arms[0] == pytest.approx(1.0)
     assert arms[1] == pytest.approx((w[0] * 1 + w[1] * 2) / w[:2].sum())
     assert arms[2] == pytest.approx((w[0] * 1 + w[1] * 2 + w[2] * 3) / w.sum())
+    # the gripper closes once the ensembled probability reaches 0.5: the oldest prediction (0.1) weighs most,
+    # so not at tick 1 (0.44 at m = 0.5) but at tick 2 (0.54)
+    p1, p2 = (0.1 * w[0] + w[1]) / w[:2].sum(), (0.1 * w[0] + w[1] + w[2]) / w.sum()
+    assert p1 < 0.5 <= p2
+    assert [a.gripper.tolist() for a in acts] == [[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]]
+    assert acts[0].command.tolist() == pytest.approx([0.0, 0.0, 0.0, 0.6])  # flags class 1 -> 0; h* in range
 
 
 def test_the_policy_drives_a_task_episode_from_robot_observations(lora_run):

@@ -28,6 +28,8 @@ finetune = stage_command(
         Option("chunk", "--chunk", "Actions predicted per 10 Hz tick (temporal ensembling at execution)."),
         Option("ensemble", "--ensemble", "Temporal-ensembling decay m: weights exp(-m * age)."),
         Option("decoder_width", "--decoder-width", "Width of the action decoder."),
+        Option("grip_weight", "--grip-weight", "Weight of the gripper open/closed cross-entropy."),
+        Option("flag_weight", "--flag-weight", "Weight of the locomotion-flag cross-entropy."),
         Option("steps", "--steps", "Optimiser steps."),
         Option("minutes", "--minutes", "Stop after this many minutes."),
         Option("batch_size", "--batch-size", "Global batch (all processes)."),

@@ -21,6 +21,7 @@ class FinetuneConfig:
     ensemble: float = 0.5  # ACT's exponential weight exp(-m * age) over the predictions for one tick
     decoder_width: int = 128
     flag_weight: float = 1.0  # weight of the locomotion-flag cross-entropy beside the L1 regression
+    grip_weight: float = 1.0  # weight of the gripper open/closed cross-entropy
     # the VLA's architecture when --vla none (otherwise the pretrained run's)
     width: int = 192
     depth: int = 4

@@ -2,10 +2,12 @@
 
 A demonstration store is a clip store of ``domain = "task"`` clips (``collect-ego --synthetic teleop`` or a
 teleoperated recording in the same layout, docs/tasks.md) with the per-frame arrays ``arm_targets`` (T, 14),
-``gripper`` (T, 2), ``loco_command`` (T, 4), ``arm_joints`` (T, 14) and ``stance_height`` (T,).
+``gripper`` (T, 2), ``loco_command`` (T, 4), ``arm_joints`` (T, 14), ``joint_pos`` (T, J) and
+``stance_height`` (T,).
 
-The robot state s_t is the measured arm joints and the pelvis height: what the robot's encoders give at the
-policy tick (paper Sec. 3.1: "s_t the current robot state").
+The robot state s_t is the measured arm joints, the measured gripper joints and the pelvis height: what the
+robot's encoders give at the policy tick (paper Sec. 3.1: "s_t the current robot state"). The gripper joints
+tell the decoder whether its hands have already closed, so that a grasp, once begun, is held.
 """
 
 from __future__ import annotations
@@ -20,8 +22,8 @@ from wbvla_cli.errors import ConfigError
 
 ACTION_ARRAYS = {"arm_targets": ARM_DOF, "gripper": GRIPPERS, "loco_command": COMMAND_DIM}
 STATE_ARRAYS = {"arm_joints": ARM_DOF, "stance_height": 1}
-STATE_DIM = ARM_DOF + 1
-REG_DIM = ARM_DOF + GRIPPERS + 1  # arm targets, gripper closures, h*
+STATE_DIM = ARM_DOF + GRIPPERS + 1  # measured arm joints, gripper joints, pelvis height
+REG_DIM = ARM_DOF + 1  # regressed: arm targets, h*
 FLAGS = 3  # s_x, s_y, s_psi, each in {-1, 0, 1} (classes 0, 1, 2)
 
 
@@ -29,7 +31,8 @@ FLAGS = 3  # s_x, s_y, s_psi, each in {-1, 0, 1} (classes 0, 1, 2)
 class Demos:
     frames: list[np.ndarray]  # per clip (T, H, W, 3) uint8
     state: list[np.ndarray]  # per clip (T, STATE_DIM)
-    reg: list[np.ndarray]  # per clip (T, REG_DIM): arm targets, gripper, h*
+    reg: list[np.ndarray]  # per clip (T, REG_DIM): arm targets, h*
+    grip: list[np.ndarray]  # per clip (T, GRIPPERS) float: 1 closed (closure >= 0.5), 0 open
     flags: list[np.ndarray]  # per clip (T, 3) int64 classes 0..2
     instruction: list[str]
     task: list[str]
@@ -44,21 +47,23 @@ class Demos:
                 if self.split[c] == split]  # fmt: skip
         return np.concatenate(rows) if rows else np.zeros((0, 2), dtype=np.int64)
 
-    def targets(self, idx: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray]:
-        """The action chunk a_t .. a_{t+chunk-1} of each (clip, t); past a clip's end its last action repeats."""
+    def targets(self, idx: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The action chunk a_t .. a_{t+chunk-1} of each (clip, t) as (regression, gripper, flags); past a
+        clip's end its last action repeats."""
         reg = np.empty((len(idx), chunk, REG_DIM), np.float32)
+        grip = np.empty((len(idx), chunk, GRIPPERS), np.float32)
         fl = np.empty((len(idx), chunk, FLAGS), np.int64)
         for i, (c, t) in enumerate(idx):
             ts = np.minimum(np.arange(t, t + chunk), len(self.reg[c]) - 1)
-            reg[i], fl[i] = self.reg[c][ts], self.flags[c][ts]
-        return reg, fl
+            reg[i], grip[i], fl[i] = self.reg[c][ts], self.grip[c][ts], self.flags[c][ts]
+        return reg, grip, fl
 
 
 def load(paths: list[str]) -> Demos:
     """Every task clip of the stores, checked for the action layout, one robot and one image size."""
     from wbvla_cli.data.store import ClipStore
 
-    d = Demos([], [], [], [], [], [], [], robot="", image_size=0)
+    d = Demos([], [], [], [], [], [], [], [], robot="", image_size=0)
     for path in paths:
         with ClipStore(path) as st:
             clips = [i for i, c in enumerate(st.clips) if c.domain == "task"]
@@ -78,14 +83,19 @@ def load(paths: list[str]) -> Demos:
                     raise ConfigError(f"store {st.path} holds demonstrations of robot '{robot}', the others of "
                                       f"'{d.robot}'")  # fmt: skip
                 d.robot = robot
+                grip_idx = gripper_joints(robot, str(st.path))
                 arrays = {}
-                for name, dim in {**ACTION_ARRAYS, **STATE_ARRAYS}.items():
+                dims = {**ACTION_ARRAYS, **STATE_ARRAYS, "joint_pos": None}
+                for name, dim in dims.items():
                     v = st.per_frame(ci, name)
                     if v is None:
                         raise ConfigError(f"store {st.path}: clip {st.clips[ci].clip_id} has no '{name}' array "
                                           "(not a demonstration of the whole-body action layout)")  # fmt: skip
                     v = np.asarray(v, np.float32).reshape(len(v), -1)
-                    if v.shape[1] != dim:
+                    if name == "joint_pos" and v.shape[1] <= int(grip_idx.max(initial=0)):
+                        raise ConfigError(f"store {st.path}: 'joint_pos' has {v.shape[1]} joints, robot '{robot}' "
+                                          "actuates more (another robot or layout)")  # fmt: skip
+                    if dim is not None and v.shape[1] != dim:
                         raise ConfigError(f"store {st.path}: '{name}' has {v.shape[1]} values per step, the action "
                                           f"layout has {dim} (another robot or layout)")  # fmt: skip
                     arrays[name] = v
@@ -94,10 +104,10 @@ def load(paths: list[str]) -> Demos:
                     continue
                 cmd = arrays["loco_command"][:n]
                 d.frames.append(np.asarray(st.frames(ci))[:n])
-                d.state.append(np.concatenate([arrays["arm_joints"][:n], arrays["stance_height"][:n]], 1))
-                d.reg.append(
-                    np.concatenate([arrays["arm_targets"][:n], arrays["gripper"][:n], cmd[:, 3:4]], 1)
-                )
+                d.state.append(np.concatenate([arrays["arm_joints"][:n], arrays["joint_pos"][:n, grip_idx],
+                                               arrays["stance_height"][:n]], 1))  # fmt: skip
+                d.reg.append(np.concatenate([arrays["arm_targets"][:n], cmd[:, 3:4]], 1))
+                d.grip.append((arrays["gripper"][:n] >= 0.5).astype(np.float32))
                 d.flags.append((np.clip(np.round(cmd[:, :3]), -1, 1) + 1).astype(np.int64))
                 d.instruction.append(str(st.clips[ci].instruction or a.get("instruction", "")))
                 d.task.append(str(a.get("task", "")))
@@ -106,6 +116,22 @@ def load(paths: list[str]) -> Demos:
     if not any(s == "train" for s in d.split):
         raise ConfigError("the demonstration stores have no training clips")
     return d
+
+
+def gripper_joints(robot: str, where: str) -> np.ndarray:
+    """Indices of the robot's gripper joints in its actuated-joint order (the layout of ``joint_pos``)."""
+    from wbvla_cli.errors import RobotError
+    from wbvla_cli.robots import registry
+
+    try:
+        spec = registry.get(robot)
+    except RobotError as e:  # say which store named it
+        raise ConfigError(f"store {where}: {e}") from e
+    if len(spec.grippers) != GRIPPERS:
+        raise ConfigError(f"store {where}: robot '{robot}' has {len(spec.grippers)} grippers, the action layout "
+                          f"{GRIPPERS}")  # fmt: skip
+    order = list(spec.actuated_joints)
+    return np.array([order.index(j) for j in spec.grippers])
 
 
 def normalisation(d: Demos) -> dict[str, list[float]]:

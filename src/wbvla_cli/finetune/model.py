@@ -4,8 +4,10 @@ The decoder follows UniVLA's design: ``chunk`` learned queries attend over the V
 patches and the latent-action queries (the states that predicted c_mani and c_loco), the robot state s_t is
 projected and added (``--no-state`` leaves it out), and an MLP gives per chunk step
 
-- the regression block: 14 arm joint targets, 2 gripper closures and the stance height h* (normalised by the
-  demonstrations' statistics, L1 loss);
+- the regression block: 14 arm joint targets and the stance height h* (normalised by the demonstrations'
+  statistics, L1 loss);
+- the 2 gripper commands as open/closed (binary cross-entropy): the demonstrations' closures are binary, and a
+  regression onto a bimodal target averages to a half-closed command at the moment a grasp should close;
 - the locomotion flags s_x, s_y, s_psi as 3-way classes {-1, 0, 1} (cross-entropy).
 """
 
@@ -17,7 +19,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from wbvla_cli.contracts import GRIPPERS
 from wbvla_cli.finetune.data import FLAGS, REG_DIM, STATE_DIM
+
+Outputs = tuple[torch.Tensor, torch.Tensor, torch.Tensor]  # regression, gripper logits, flag logits
 
 
 class ActionDecoder(nn.Module):
@@ -31,10 +36,12 @@ class ActionDecoder(nn.Module):
         self.mlp = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, 2 * width), nn.GELU(),
                                  nn.Linear(2 * width, width), nn.GELU())  # fmt: skip
         self.reg = nn.Linear(width, REG_DIM)
+        self.grip = nn.Linear(width, GRIPPERS)
         self.flags = nn.Linear(width, FLAGS * 3)
 
-    def forward(self, states: torch.Tensor, s_t: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """states (B, S, d_vla), s_t (B, STATE_DIM) normalised -> reg (B, H, REG_DIM), flag logits (B, H, 3, 3)."""
+    def forward(self, states: torch.Tensor, s_t: torch.Tensor | None) -> Outputs:
+        """states (B, S, d_vla), s_t (B, STATE_DIM) normalised -> reg (B, H, REG_DIM), gripper logits
+        (B, H, GRIPPERS), flag logits (B, H, 3, 3)."""
         kv = self.proj(states)
         q = self.queries.expand(states.shape[0], -1, -1)
         pooled, _ = self.attn(q, kv, kv, need_weights=False)
@@ -42,7 +49,7 @@ class ActionDecoder(nn.Module):
         if self.state is not None and s_t is not None:
             h = h + self.state(s_t).unsqueeze(1)
         h = h + self.mlp(h)
-        return self.reg(h), self.flags(h).view(*h.shape[:2], FLAGS, 3)
+        return self.reg(h), self.grip(h), self.flags(h).view(*h.shape[:2], FLAGS, 3)
 
 
 class Actor(nn.Module):
@@ -57,11 +64,14 @@ class Actor(nn.Module):
         return self.decoder(self.vla.action_states(images, text), s_t)
 
 
-def loss(reg: torch.Tensor, flags: torch.Tensor, reg_t: torch.Tensor, flags_t: torch.Tensor,
-         flag_weight: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+def loss(out: Outputs, reg_t: torch.Tensor, grip_t: torch.Tensor, flags_t: torch.Tensor, flag_weight: float,
+         grip_weight: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+    reg, grip, flags = out
     l1 = F.l1_loss(reg.float(), reg_t)
+    bce = F.binary_cross_entropy_with_logits(grip.float(), grip_t)
     ce = F.cross_entropy(flags.float().flatten(0, 2), flags_t.flatten())
-    return l1 + flag_weight * ce, {"l1": l1.detach(), "flag_ce": ce.detach()}
+    total = l1 + grip_weight * bce + flag_weight * ce
+    return total, {"l1": l1.detach(), "grip_bce": bce.detach(), "flag_ce": ce.detach()}
 
 
 def check_lora_targets(vla: nn.Module, targets: tuple[str, ...]) -> None:

@@ -3,8 +3,9 @@ proprioception in, a whole-body action out, once per 10 Hz tick.
 
 Each tick the model predicts an action chunk a_t .. a_{t+H-1}; the action executed at tick t is the
 temporal ensemble of every prediction made for t so far (ACT): weights exp(-m * i) with i = 0 the oldest
-prediction, regression outputs averaged, flag probabilities averaged then the most likely class taken. Arm
-targets are clipped to the joint limits, gripper closures to [0, 1], h* to the stance-height range.
+prediction, regression outputs averaged, gripper and flag probabilities averaged then the most likely class
+taken (a gripper closes at an ensembled probability of at least 0.5). Arm targets are clipped to the joint
+limits, h* to the stance-height range.
 """
 
 from __future__ import annotations
@@ -17,13 +18,16 @@ import torch
 
 from wbvla_cli.contracts import (
     ARM_DOF,
-    GRIPPERS,
     MAX_SQUAT_DROP,
     EpisodeStart,
     RobotObservation,
     WholeBodyAction,
 )
 from wbvla_cli.errors import ConfigError
+
+Prediction = tuple[
+    np.ndarray, np.ndarray, np.ndarray
+]  # regression, gripper probabilities, flag probabilities
 
 
 class FinetunedPolicy:
@@ -37,6 +41,7 @@ class FinetunedPolicy:
         self.robot = registry.get(self.meta["robot"])
         order = list(self.robot.actuated_joints)
         self.arm_idx = np.array([order.index(j) for j in self.meta["action_layout"]["arm"]])
+        self.grip_idx = np.array([order.index(j) for j in self.robot.grippers])
         norm = self.meta["normalisation"]
         self.s_mean, self.s_std, self.r_mean, self.r_std = (
             np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std", "reg_mean", "reg_std")
@@ -60,44 +65,46 @@ class FinetunedPolicy:
             )
         self.start = start
         self.text = torch.from_numpy(self.tokenizer([start.instruction])).to(self.device)
-        self.pending: deque[list[tuple[np.ndarray, np.ndarray]]] = deque()  # per future tick: predictions
+        self.pending: deque[list[Prediction]] = deque()  # per future tick: the predictions made for it
         self.lo, self.hi = np.asarray(start.arm_lower), np.asarray(start.arm_upper)
         self.h_lo, self.h_hi = start.stance_height - MAX_SQUAT_DROP, start.stance_height
 
     @torch.no_grad()
-    def predict(self, obs: RobotObservation) -> tuple[np.ndarray, np.ndarray]:
-        """The chunk for this tick: regression (H, REG) in physical units, flag probabilities (H, 3, 3)."""
+    def predict(self, obs: RobotObservation) -> Prediction:
+        """The chunk for this tick: regression (H, REG) in physical units, gripper closed probabilities
+        (H, GRIPPERS), flag probabilities (H, 3, 3)."""
         if obs.head_rgb is None:
             raise ConfigError("the finetuned policy needs the head camera image")
-        state = np.concatenate([obs.proprio.joint_pos[self.arm_idx], [obs.proprio.stance_height]]).astype(
+        q = obs.proprio.joint_pos
+        state = np.concatenate([q[self.arm_idx], q[self.grip_idx], [obs.proprio.stance_height]]).astype(
             np.float32
         )
         s = torch.from_numpy((state - self.s_mean) / self.s_std)[None].to(self.device)
         frame = np.array(obs.head_rgb, dtype=np.uint8)  # a writable copy (wire arrays are read-only)
         img = torch.from_numpy(frame)[None].to(self.device)
-        reg, flags = self.actor(img, self.text, s if self.meta["use_state"] else None)
-        return reg[0].cpu().numpy() * self.r_std + self.r_mean, flags[0].softmax(-1).cpu().numpy()
+        reg, grip, flags = self.actor(img, self.text, s if self.meta["use_state"] else None)
+        return (reg[0].cpu().numpy() * self.r_std + self.r_mean, grip[0].sigmoid().cpu().numpy(),
+                flags[0].softmax(-1).cpu().numpy())  # fmt: skip
 
     def act(self, obs: RobotObservation) -> WholeBodyAction:
         return self.act_chunk(obs)[0]
 
-    def _action(self, r: np.ndarray, pr: np.ndarray) -> WholeBodyAction:
+    def _action(self, r: np.ndarray, pg: np.ndarray, pr: np.ndarray) -> WholeBodyAction:
         arm = np.clip(r[:ARM_DOF], self.lo, self.hi)
-        grip = np.clip(r[ARM_DOF : ARM_DOF + GRIPPERS], 0.0, 1.0)
+        grip = (pg >= 0.5).astype(np.float64)
         flags = np.argmax(pr, -1).astype(np.float64) - 1.0  # classes 0, 1, 2 -> -1, 0, 1
-        h = float(np.clip(r[ARM_DOF + GRIPPERS], self.h_lo, self.h_hi))
+        h = float(np.clip(r[ARM_DOF], self.h_lo, self.h_hi))
         return WholeBodyAction(arm, grip, np.concatenate([flags, [h]]))
 
     def act_chunk(self, obs: RobotObservation) -> tuple[WholeBodyAction, list[WholeBodyAction]]:
         """The ensembled action for this tick, and the raw chunk (this tick's prediction for t, t+1, ...)."""
-        reg, probs = self.predict(obs)
+        out = self.predict(obs)
         while len(self.pending) < self.chunk:
             self.pending.append([])
         for i in range(self.chunk):  # prediction i of this chunk is for tick t + i
-            self.pending[i].append((reg[i], probs[i]))
+            self.pending[i].append(tuple(o[i] for o in out))  # type: ignore[arg-type]
         preds = self.pending.popleft()  # every prediction for this tick, oldest first
         w = np.exp(-self.m * np.arange(len(preds)))
         w /= w.sum()
-        r = sum(wi * p[0] for wi, p in zip(w, preds, strict=True))
-        pr = sum(wi * p[1] for wi, p in zip(w, preds, strict=True))
-        return self._action(r, pr), [self._action(reg[i], probs[i]) for i in range(self.chunk)]
+        avg = [sum(wi * p[k] for wi, p in zip(w, preds, strict=True)) for k in range(3)]
+        return self._action(*avg), [self._action(*(o[i] for o in out)) for i in range(self.chunk)]

@@ -7,7 +7,7 @@ Run directory (``runs/finetune/<stamp>-<name>/``)::
     policy.safetensors   the VLA (LoRA merged, or the base weights with --export adapter) and the decoder
     lora.safetensors     --export adapter: the LoRA weights alone (peft's layout), applied at load
     tokenizer.json       the instruction tokenizer (the pretrained VLA's, or one trained on the demos)
-    val.json             held-out L1 (rad) of the arm targets, gripper error, h* error, flag accuracy
+    val.json             held-out L1 (rad) of the arm targets, h* error, gripper and flag accuracy
     curves.png           the training losses and held-out errors
 """
 
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from wbvla_cli.contracts import ARM_DOF, CONTROL_DT, GRIPPERS, LMO_RATE_HZ, VLA_RATE_HZ
+from wbvla_cli.contracts import ARM_DOF, CONTROL_DT, LMO_RATE_HZ, VLA_RATE_HZ
 from wbvla_cli.finetune import model as M
 from wbvla_cli.finetune.config import FinetuneConfig
 from wbvla_cli.finetune.data import Demos, normalisation
@@ -31,7 +31,7 @@ from wbvla_cli.vla.model import LatentVLA, VlaArch
 from wbvla_cli.vla.tokenizer import InstructionTokenizer
 
 FORMAT = "wbvla-policy"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: gripper commands classified, the gripper joints in s_t
 DEFAULT_HEADS = (("mani", 4, 16), ("loco", 4, 16))  # --vla none: the pretrained VLA's default latent layout
 
 
@@ -50,10 +50,11 @@ class Encoded:
         d = self.d
         images = np.stack([d.frames[c][t] for c, t in idx])
         state = np.stack([(d.state[c][t] - self.s_mean) / self.s_std for c, t in idx]).astype(np.float32)
-        reg, flags = d.targets(idx, self.chunk)
+        reg, grip, flags = d.targets(idx, self.chunk)
         reg = (reg - self.r_mean) / self.r_std
         to = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device)  # noqa: E731
-        return to(images), to(self.text[idx[:, 0]]), to(state), to(reg.astype(np.float32)), to(flags)
+        return (to(images), to(self.text[idx[:, 0]]), to(state), to(reg.astype(np.float32)), to(grip),
+                to(flags))  # fmt: skip
 
 
 class FinetuneTask:
@@ -70,10 +71,10 @@ class FinetuneTask:
         rng = np.random.default_rng([self.cfg.seed, step])
         pick = rng.integers(0, len(self.train_idx), self.cfg.batch_size)
         share = np.array_split(pick, self.dist.world)[self.dist.rank]
-        images, text, state, reg_t, flags_t = self.enc(self.train_idx[share], self.dist.device)
+        images, text, state, reg_t, grip_t, flags_t = self.enc(self.train_idx[share], self.dist.device)
         with autocast(self.cfg.amp, self.dist.device):
-            reg, flags = module(images, text, state if self.cfg.use_state else None)
-        total, parts = M.loss(reg, flags, reg_t, flags_t, self.cfg.flag_weight)
+            out = module(images, text, state if self.cfg.use_state else None)
+        total, parts = M.loss(out, reg_t, grip_t, flags_t, self.cfg.flag_weight, self.cfg.grip_weight)
         return StepOutput(total, len(share), parts)
 
     def after_step(self, step: int, out: StepOutput) -> dict[str, float]:
@@ -92,26 +93,36 @@ class FinetuneTask:
 @torch.no_grad()
 def evaluate(actor: M.Actor, enc: Encoded, idx: np.ndarray, cfg: FinetuneConfig, device: str,
              batch: int = 64) -> dict[str, float]:  # fmt: skip
-    """Held-out errors of the first action of each chunk, in physical units."""
+    """Held-out errors of the first action of each chunk, in physical units; the gripper's accuracy overall
+    and on the steps where the demonstration switches it (a closing or an opening within the chunk)."""
     actor.eval()
     err = np.zeros(REG_SLICES_N)
-    hits, n = 0.0, 0
+    hits = grip_hits = switch_hits = 0.0
+    n = switches = 0
     for i in range(0, len(idx), batch):
-        images, text, state, reg_t, flags_t = enc(idx[i : i + batch], device)
-        reg, flags = actor(images, text, state if cfg.use_state else None)
+        images, text, state, reg_t, grip_t, flags_t = enc(idx[i : i + batch], device)
+        reg, grip, flags = actor(images, text, state if cfg.use_state else None)
         diff = (reg[:, 0] - reg_t[:, 0]).abs().cpu().numpy() * enc.r_std  # physical units
         for j, sl in enumerate(REG_SLICES.values()):
             err[j] += diff[:, sl].mean(1).sum()
         hits += float((flags[:, 0].argmax(-1) == flags_t[:, 0]).float().mean(1).sum())
+        right = ((grip[:, 0] > 0) == (grip_t[:, 0] > 0.5)).float()  # (B, GRIPPERS)
+        grip_hits += float(right.mean(1).sum())
+        switching = (grip_t != grip_t[:, :1]).any(
+            1
+        )  # (B, GRIPPERS): this hand's command changes in the chunk
+        switch_hits += float(right[switching].sum())
+        switches += int(switching.sum())
         n += len(reg)
     actor.train()
     out = {k: float(err[j] / max(n, 1)) for j, k in enumerate(REG_SLICES)}
     out["flag_accuracy"] = hits / max(n, 1)
+    out["gripper_accuracy"] = grip_hits / max(n, 1)
+    out["gripper_switch_accuracy"] = switch_hits / max(switches, 1)
     return out
 
 
-REG_SLICES = {"arm_l1_rad": slice(0, ARM_DOF), "gripper_l1": slice(ARM_DOF, ARM_DOF + GRIPPERS),
-              "height_l1_m": slice(ARM_DOF + GRIPPERS, ARM_DOF + GRIPPERS + 1)}  # fmt: skip
+REG_SLICES = {"arm_l1_rad": slice(0, ARM_DOF), "height_l1_m": slice(ARM_DOF, ARM_DOF + 1)}
 REG_SLICES_N = len(REG_SLICES)
 
 
@@ -212,7 +223,8 @@ def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: 
         "tokenizer": "tokenizer.json",
         "action_layout": {"arm": list(robot.arms), "gripper": ["left", "right"],
                           "command": ["s_x", "s_y", "s_psi", "h_star"]},
-        "state_layout": {"arm_joints": list(robot.arms), "stance_height": "m"} if cfg.use_state else None,
+        "state_layout": {"arm_joints": list(robot.arms), "gripper_joints": list(robot.grippers),
+                         "stance_height": "m"} if cfg.use_state else None,
         "rates_hz": {"vla": VLA_RATE_HZ, "lmo": LMO_RATE_HZ}, "control_dt": CONTROL_DT,
         "chunk": cfg.chunk, "ensemble": cfg.ensemble, "use_state": cfg.use_state,
         "decoder_width": cfg.decoder_width, "arch": arch.to_json(), "normalisation": norm,
@@ -228,7 +240,8 @@ def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: 
 def _curves(run) -> None:
     from wbvla_cli.plotting import loss_and_val_curves
 
-    loss_and_val_curves(run, "finetune", ["loss_l1", "loss_flag_ce"], ["val_arm_l1_rad", "val_flag_accuracy"],
+    loss_and_val_curves(run, "finetune", ["loss_l1", "loss_grip_bce", "loss_flag_ce"],
+                        ["val_arm_l1_rad", "val_gripper_accuracy", "val_flag_accuracy"],
                         ("loss", "held-out"), label=lambda k: k.split("_", 1)[1])  # fmt: skip
 
 
@@ -242,7 +255,10 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[M.Actor, Inst
     info = open_parent(run_dir, "finetune")
     meta = json.loads(info.artifact("policy.json").read_text())
     if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
-        raise ConfigError(f"{info.path}/policy.json is not a wbvla policy of format version {FORMAT_VERSION}")
+        raise ConfigError(
+            f"{info.path}/policy.json is not a wbvla policy of format version {FORMAT_VERSION} "
+            f"(it says {meta.get('format')} v{meta.get('format_version')}): finetune it anew"
+        )
     arch = VlaArch.from_json(meta["arch"])
     vla = LatentVLA(arch)
     decoder = M.ActionDecoder(
