@@ -205,13 +205,148 @@ def test_authentication_refuses_unauthenticated_peers(policy):
         srv.close()
 
 
+def test_curve_encrypts_and_refuses_robots_whose_keys_are_not_authorized(policy, tmp_path):
+    """CURVE on a network bind (no shared secret): the authorized robot's key pair gets the handshake; no keys,
+    or a key pair the server does not list, gets nothing. The key directory comes from --curve-keygen."""
+    import json
+    import os
+    import shutil
+
+    from wbvla_cli.serve.client import PolicyClient
+    from wbvla_cli.serve.server import PolicyServer
+
+    keys, other = tmp_path / "keys", tmp_path / "other"
+    p = run_cli_here("serve", "--curve-keygen", str(keys), "--json")
+    assert p.returncode == 0, p.stderr
+    made = json.loads(p.stdout)
+    assert (keys / "authorized" / "client.key").is_file() and made["server_public"].endswith("server.key")
+    assert os.stat(keys / "server.key_secret").st_mode & 0o077 == 0  # secrets readable by their owner only
+    assert_one_line_error(run_cli_here("serve", "--curve-keygen", str(keys)), "already holds CURVE keys")
+    assert run_cli_here("serve", "--curve-keygen", str(other)).returncode == 0
+    shutil.copy(keys / "server.key", other / "server.key")  # a stranger who knows the server's public key
+
+    srv = PolicyServer(policy, "tcp://0.0.0.0:0", curve=keys)  # a network bind, CURVE instead of a secret
+    stop = threading.Event()
+    t = threading.Thread(target=srv.serve, kwargs={"stop": stop}, daemon=True)
+    t.start()
+    endpoint = srv.endpoint.replace("0.0.0.0", "127.0.0.1")
+    try:
+        assert PolicyClient(endpoint, timeout_ms=3000, curve=keys).hello()["robot"] == srv.meta["robot"]
+        with pytest.raises(TimeoutError):
+            PolicyClient(endpoint, timeout_ms=400).hello()  # plain text to a CURVE server
+        with pytest.raises(TimeoutError):
+            PolicyClient(endpoint, timeout_ms=400, curve=other).hello()  # a key pair the server does not list
+        assert srv.served == 1
+    finally:
+        stop.set()
+        t.join(timeout=2)
+        srv.close()
+    assert_one_line_error(
+        run_cli_here("serve", "--policy", "x", "--curve", str(tmp_path / "nope")), "--curve"
+    )
+    (keys / "authorized" / "client.key").unlink()
+    with pytest.raises(Exception, match="no client public keys"):
+        PolicyServer(policy, "tcp://127.0.0.1:0", curve=keys)
+
+
 def test_the_robot_side_imports_without_torch_or_mujoco():
     code = ("import sys\nimport wbvla_cli.serve.robot, wbvla_cli.serve.client, wbvla_cli.serve.remote\n"
+            "import wbvla_cli.serve.lmo_robot, wbvla_cli.serve.curve\n"
             "import wbvla_cli.lmo.runtime, wbvla_cli.lmo.export\n"
             "bad = [m for m in ('torch', 'mujoco', 'cv2', 'h5py', 'matplotlib') if m in sys.modules]\n"
             "assert not bad, bad\nassert 'onnxruntime' not in sys.modules or True\nprint('clean')\n")  # fmt: skip
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0 and "clean" in p.stdout, p.stderr
+
+
+ROBOT_SIDE_LMO = """
+import sys
+import numpy as np
+from wbvla_cli.contracts import WholeBodyAction
+from wbvla_cli.robots import registry
+from wbvla_cli.serve.lmo_robot import JointReading, LmoRobot
+
+robot = registry.get("x2")
+J = len(robot.actuated_joints)
+
+
+class Joints:  # a robot's driver: encoders and IMU of a robot standing still, targets recorded
+    lower, upper = np.full(J, -2.5), np.full(J, 2.5)
+    nominal_height, instruction = 0.7, "walk forward"
+    written = []
+
+    def read(self):
+        return JointReading(0.0, robot.default_vector(), np.zeros(J), np.array([1.0, 0, 0, 0]), np.zeros(3),
+                            np.array([0.0, 0.0, -1.0]), 0.7)
+
+    def head_image(self, size):
+        return np.zeros((size, size, 3), np.uint8)
+
+    def write(self, targets):
+        self.written.append(np.array(targets))
+
+
+joints = Joints()
+lr = LmoRobot(joints, robot, "x2-lmo", 64)
+start = lr.start()
+obs = lr.observe(with_image=True)
+assert obs.head_rgb.shape == (64, 64, 3) and start.stance_height == 0.7
+for _ in range(10):
+    lr.apply(WholeBodyAction(start.arm_default, np.array([1.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.9])))
+t = np.array(joints.written)
+legs, grip = robot.group_slice("legs"), robot.group_slice("grippers")
+assert t.shape == (10, J) and np.isfinite(t).all()
+assert np.abs(t[:, legs] - robot.default_vector()[legs]).max() > 1e-3  # the policy moves the legs
+assert np.allclose(t[:, grip], [-2.5, 2.5])  # left closed (its lower limit), right open (upper)
+assert lr.command(WholeBodyAction(start.arm_default, np.zeros(2), np.array([0.6, -0.4, 2.0, 0.1]))).tolist() == [
+    [1.0, 0.0, 1.0, 0.7 - 0.15]]  # flags rounded and clipped, h* clipped to the squat range
+bad = [m for m in ("torch", "mujoco", "cv2", "h5py", "matplotlib") if m in sys.modules]
+assert not bad, bad
+assert "onnxruntime" in sys.modules
+print("clean")
+"""
+
+
+def test_the_robot_side_lmo_loop_runs_onnx_without_torch_or_mujoco():
+    """The onboard half: an exported LMO policy under ONNX Runtime turns whole-body actions into every
+    joint's target on a robot driver made of numpy, and neither torch nor MuJoCo is imported."""
+    p = subprocess.run([sys.executable, "-c", ROBOT_SIDE_LMO], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and "clean" in p.stdout, p.stderr
+
+
+def test_the_robot_side_lmo_loop_drives_the_world_as_the_task_executor_does():
+    """The same actions through the robot side's LMO loop (the world as joints) and through the task suite's
+    lmo executor give the same motion: one controller, one observation layout, two places to run it."""
+    from wbvla_cli.contracts import WholeBodyAction
+    from wbvla_cli.serve.sim_robot import SimRobot, lmo_robot
+
+    ref = SimRobot("cart-pushing", "lmo:x2-lmo", image_size=64)
+    lr, sim = lmo_robot("cart-pushing", "lmo:x2-lmo", image_size=64)
+    try:
+        s0, s1 = ref.start(), lr.start()
+        assert (s0.instruction, s0.robot, s0.arm_joints, s0.stance_height) == (
+            s1.instruction,
+            s1.robot,
+            s1.arm_joints,
+            s1.stance_height,
+        )
+        for f in ("arm_default", "arm_lower", "arm_upper"):
+            assert np.array_equal(getattr(s0, f), getattr(s1, f)), f
+        x0 = ref.world.base_pos.copy()
+        for k in range(100):
+            flags = [1.0, 0.0, 0.0] if k < 80 else [0.0, 0.0, 0.0]
+            a = WholeBodyAction(
+                s0.arm_default, np.array([0.0, float(k > 50)]), np.array([*flags, s0.stance_height])
+            )
+            ref.apply(a)
+            lr.apply(a)
+        assert np.allclose(ref.world.base_pos, sim.world.base_pos, atol=1e-9)
+        assert np.allclose(ref.world.joint_pos, sim.world.joint_pos, atol=1e-9)
+        assert np.linalg.norm(ref.world.base_pos[:2] - x0[:2]) > 0.05  # it walked
+        assert ref.fell == sim.fell and ref.done == sim.done
+    finally:
+        ref.close()
+        sim.close()
 
 
 def test_an_episode_through_the_wire_equals_the_in_process_one(server, lora_run):
@@ -318,6 +453,20 @@ def test_watchdog_stands_the_robot_when_the_server_dies_and_resumes_when_it_retu
     assert stood and all(np.allclose(c[:3], 0) and c[3] == pytest.approx(0.7) for c in stood)
     periods = np.asarray(stats.periods_ms)
     assert np.median(periods) == pytest.approx(20.0, abs=1.0)
+
+
+def test_serve_realtime_with_the_robot_side_lmo_loop(lora_run, tmp_path):
+    """``serve --sim TASK --realtime --controller x2-lmo``: the VLA server and the 50 Hz robot loop in one
+    process, the legs driven by the robot side's ONNX LMO loop."""
+    import json
+
+    p = run_cli_here("serve", "--policy", lora_run["run_dir"], "--sim", "cart-pushing", "--realtime",
+                     "--controller", "x2-lmo", "--seconds", "1.5", "--json", "--runs-root", str(tmp_path))  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["legs"].startswith("robot-side LMO loop") and out["executor"] == "lmo:x2-lmo"
+    assert out["replies"] >= 3 and out["seconds"] >= 1.0 and not out["fell"], out
+    assert out["period_ms_p50"] == pytest.approx(20.0, abs=3.0), out
 
 
 def test_serve_refuses_bad_roles_and_missing_servers(lora_run, tmp_path):

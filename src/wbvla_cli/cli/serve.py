@@ -7,8 +7,11 @@
 
 With ``--sim`` the lock-step mode runs ``eval-sim --metric tasks`` with the policy across the wire (the same
 episode record, video and success as in process); ``--realtime`` runs the 50 Hz loop with its watchdog on the
-simulated robot and prints the loop's statistics. A network bind needs the shared secret in
-WBVLA_SERVE_SECRET (both sides); loopback needs none.
+simulated robot and prints the loop's statistics. With ``--controller NAME`` the realtime loop drives the legs
+itself through the exported LMO policy (ONNX Runtime, no torch or MuJoCo in that code), the simulated world
+standing in for the robot's joints only. A network bind needs the shared secret in
+WBVLA_SERVE_SECRET (both sides) or CURVE keys (``--curve DIR``, made by ``--curve-keygen DIR``: encryption and
+a list of the robots' public keys the server accepts); loopback needs neither.
 """
 
 from __future__ import annotations
@@ -41,10 +44,31 @@ def serve(
     ),
     runs_root: str = typer.Option("runs", "--runs-root", help="Where the --sim episode records go."),
     seed: int = typer.Option(0, "--seed", help="--sim: the scenes' seed."),
+    curve: str = typer.Option(
+        None,
+        "--curve",
+        help="A CURVE key directory (both sides; or WBVLA_SERVE_CURVE): encrypted, keys checked.",
+    ),
+    curve_keygen: str = typer.Option(
+        None, "--curve-keygen", help="Create a CURVE key directory (server and one robot) and exit."
+    ),
     json_out: bool = typer.Option(False, "--json", help="Print the result as one JSON line."),
 ) -> None:
     """Serve the VLA to a robot over ZeroMQ, or run the robot side against a server."""
+    import os
+
+    from wbvla_cli.serve import curve as C
     from wbvla_cli.serve.client import secret_from_env
+
+    if curve_keygen:
+        made = C.keygen(curve_keygen)
+        typer.echo(json.dumps(made) if json_out else "\n".join(f"{k}: {v}" for k, v in made.items()))
+        return
+    if curve:
+        if not os.path.isdir(curve):
+            raise ConfigError(f"--curve {curve}: not a directory (make one with --curve-keygen DIR)")
+        os.environ[C.CURVE_ENV] = curve  # the clients made below (and eval-sim's zmq: policy) read it
+    curve_dir = C.curve_from_env()
 
     if controller:
         executor = controller if controller.startswith("lmo:") else f"lmo:{controller}"
@@ -53,8 +77,8 @@ def serve(
         raise ConfigError(f"--role must be vla or robot (got {role!r})")
     if role == "robot":
         if not sim:
-            raise ConfigError("--role robot needs --sim TASK here (the simulated robot); a real robot plugs its own "
-                              "Robot into wbvla_cli.serve.robot.RobotLoop")  # fmt: skip
+            raise ConfigError("--role robot needs --sim TASK here (the simulated robot); a real robot plugs its "
+                              "joints into wbvla_cli.serve.lmo_robot.LmoRobot under wbvla_cli.serve.robot.RobotLoop")  # fmt: skip
         _robot(connect, sim, executor, episodes, realtime, seconds, watchdog_ms, runs_root, seed, json_out)
         return
     if not policy:
@@ -62,7 +86,8 @@ def serve(
     from wbvla_cli.finetune.policy import FinetunedPolicy
     from wbvla_cli.serve.server import PolicyServer
 
-    server = PolicyServer(FinetunedPolicy.load(policy), "tcp://127.0.0.1:0" if sim else bind, secret)
+    server = PolicyServer(FinetunedPolicy.load(policy), "tcp://127.0.0.1:0" if sim else bind, secret,
+                          curve=curve_dir)  # fmt: skip
     if not sim:
         typer.echo(f"serving {policy} on {server.endpoint} (Ctrl-C stops)", err=True)
         try:
@@ -110,23 +135,30 @@ def _robot(connect: str, sim: str, executor: str, episodes: int, realtime: bool,
         return
     import numpy as np
 
-    from wbvla_cli.serve.client import PolicyClient, secret_from_env
+    from wbvla_cli.serve.client import connect_from_env
     from wbvla_cli.serve.robot import RobotLoop
     from wbvla_cli.serve.sim_robot import SimRobot
 
     meta = fetch_meta(connect)
-    robot = SimRobot(sim, executor, seed=seed, image_size=int(meta["image_size"]))
-    client = PolicyClient(connect, secret_from_env(), timeout_ms=500)
+    size = int(meta["image_size"])
+    if executor.startswith("lmo:"):  # the robot side's own ONNX LMO loop, the world as the robot's joints
+        from wbvla_cli.serve.sim_robot import lmo_robot
+
+        loop_robot, robot = lmo_robot(sim, executor, seed=seed, image_size=size)
+    else:
+        loop_robot = robot = SimRobot(sim, executor, seed=seed, image_size=size)
+    client = connect_from_env(connect, timeout_ms=500)
     log = None if json_out else (lambda s: typer.echo(s, err=True))
     try:
-        stats = RobotLoop(robot, client, watchdog_ms / 1e3, log=log).run(
+        stats = RobotLoop(loop_robot, client, watchdog_ms / 1e3, log=log).run(
             seconds, until=lambda: robot.finished
         )
     finally:
         robot.close()
         client.close()
     p = np.asarray(stats.periods_ms) if stats.periods_ms else np.zeros(1)
-    out = {"task": sim, "executor": executor, "seconds": len(stats.periods_ms) / 50.0, "replies": stats.replies,
+    legs = "robot-side LMO loop (ONNX Runtime)" if executor.startswith("lmo:") else "task executor"
+    out = {"task": sim, "executor": executor, "legs": legs, "seconds": len(stats.periods_ms) / 50.0, "replies": stats.replies,
            "link_errors": stats.link_errors, "stand_ticks": stats.stand_ticks, "subgoals_reached": robot.done,
            "fell": robot.fell, "period_ms_p50": round(float(np.percentile(p, 50)), 3),
            "period_jitter_ms_p99": round(float(np.percentile(np.abs(p - 20.0), 99)), 3),

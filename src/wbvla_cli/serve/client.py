@@ -22,19 +22,27 @@ def secret_from_env() -> bytes | None:
     return s.encode() if s else None
 
 
+def connect_from_env(connect: str, timeout_ms: int = 1000) -> PolicyClient:
+    """A client with the shared secret and the CURVE key directory the environment gives (if any)."""
+    from wbvla_cli.serve.curve import curve_from_env
+
+    return PolicyClient(connect, secret_from_env(), timeout_ms=timeout_ms, curve=curve_from_env())
+
+
 class ServerError(RuntimeError):
     """The server answered with an error (its text names the problem)."""
 
 
 class PolicyClient:
     def __init__(self, connect: str, secret: bytes | None = None, timeout_ms: int = 1000,
-                 max_bytes: int = wire.MAX_BYTES):  # fmt: skip
+                 max_bytes: int = wire.MAX_BYTES, curve: str | os.PathLike | None = None):  # fmt: skip
         self.connect, self.secret, self.timeout_ms, self.max_bytes = (
             connect,
             secret,
             int(timeout_ms),
             max_bytes,
         )
+        self.curve = curve  # a CURVE key directory (serve/curve.py), or None
         self.ctx: zmq.Context = zmq.Context.instance()
         self.sock: zmq.Socket | None = None
         self.ids = itertools.count(1)
@@ -49,6 +57,10 @@ class PolicyClient:
         s.setsockopt(zmq.SNDHWM, 4)
         s.setsockopt(zmq.RCVHWM, 4)
         s.setsockopt(zmq.MAXMSGSIZE, self.max_bytes + 4096)
+        if self.curve is not None:
+            from wbvla_cli.serve.curve import apply_client
+
+            apply_client(s, self.curve)
         s.connect(self.connect)
         self.sock, self._rcvtimeo = s, -1
 
@@ -93,7 +105,7 @@ def fetch_meta(connect: str, timeout_ms: int = 3000) -> dict[str, Any]:
     """The handshake of the server at ``connect``; a one-line ConfigError when none answers."""
     from wbvla_cli.errors import ConfigError
 
-    c = PolicyClient(connect, secret_from_env(), timeout_ms=timeout_ms)
+    c = connect_from_env(connect, timeout_ms)
     try:
         return c.hello()
     except (TimeoutError, ServerError) as e:

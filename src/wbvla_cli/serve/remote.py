@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from wbvla_cli.contracts import EpisodeStart, RobotObservation, WholeBodyAction
 from wbvla_cli.serve import wire
-from wbvla_cli.serve.client import PolicyClient, secret_from_env
+from wbvla_cli.serve.client import connect_from_env
 
 PREFIX = "zmq:"
 
@@ -17,7 +17,7 @@ class RemotePolicy:
     privileged = False
 
     def __init__(self, connect: str, timeout_ms: int = 5000):
-        self.client = PolicyClient(connect, secret_from_env(), timeout_ms=timeout_ms)
+        self.client = connect_from_env(connect, timeout_ms)
         self.meta = self.client.hello()
         self.image_size = int(self.meta["image_size"])
         self.timing: list[dict[str, float]] = []

@@ -12,7 +12,8 @@ Requests (msgpack maps, :mod:`wire`), each with an ``id`` echoed in its reply:
 
 Every message is validated before the model sees it; a bad one gets ``{"ok": false, "error": ...}`` naming the
 problem and the server keeps serving. Unauthenticated messages (a secret set, mac missing or wrong) are dropped
-without a reply. Oversized messages are cut at the transport (ZMQ_MAXMSGSIZE). Every refusal is counted by
+without a reply; with CURVE (:mod:`curve`) a peer whose public key is not authorized never completes the
+handshake. Oversized messages are cut at the transport (ZMQ_MAXMSGSIZE). Every refusal is counted by
 reason (``health``).
 """
 
@@ -21,6 +22,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -38,14 +40,13 @@ def _is_loopback(bind: str) -> bool:
 
 
 class PolicyServer:
-    def __init__(
-        self, policy, bind: str = LOOPBACK, secret: bytes | None = None, max_bytes: int = wire.MAX_BYTES
-    ):
+    def __init__(self, policy, bind: str = LOOPBACK, secret: bytes | None = None, max_bytes: int = wire.MAX_BYTES,
+                 curve: str | Path | None = None):  # fmt: skip
         from wbvla_cli.errors import ConfigError
 
-        if not _is_loopback(bind) and not secret:
-            raise ConfigError(f"--bind {bind} is not loopback: set a shared secret (WBVLA_SERVE_SECRET) so that "
-                              "unauthenticated peers are refused")  # fmt: skip
+        if not _is_loopback(bind) and not secret and curve is None:
+            raise ConfigError(f"--bind {bind} is not loopback: set a shared secret (WBVLA_SERVE_SECRET) or CURVE keys "
+                              "(--curve DIR) so that unauthenticated peers are refused")  # fmt: skip
         self.policy, self.secret, self.max_bytes = policy, secret, max_bytes
         self.meta = metadata(policy)
         self.joints = int(self.meta["joints"])
@@ -55,7 +56,14 @@ class PolicyServer:
         self.last_infer_ms: float | None = None
         self.session = False
         self.ctx: zmq.Context = zmq.Context.instance()
+        self.curve = None
+        if curve is not None:
+            from wbvla_cli.serve.curve import ServerCurve
+
+            self.curve = ServerCurve(self.ctx, curve)  # before the socket: the authenticator must be running
         self.sock = self.ctx.socket(zmq.ROUTER)
+        if self.curve is not None:
+            self.curve.apply(self.sock)
         self.sock.setsockopt(zmq.LINGER, 0)
         self.sock.setsockopt(zmq.RCVHWM, 64)
         self.sock.setsockopt(zmq.SNDHWM, 64)
@@ -164,6 +172,9 @@ class PolicyServer:
 
     def close(self) -> None:
         self.sock.close(linger=0)
+        if self.curve is not None:
+            self.curve.stop()
+            self.curve = None
 
 
 def _reason_key(reason: str) -> str:
