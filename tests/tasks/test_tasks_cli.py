@@ -135,6 +135,24 @@ def test_teleop_demonstrations_store(tmp_path):
     assert [r["episode"] for r in rows] == [0, 1]
 
 
+@pytest.mark.slow
+def test_teleop_demonstrations_of_all_tasks_in_one_store(tmp_path):
+    """--task all: the four tasks in turn, each episode the scene of that task's own collection (same seed)."""
+    args = ["--synthetic", "teleop", "--size", "32", "--workers", "1", "--seed", "3", "--json"]
+    out = _json(
+        run_cli("collect-ego", *args, "--task", "all", "--episodes", "5", "--runs-root", str(tmp_path))
+    )
+    rows = json.loads((Path(out["run_dir"]) / "episodes.json").read_text())
+    assert [(r["task"], r["episode"]) for r in rows] == [("bag-packing", 0), ("box-loading", 0), ("cart-pushing", 0),
+                                                         ("pick-place", 0), ("bag-packing", 1)]  # fmt: skip
+    one = _json(run_cli("collect-ego", *args, "--task", "cart-pushing", "--episodes", "1",
+                        "--runs-root", str(tmp_path / "one")))  # fmt: skip
+    with ClipStore(out["store"]) as a, ClipStore(one["store"]) as b:
+        i = [r["task"] for r in rows].index("cart-pushing")
+        assert {c.instruction for c in a.clips} >= {b.clips[0].instruction}
+        assert np.array_equal(a.per_frame(i, "loco_command"), b.per_frame(0, "loco_command"))
+
+
 def test_bad_input(tmp_path, lmo_run):
     root = str(tmp_path / "runs")
     p = run_cli_here("eval-sim", "--metric", "tasks", "--task", "box-lodaing", "--runs-root", root)

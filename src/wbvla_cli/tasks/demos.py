@@ -56,8 +56,10 @@ class TeleopGenerator:
         from wbvla_cli.robots import registry
 
         self.cfg, self.seed = cfg, int(seed)
-        self.task = tasks.get(cfg.task)
-        tasks.check_variant(self.task, cfg.variant)
+        # --task all: episode i is task i mod 4's episode i // 4, the scene of that task's own collection
+        self.tasks = [tasks.get(n) for n in tasks.names()] if cfg.task == "all" else [tasks.get(cfg.task)]
+        for t in self.tasks:
+            tasks.check_variant(t, cfg.variant)
         self.robot = registry.get(cfg.robot)
 
     def clip(self, index: int) -> SegmentData:
@@ -67,8 +69,9 @@ class TeleopGenerator:
         from wbvla_cli.tasks.world import TaskWorld
 
         cfg = self.cfg
-        rng = np.random.default_rng([self.seed, index])
-        layout = self.task.layout(rng, cfg.variant, index)
+        task, episode = self.tasks[index % len(self.tasks)], index // len(self.tasks)
+        rng = np.random.default_rng([self.seed, episode])
+        layout = task.layout(rng, cfg.variant, episode)
         world = TaskWorld(self.robot, layout)
         rows: dict[str, list] = {k: [] for k in ("frames", "joint_pos", "joint_vel", "base_quat", "stance_height",
                                                  "arm_targets", "gripper", "loco_command", "subgoal_flags", "arm_joints")}  # fmt: skip
@@ -86,8 +89,8 @@ class TeleopGenerator:
             rows["arm_joints"].append(obs.joint_pos[world.arms])
 
         try:
-            result = run_episode(self.task, world, ScriptedTeleop(self.task), executors.make(cfg.executor, self.robot),
-                                 variant=cfg.variant, seed=self.seed, episode=index, image_size=cfg.size,
+            result = run_episode(task, world, ScriptedTeleop(task), executors.make(cfg.executor, self.robot),
+                                 variant=cfg.variant, seed=self.seed, episode=episode, image_size=cfg.size,
                                  recorder=record)  # fmt: skip
         finally:
             world.close()
@@ -112,10 +115,10 @@ class TeleopGenerator:
                 "robot": self.robot.name,
                 "primitive": P.MANIPULATE,
                 "domain": "task",
-                "task": self.task.name,
+                "task": task.name,
                 "variant": cfg.variant,
                 "executor": cfg.executor,
-                "episode": int(index),
+                "episode": int(episode),
                 "success": bool(result.success),
                 "reason": result.reason,
                 "subgoals": json.dumps(result.subgoals),
@@ -167,7 +170,8 @@ def _check(cfg) -> None:
     from wbvla_cli.tasks import executors
     from wbvla_cli.tasks.world import check_robot
 
-    tasks.check_variant(tasks.get(cfg.task or ""), cfg.variant)
+    for name in tasks.names() if cfg.task == "all" else (cfg.task or "",):
+        tasks.check_variant(tasks.get(name), cfg.variant)
     robot = registry.get(cfg.robot)
     check_robot(robot)
     executors.make(cfg.executor, robot)
@@ -180,9 +184,9 @@ def _summarise(run, store) -> dict[str, Any]:
         "episodes": {
             "total": len(episodes),
             "success": sum(r["success"] for r in episodes),
-            "subgoals": {
-                k: sum(r["subgoals"][k]["success"] for r in episodes)
-                for k in (episodes[0]["subgoals"] if episodes else {})
+            "subgoals": {  # every task's subgoals (their names differ across tasks), in order of appearance
+                k: sum(r["subgoals"][k]["success"] for r in episodes if k in r["subgoals"])
+                for k in dict.fromkeys(k for r in episodes for k in r["subgoals"])
             },
         }
     }
