@@ -81,3 +81,47 @@ def test_pick_place_start_pose_and_height_variants():
 def test_generalisation_variants_are_solvable_by_the_teleoperator(variant):
     _, results = _episodes("pick-place", variant, 2, seed=5)
     assert all(r.success for r in results), [r.reason for r in results]
+
+
+def test_a_timed_out_subgoal_says_whether_the_hands_got_there():
+    """A robot that stands still times out 'never reached'; the operator's script stopped just before it closes
+    the grippers at the handle times out 'missed grasp'; both grouped by kind for failures.md."""
+    import dataclasses
+
+    from wbvla_cli.contracts import WholeBodyAction
+    from wbvla_cli.tasks.evaluate import failure_kind
+
+    robot = registry.get("x2")
+    task = tasks.get("cart-pushing")
+
+    class Still:  # arms at the default pose, no locomotion, grippers open
+        needs_image, privileged = False, False
+
+        def reset(self, start):
+            self.start = start
+
+        def act(self, obs):
+            return WholeBodyAction(
+                self.start.arm_default, np.zeros(2), np.array([0, 0, 0, self.start.stance_height])
+            )
+
+    class NoClose(ScriptedTeleop):  # the privileged operator, its gripper commands dropped
+        def act(self, obs):
+            a = WholeBodyAction.coerce(super().act(obs))
+            return WholeBodyAction(a.arm, np.zeros(2), a.command)
+
+    def run(policy, seconds):
+        layout = dataclasses.replace(
+            task.layout(np.random.default_rng([0, 0]), "default", 0), max_seconds=seconds
+        )
+        w = TaskWorld(robot, layout)
+        try:
+            return run_episode(task, w, policy, executors.make("kinematic", robot), variant="default", seed=0,
+                               episode=0)  # fmt: skip
+        finally:
+            w.close()
+
+    still = run(Still(), 1.0)
+    assert failure_kind(still.reason) == "timed out before grab-handle (never reached)", still.reason
+    missed = run(NoClose(task), 20.0)
+    assert failure_kind(missed.reason) == "timed out before grab-handle (missed grasp)", missed.reason

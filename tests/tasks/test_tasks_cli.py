@@ -209,6 +209,14 @@ def test_bad_input(tmp_path, lmo_run):
     ("reason", "kind"),
     [
         ("time limit (60 s) reached before grasp-bag", "timed out before grasp-bag"),
+        (
+            "time limit (60 s) reached before grasp-bag: missed grasp: a hand came within 0.07 m of a grasp point",
+            "timed out before grasp-bag (missed grasp)",
+        ),
+        (
+            "time limit (45 s) reached before push-ahead: held, not completed: a grasp held at some point",
+            "timed out before push-ahead (held, not completed)",
+        ),
         ("the robot fell", "fell"),
         ("arm target out of range: l_shoulder = 3.100 rad, limits [-2.00, 2.00]", "arm target out of range"),
         ("the policy raised ValueError: boom", "policy error"),

@@ -14,6 +14,7 @@ episode with that reason recorded; the evaluation goes on with the next episode.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -101,6 +102,33 @@ def observe(world: TaskWorld, image: np.ndarray | None) -> RobotObservation:
     return RobotObservation(world.time, image, proprio, world.layout.instruction)
 
 
+class Reach:
+    """What the hands did with the graspable objects over an episode, to tell why a subgoal timed out: the
+    closest any hand came to one of its grasp points, and whether a grasp ever held (paper App. failure
+    statistics: a missed grasp is not a path that never got there)."""
+
+    def __init__(self, world: TaskWorld):
+        self.pairs = list(world.weld_names)
+        self.closest = math.inf
+        self.held = False
+
+    def update(self, world: TaskWorld) -> None:
+        for hand, obj in self.pairs:
+            d = float(np.linalg.norm(world.hand_pos(hand) - world.grasp_point(obj, hand)))
+            self.closest = min(self.closest, d)
+        self.held = self.held or any(bool(world.data.eq_active[e]) for e in world.weld_id.values())
+
+    def diagnosis(self, radius: float) -> str:
+        """'kind: detail' for a timed-out subgoal ('' when the task has nothing to grasp)."""
+        if not self.pairs:
+            return ""
+        if self.held:
+            return "held, not completed: a grasp held at some point"
+        if self.closest <= 2 * radius:
+            return f"missed grasp: a hand came within {self.closest:.2f} m of a grasp point, no grasp held"
+        return f"never reached: the closest a hand came to a grasp point was {self.closest:.2f} m"
+
+
 def run_episode(
     task,
     world: TaskWorld,
@@ -131,6 +159,7 @@ def run_episode(
     steps = 0
     flags = np.zeros(2, dtype=bool)
     limit = world.layout.max_seconds
+    reach = Reach(world)
     while world.time < limit and reason == "" and done[-1] is None:
         img = world.head_frame(image_size) if image_size and (policy.needs_image or recorder) else None
         obs = observe(world, img)
@@ -173,10 +202,12 @@ def run_episode(
                         break
             else:
                 since = None
+        reach.update(world)
         steps += 1
     if reason == "" and done[-1] is None:
         pending = names[0] if done[0] is None else names[1]
-        reason = f"time limit ({limit:.0f} s) reached before {pending}"
+        why = reach.diagnosis(world.grasp_radius)
+        reason = f"time limit ({limit:.0f} s) reached before {pending}" + (f": {why}" if why else "")
     subgoals: dict[str, dict[str, Any]] = {}
     prev = 0.0  # the instruction is issued at t = 0
     for name, t in zip(names, done, strict=True):

@@ -198,9 +198,9 @@ def failure_kind(reason: str) -> str:
 
     if not reason:
         return ""
-    m = re.match(r"time limit \(.*\) reached before (\S+)", reason)
-    if m:
-        return f"timed out before {m.group(1)}"
+    m = re.match(r"time limit \(.*?\) reached before ([^:\s]+)(?:: ([^:]+))?", reason)
+    if m:  # with the episode's diagnosis (episode.Reach): missed grasp, never reached, held not completed
+        return f"timed out before {m.group(1)}" + (f" ({m.group(2)})" if m.group(2) else "")
     for prefix, kind in (("the robot fell", "fell"), ("arm target out of range", "arm target out of range"),
                          ("gripper closure out of", "gripper out of range"), ("locomotion flags", "flags out of range"),
                          ("stance height", "stance height out of range"), ("the policy raised", "policy error"),
