@@ -469,6 +469,61 @@ def test_serve_realtime_with_the_robot_side_lmo_loop(lora_run, tmp_path):
     assert out["period_ms_p50"] == pytest.approx(20.0, abs=3.0), out
 
 
+@pytest.mark.slow
+def test_two_serve_processes_survive_the_server_being_killed_and_restarted(lora_run, tmp_path):
+    """The deployment as two processes on loopback: the VLA side is killed mid-episode and started again; the
+    robot side stands on its watchdog, re-sends the episode's reset to the new server and resumes."""
+    import json
+    import os
+    import socket
+
+    from wbvla_cli.serve.client import PolicyClient
+
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        endpoint = f"tcp://127.0.0.1:{sk.getsockname()[1]}"
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONUNBUFFERED": "1"}
+    cli = [sys.executable, "-m", "wbvla_cli", "serve"]
+
+    def vla_side():
+        p = subprocess.Popen([*cli, "--policy", lora_run["run_dir"], "--bind", endpoint], env=env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        c = PolicyClient(endpoint, timeout_ms=250)
+        try:
+            for _ in range(240):  # up once it answers the handshake
+                try:
+                    c.hello()
+                    return p
+                except TimeoutError:
+                    assert p.poll() is None, "the server exited"
+        finally:
+            c.close()
+        raise AssertionError("the server never answered")
+
+    server = vla_side()
+    robot = subprocess.Popen([*cli, "--role", "robot", "--connect", endpoint, "--sim", "cart-pushing", "--realtime",
+                              "--seconds", "14", "--json", "--runs-root", str(tmp_path)], env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        time.sleep(4.0)
+        server.kill()
+        server.wait()
+        time.sleep(1.0)
+        server = vla_side()
+        out, err = robot.communicate(timeout=120)
+    finally:
+        server.kill()
+        robot.kill()
+    assert robot.returncode == 0, err
+    res = json.loads(out.strip().splitlines()[-1])
+    events = res["events"]
+    stood = next(i for i, e in enumerate(events) if e.startswith("watchdog"))
+    again = next(i for i, e in enumerate(events) if "server restarted" in e)
+    resumed = next(i for i, e in enumerate(events) if e.startswith("fresh commands"))
+    assert stood < again < resumed, events
+    assert res["replies"] > 20 and res["stand_ticks"] > 0 and not res["fell"], res
+
+
 def test_serve_refuses_bad_roles_and_missing_servers(lora_run, tmp_path):
     assert_one_line_error(run_cli_here("serve", "--role", "robot"), "--sim")
     assert_one_line_error(run_cli_here("serve"), "--policy")

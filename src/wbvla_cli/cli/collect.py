@@ -51,7 +51,11 @@ collect_ego = c.stage_command(
             "loco (rooms, head-camera rig), mani (arms over a table) or teleop (task demonstrations).",
         ),  # fmt: skip
         Option("clips", "--clips", "Synthetic clips to generate."),
-        Option("task", "--task", "--synthetic teleop: bag-packing, box-loading, cart-pushing, pick-place, or all (in turn)."),
+        Option(
+            "task",
+            "--task",
+            "--synthetic teleop: bag-packing, box-loading, cart-pushing, pick-place, or all (in turn).",
+        ),
         Option(None, "--episodes", "--synthetic teleop: episodes to record (default 50).", type=int),
         Option("variant", "--variant", "--synthetic teleop: the task variant (default: default)."),
         Option("executor", "--executor", "--synthetic teleop: kinematic (default) or lmo:RUN."),

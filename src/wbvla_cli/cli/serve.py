@@ -162,5 +162,5 @@ def _robot(connect: str, sim: str, executor: str, episodes: int, realtime: bool,
            "link_errors": stats.link_errors, "stand_ticks": stats.stand_ticks, "subgoals_reached": robot.done,
            "fell": robot.fell, "period_ms_p50": round(float(np.percentile(p, 50)), 3),
            "period_jitter_ms_p99": round(float(np.percentile(np.abs(p - 20.0), 99)), 3),
-           "events": [e for _, e in stats.events][:20]}  # fmt: skip
+           "events": [e for _, e in stats.events][:50]}  # fmt: skip
     typer.echo(json.dumps(out) if json_out else "\n".join(f"{k}: {v}" for k, v in out.items()))
