@@ -98,3 +98,21 @@ def test_the_shipped_controller_runs_the_accuracy_protocol_on_warp_as_on_c(tmp_p
         for key in ("pos_err_mean", "yaw_err_mean"):
             if cell.get(key) is not None:
                 assert other[key] == pytest.approx(cell[key], abs=0.02), (prim, key)
+
+
+def test_sim_stands_and_squats_on_warp_as_on_c(tmp_path):
+    """`wbvla sim --backend warp`: the stand-squat demo through the CLI, the same squat as the C backend."""
+    args = ["sim", "--motion", "stand-squat", "--stand-seconds", "0.5", "--no-video", "--json"]
+    out = {}
+    for backend in ("mujoco", "warp"):
+        p = run_cli(*args, "--backend", backend, "--runs-root", str(tmp_path / backend))
+        assert p.returncode == 0, p.stderr
+        out[backend] = json.loads(p.stdout)
+        assert out[backend]["backend"] == backend and out[backend]["falls"] == 0
+    assert out["warp"]["squat_depth_m_min"] == pytest.approx(out["mujoco"]["squat_depth_m_min"], abs=0.01)
+    assert out["warp"]["final_height_error_m_max"] < 0.02
+    assert_one_line_error(run_cli_here("sim", "--backend", "warp", "--randomize", "--runs-root", str(tmp_path / "x")),
+                          "--randomize")  # fmt: skip
+    assert_one_line_error(
+        run_cli_here("sim", "--backend", "jax", "--runs-root", str(tmp_path / "x")), "--backend"
+    )

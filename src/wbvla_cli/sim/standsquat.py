@@ -34,6 +34,7 @@ class SimDemoConfig:
     up_s: float = 2.0
     settle_s: float = 2.0
     randomize: bool = False
+    backend: str = "mujoco"  # mujoco (C MuJoCo on CPU threads) or warp (MuJoCo Warp, GPU or CPU)
     video: bool = True
     video_size: int = 224
     video_fps: int = 25
@@ -54,6 +55,11 @@ class SimDemoConfig:
         require(16 <= self.video_size <= 1024, "video_size must lie in [16, 1024]")
         require(1 <= self.video_fps <= 100, "video_fps must lie in [1, 100]")
         require(self.checkpoint_every_s > 0, "checkpoint_every_s must be > 0")
+        require(
+            self.backend in ("mujoco", "warp"), f"--backend must be mujoco or warp (got {self.backend!r})"
+        )
+        require(not (self.randomize and self.backend == "warp"),
+                "--randomize needs per-env model randomisation, which the warp backend lacks: use --backend mujoco")  # fmt: skip
 
 
 def phases(cfg: SimDemoConfig) -> list[tuple[str, float, float]]:
@@ -113,17 +119,22 @@ def check(cfg: SimDemoConfig) -> None:
     scene = build_scene(robots.get(cfg.robot))
     if cfg.motion != "stand":
         squat_pose(scene, cfg.squat_drop_m)
+    if cfg.backend == "warp":
+        from wbvla_cli.sim.warp_backend import _import
+
+        _import()  # installed, or one line saying how
 
 
 def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str, Any]:
     from wbvla_cli import plotting, robots
     from wbvla_cli.robots.posture import compensated_targets, squat_pose
-    from wbvla_cli.sim.batched import BatchedSim
     from wbvla_cli.sim.scene import SceneSpec, build_scene
+    from wbvla_cli.sim.warp_backend import make_sim
 
     spec = robots.get(cfg.robot)
     scene = build_scene(spec, SceneSpec(props=default_props() if cfg.props else ()))
-    sim = BatchedSim(scene, cfg.num_envs, threads=cfg.threads, decimation=cfg.decimation, max_action_delay=2)
+    extra = {"max_action_delay": 2, "threads": cfg.threads} if cfg.backend == "mujoco" else {"device": "auto"}
+    sim = make_sim(cfg.backend, scene, cfg.num_envs, decimation=cfg.decimation, **extra)
     rng = np.random.default_rng(cfg.seed)
     if cfg.randomize:
         from wbvla_cli.sim.randomization import DomainRandomization, Randomizer
@@ -225,6 +236,7 @@ def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str
             plotting.contact_sheet(tmp, frames[idx], cols=8, title=f"{spec.name} head camera")
     summary = {
         "robot": spec.name,
+        "backend": cfg.backend,
         "motion": cfg.motion,
         "num_envs": N,
         "sim_seconds": total_s,

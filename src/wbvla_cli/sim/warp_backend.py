@@ -86,6 +86,9 @@ class WarpSim(SimReads):
         mujoco.mj_forward(self.model, d0)
         with wp.ScopedDevice(device):
             self.mw = mjw.put_model(self.model)
+            # the scene caps the line search at ls_iterations (10), as the C backend does silently; Warp would
+            # print a warning on stdout (into --json) each time the cap is met. Buffer overflows still warn.
+            self.mw.opt.warn_overflow &= ~mjw.OverflowType.LS_ITERATIONS
             self.dw = mjw.put_data(self.model, d0, nworld=self.num_envs, nconmax=nconmax, njmax=njmax)
         self.t = {k: wp.to_torch(getattr(self.dw, k)) for k in FIELDS}
         self._row0 = {k: self.t[k][0].clone() for k in ("qpos", "qvel", "act", "qacc_warmstart")}
