@@ -3,7 +3,9 @@
 # LAM-pretrained VLA finetuned with LoRA beside the same architecture from scratch (--vla none), each at the
 # same --minutes budget, then both evaluated closed loop in the task suite (paper Table 2 protocol).
 #   bash examples/vla_finetune_run.sh RUNS_ROOT PRETRAIN_VLA_RUN [MINUTES] [EPISODES] [SEEDS]
-# Legs already in RUNS_ROOT are reused (demos; finetune runs by name).
+# Legs already in RUNS_ROOT are reused (demos; finetune runs by name). --steps is sized to the budget
+# (STEPS_PER_MIN_LAM / STEPS_PER_MIN_NONE, measured on one thread of this project's CPUs) so that the cosine
+# schedule decays within it.
 set -euo pipefail
 ROOT=$1
 VLA=$2
@@ -13,6 +15,8 @@ SEEDS=${5:-0}
 THREADS=${THREADS:-1}
 DEMOS=${DEMOS:-50}
 ROWS=${ROWS:-lam none}
+RATE_LAM=${STEPS_PER_MIN_LAM:-70}
+RATE_NONE=${STEPS_PER_MIN_NONE:-50}
 W=${WBVLA:-wbvla}
 last() { ls -d "$ROOT/$1"/*-"$2" 2>/dev/null | tail -n 1; }
 TASKS="bag-packing box-loading cart-pushing pick-place"
@@ -25,8 +29,8 @@ for seed in $SEEDS; do
   for row in $ROWS; do
     name="$row-s$seed"
     if [ -z "$(last finetune "$name")" ]; then
-      src=$VLA; [ "$row" = none ] && src=none
-      $W finetune --vla "$src" --data $STORES --steps 100000 --minutes "$MIN" --threads "$THREADS" \
+      src=$VLA; rate=$RATE_LAM; [ "$row" = none ] && src=none && rate=$RATE_NONE
+      $W finetune --vla "$src" --data $STORES --steps $((MIN * rate)) --minutes "$MIN" --threads "$THREADS" \
         --seed "$seed" --val-every 250 --checkpoint-every 250 --runs-root "$ROOT" --name "$name" --json
     fi
   done
