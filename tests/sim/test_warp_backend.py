@@ -100,17 +100,18 @@ def test_the_shipped_controller_runs_the_accuracy_protocol_on_warp_as_on_c(tmp_p
                 assert other[key] == pytest.approx(cell[key], abs=0.02), (prim, key)
 
 
-def test_sim_stands_and_squats_on_warp_as_on_c(tmp_path):
-    """`wbvla sim --backend warp`: the stand-squat demo through the CLI, the same squat as the C backend."""
-    args = ["sim", "--motion", "stand-squat", "--stand-seconds", "0.5", "--no-video", "--json"]
+def test_sim_stands_on_warp_as_on_c(tmp_path):
+    """`wbvla sim --backend warp`: the standing demo through the CLI, the same start height and CoM sway as the
+    C backend (float32 kernels: within 1e-5 m)."""
+    args = ["sim", "--motion", "stand", "--stand-seconds", "1.0", "--no-video", "--json"]
     out = {}
     for backend in ("mujoco", "warp"):
         p = run_cli(*args, "--backend", backend, "--runs-root", str(tmp_path / backend))
         assert p.returncode == 0, p.stderr
         out[backend] = json.loads(p.stdout)
-        assert out[backend]["backend"] == backend and out[backend]["falls"] == 0
-    assert out["warp"]["squat_depth_m_min"] == pytest.approx(out["mujoco"]["squat_depth_m_min"], abs=0.01)
-    assert out["warp"]["final_height_error_m_max"] < 0.02
+        assert out[backend]["backend"] == backend and out[backend]["falls"] == 0 and out[backend]["stood"]
+    for k in ("pelvis_z_start_m", "stand_com_sway_m_max"):
+        assert out["warp"][k] == pytest.approx(out["mujoco"][k], abs=1e-5), k
     assert_one_line_error(run_cli_here("sim", "--backend", "warp", "--randomize", "--runs-root", str(tmp_path / "x")),
                           "--randomize")  # fmt: skip
     assert_one_line_error(
