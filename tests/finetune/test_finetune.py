@@ -40,10 +40,10 @@ def test_lora_finetune_writes_a_policy_that_reloads_from_its_files(lora_run, vla
     assert {i.get("role") for i in inputs} == {"demos", "vla"}
     actor, tok, _ = load_policy(run)
     reg, grip, flags = actor(torch.zeros(2, 64, 64, 3, dtype=torch.uint8),
-                             torch.from_numpy(tok(["push the cart"] * 2)), torch.zeros(2, 17))  # fmt: skip
+                             torch.from_numpy(tok(["push the cart"] * 2)), torch.zeros(2, 15))  # fmt: skip
     assert reg.shape == (2, 3, 15) and grip.shape == (2, 3, 2) and flags.shape == (2, 3, 3, 3)
     assert set(lora_run["val"]) >= {"gripper_accuracy", "gripper_switch_accuracy", "height_l1_m"}
-    assert meta["state_layout"]["gripper_joints"] == ["left_gripper", "right_gripper"]
+    assert meta["gripper_state"] is False and "gripper_joints" not in meta["state_layout"]  # the default
     # merged export: no LoRA layers are left in the saved VLA
     from safetensors import safe_open
 
@@ -65,7 +65,7 @@ def test_adapter_export_matches_the_merged_weights(vla_run, demo_store, lora_run
     a, tok, _ = load_policy(run)
     m, _, _ = load_policy(lora_run["run_dir"])
     x = (torch.from_numpy(np.random.default_rng(0).integers(0, 255, (2, 64, 64, 3), dtype=np.uint8)),
-         torch.from_numpy(tok(["push the cart"] * 2)), torch.randn(2, 17))  # fmt: skip
+         torch.from_numpy(tok(["push the cart"] * 2)), torch.randn(2, 15))  # fmt: skip
     with torch.no_grad():
         outs_a, outs_m = a(*x), m(*x)
     # the adapter is merged at load: the same weights as the merged export (same seed, same batches)
@@ -85,6 +85,17 @@ def test_ablations_run_with_the_same_architecture(demo_store, lora_run, tmp_path
                         "--heads", "2", "--no-state")  # fmt: skip
     m2 = json.loads((Path(nostate["run_dir"]) / "policy.json").read_text())
     assert m2["use_state"] is False and m2["state_layout"] is None
+    grip = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                        "--heads", "2", "--gripper-state")  # fmt: skip
+    m3 = json.loads((Path(grip["run_dir"]) / "policy.json").read_text())
+    assert m3["gripper_state"] is True and m3["state_layout"]["gripper_joints"] == [
+        "left_gripper",
+        "right_gripper",
+    ]
+    from wbvla_cli.finetune.train import load_policy
+
+    actor, tok, _ = load_policy(grip["run_dir"])
+    assert actor.decoder.state.in_features == 17  # 14 arm joints, 2 gripper joints, the pelvis height
 
 
 def test_temporal_ensembling_averages_the_predictions_for_a_tick(lora_run):

@@ -25,6 +25,11 @@ finetune = stage_command(
         Option("lora_targets", "--lora-target", "Linear layers of the VLA given LoRA adapters. Repeatable."),
         Option("export", "--export", "merged (LoRA folded into the weights) or adapter (kept apart)."),
         Option("use_state", "--state/--no-state", "The decoder reads the robot state s_t."),
+        Option(
+            "gripper_state",
+            "--gripper-state/--no-gripper-state",
+            "s_t also holds the measured gripper joints.",
+        ),
         Option("chunk", "--chunk", "Actions predicted per 10 Hz tick (temporal ensembling at execution)."),
         Option("ensemble", "--ensemble", "Temporal-ensembling decay m: weights exp(-m * age)."),
         Option("decoder_width", "--decoder-width", "Width of the action decoder."),

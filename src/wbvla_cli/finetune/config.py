@@ -17,6 +17,7 @@ class FinetuneConfig:
     lora_targets: tuple[str, ...] = ("linear1", "linear2")  # trunk MLPs (torch's attention is fused)
     export: str = "merged"  # merged: LoRA folded into the weights | adapter: base VLA + LoRA weights
     use_state: bool = True  # the decoder reads the robot state s_t (--no-state: the ablation)
+    gripper_state: bool = False  # s_t also holds the measured gripper joints (off: the decoder copies them)
     chunk: int = 5  # actions predicted per tick (10 Hz), executed with temporal ensembling
     ensemble: float = 0.5  # ACT's exponential weight exp(-m * age) over the predictions for one tick
     decoder_width: int = 128

@@ -5,9 +5,10 @@ teleoperated recording in the same layout, docs/tasks.md) with the per-frame arr
 ``gripper`` (T, 2), ``loco_command`` (T, 4), ``arm_joints`` (T, 14), ``joint_pos`` (T, J) and
 ``stance_height`` (T,).
 
-The robot state s_t is the measured arm joints, the measured gripper joints and the pelvis height: what the
-robot's encoders give at the policy tick (paper Sec. 3.1: "s_t the current robot state"). The gripper joints
-tell the decoder whether its hands have already closed, so that a grasp, once begun, is held.
+The robot state s_t is the measured arm joints and the pelvis height: what the robot's encoders give at the
+policy tick (paper Sec. 3.1: "s_t the current robot state"); the measured gripper joints are kept beside them
+and join s_t with ``--gripper-state``. Off by default, measured: with them the decoder learns to copy the
+gripper's own state (right on every step but the one where the demonstration closes it) and never closes.
 """
 
 from __future__ import annotations
@@ -22,7 +23,15 @@ from wbvla_cli.errors import ConfigError
 
 ACTION_ARRAYS = {"arm_targets": ARM_DOF, "gripper": GRIPPERS, "loco_command": COMMAND_DIM}
 STATE_ARRAYS = {"arm_joints": ARM_DOF, "stance_height": 1}
-STATE_DIM = ARM_DOF + GRIPPERS + 1  # measured arm joints, gripper joints, pelvis height
+STATE_DIM = ARM_DOF + GRIPPERS + 1  # measured arm joints, gripper joints, pelvis height (the full state kept)
+
+
+def state_columns(gripper_state: bool) -> np.ndarray:
+    """The columns of the full state that s_t reads: arm joints and pelvis height, and the gripper joints."""
+    cols = list(range(ARM_DOF)) + (list(range(ARM_DOF, ARM_DOF + GRIPPERS)) if gripper_state else [])
+    return np.array([*cols, STATE_DIM - 1])
+
+
 REG_DIM = ARM_DOF + 1  # regressed: arm targets, h*
 FLAGS = 3  # s_x, s_y, s_psi, each in {-1, 0, 1} (classes 0, 1, 2)
 

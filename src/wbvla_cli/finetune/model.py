@@ -26,13 +26,14 @@ Outputs = tuple[torch.Tensor, torch.Tensor, torch.Tensor]  # regression, gripper
 
 
 class ActionDecoder(nn.Module):
-    def __init__(self, d_vla: int, width: int, chunk: int, use_state: bool, heads: int = 4):
+    def __init__(self, d_vla: int, width: int, chunk: int, use_state: bool, heads: int = 4,
+                 state_dim: int = STATE_DIM - GRIPPERS):  # fmt: skip
         super().__init__()
         self.chunk, self.use_state = chunk, use_state
         self.proj = nn.Linear(d_vla, width)
         self.queries = nn.Parameter(torch.randn(1, chunk, width) * 0.02)
         self.attn = nn.MultiheadAttention(width, heads, batch_first=True)
-        self.state = nn.Linear(STATE_DIM, width) if use_state else None
+        self.state = nn.Linear(state_dim, width) if use_state else None
         self.mlp = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, 2 * width), nn.GELU(),
                                  nn.Linear(2 * width, width), nn.GELU())  # fmt: skip
         self.reg = nn.Linear(width, REG_DIM)
@@ -40,7 +41,7 @@ class ActionDecoder(nn.Module):
         self.flags = nn.Linear(width, FLAGS * 3)
 
     def forward(self, states: torch.Tensor, s_t: torch.Tensor | None) -> Outputs:
-        """states (B, S, d_vla), s_t (B, STATE_DIM) normalised -> reg (B, H, REG_DIM), gripper logits
+        """states (B, S, d_vla), s_t (B, state_dim) normalised -> reg (B, H, REG_DIM), gripper logits
         (B, H, GRIPPERS), flag logits (B, H, 3, 3)."""
         kv = self.proj(states)
         q = self.queries.expand(states.shape[0], -1, -1)
@@ -53,7 +54,7 @@ class ActionDecoder(nn.Module):
 
 
 class Actor(nn.Module):
-    """VLA + decoder: images (B, H, W, 3) uint8, instruction ids (B, L), s_t (B, STATE_DIM) normalised."""
+    """VLA + decoder: images (B, H, W, 3) uint8, instruction ids (B, L), s_t (B, state_dim) normalised."""
 
     def __init__(self, vla: nn.Module, decoder: ActionDecoder):
         super().__init__()

@@ -24,6 +24,7 @@ from wbvla_cli.contracts import (
     WholeBodyAction,
 )
 from wbvla_cli.errors import ConfigError
+from wbvla_cli.finetune.data import state_columns
 
 Prediction = tuple[
     np.ndarray, np.ndarray, np.ndarray
@@ -42,6 +43,7 @@ class FinetunedPolicy:
         order = list(self.robot.actuated_joints)
         self.arm_idx = np.array([order.index(j) for j in self.meta["action_layout"]["arm"]])
         self.grip_idx = np.array([order.index(j) for j in self.robot.grippers])
+        self.cols = state_columns(bool(self.meta.get("gripper_state", False)))
         norm = self.meta["normalisation"]
         self.s_mean, self.s_std, self.r_mean, self.r_std = (
             np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std", "reg_mean", "reg_std")
@@ -79,7 +81,7 @@ class FinetunedPolicy:
         state = np.concatenate([q[self.arm_idx], q[self.grip_idx], [obs.proprio.stance_height]]).astype(
             np.float32
         )
-        s = torch.from_numpy((state - self.s_mean) / self.s_std)[None].to(self.device)
+        s = torch.from_numpy(((state - self.s_mean) / self.s_std)[self.cols])[None].to(self.device)
         frame = np.array(obs.head_rgb, dtype=np.uint8)  # a writable copy (wire arrays are read-only)
         img = torch.from_numpy(frame)[None].to(self.device)
         reg, grip, flags = self.actor(img, self.text, s if self.meta["use_state"] else None)

@@ -24,7 +24,7 @@ from torch import nn
 from wbvla_cli.contracts import ARM_DOF, CONTROL_DT, LMO_RATE_HZ, VLA_RATE_HZ
 from wbvla_cli.finetune import model as M
 from wbvla_cli.finetune.config import FinetuneConfig
-from wbvla_cli.finetune.data import Demos, normalisation
+from wbvla_cli.finetune.data import Demos, normalisation, state_columns
 from wbvla_cli.training.distributed import DistContext
 from wbvla_cli.training.loop import StepOutput, adamw, autocast, fit
 from wbvla_cli.vla.model import LatentVLA, VlaArch
@@ -38,10 +38,10 @@ DEFAULT_HEADS = (("mani", 4, 16), ("loco", 4, 16))  # --vla none: the pretrained
 class Encoded:
     """A demonstration set as tensors for batches: normalised state and targets, instruction ids per clip."""
 
-    def __init__(
-        self, demos: Demos, norm: dict[str, list[float]], tokenizer: InstructionTokenizer, chunk: int
-    ):
+    def __init__(self, demos: Demos, norm: dict[str, list[float]], tokenizer: InstructionTokenizer, chunk: int,
+                 gripper_state: bool = False):  # fmt: skip
         self.d, self.chunk = demos, chunk
+        self.cols = state_columns(gripper_state)
         self.s_mean, self.s_std = (np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std"))
         self.r_mean, self.r_std = (np.asarray(norm[k], np.float32) for k in ("reg_mean", "reg_std"))
         self.text = tokenizer(demos.instruction)  # (clips, L)
@@ -50,6 +50,7 @@ class Encoded:
         d = self.d
         images = np.stack([d.frames[c][t] for c, t in idx])
         state = np.stack([(d.state[c][t] - self.s_mean) / self.s_std for c, t in idx]).astype(np.float32)
+        state = state[:, self.cols]
         reg, grip, flags = d.targets(idx, self.chunk)
         reg = (reg - self.r_mean) / self.r_std
         to = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device)  # noqa: E731
@@ -93,8 +94,9 @@ class FinetuneTask:
 @torch.no_grad()
 def evaluate(actor: M.Actor, enc: Encoded, idx: np.ndarray, cfg: FinetuneConfig, device: str,
              batch: int = 64) -> dict[str, float]:  # fmt: skip
-    """Held-out errors of the first action of each chunk, in physical units; the gripper's accuracy overall
-    and on the steps where the demonstration switches it (a closing or an opening within the chunk)."""
+    """Held-out errors of the first action of each chunk, in physical units; the gripper's accuracy on the
+    first action, and at the chunk steps where the demonstration switches it (a closing or an opening: the
+    step that decides a grasp)."""
     actor.eval()
     err = np.zeros(REG_SLICES_N)
     hits = grip_hits = switch_hits = 0.0
@@ -106,13 +108,13 @@ def evaluate(actor: M.Actor, enc: Encoded, idx: np.ndarray, cfg: FinetuneConfig,
         for j, sl in enumerate(REG_SLICES.values()):
             err[j] += diff[:, sl].mean(1).sum()
         hits += float((flags[:, 0].argmax(-1) == flags_t[:, 0]).float().mean(1).sum())
-        right = ((grip[:, 0] > 0) == (grip_t[:, 0] > 0.5)).float()  # (B, GRIPPERS)
-        grip_hits += float(right.mean(1).sum())
-        switching = (grip_t != grip_t[:, :1]).any(
-            1
-        )  # (B, GRIPPERS): this hand's command changes in the chunk
-        switch_hits += float(right[switching].sum())
-        switches += int(switching.sum())
+        right = (grip > 0) == (grip_t > 0.5)  # (B, H, GRIPPERS)
+        grip_hits += float(right[:, 0].float().mean(1).sum())
+        switch = (
+            grip_t[:, 1:] != grip_t[:, :-1]
+        )  # (B, H-1, GRIPPERS): the command changes at chunk step i + 1
+        switch_hits += float(right[:, 1:][switch].float().sum())
+        switches += int(switch.sum())
         n += len(reg)
     actor.train()
     out = {k: float(err[j] / max(n, 1)) for j, k in enumerate(REG_SLICES)}
@@ -153,7 +155,8 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
     peft_model = None
     if not cfg.from_scratch and cfg.lora_rank > 0:
         peft_model = M.add_lora(vla, cfg.lora_rank, cfg.lora_alpha, tuple(cfg.lora_targets))
-    decoder = M.ActionDecoder(arch.width, cfg.decoder_width, cfg.chunk, cfg.use_state)
+    decoder = M.ActionDecoder(arch.width, cfg.decoder_width, cfg.chunk, cfg.use_state,
+                              state_dim=len(state_columns(cfg.gripper_state)))  # fmt: skip
     actor = M.Actor(vla, decoder).to(dist.device)
     # training mode matters: in eval mode with frozen weights torch's encoder layer takes its fused fast path,
     # which reads linear1/linear2 weights directly and would bypass the LoRA layers
@@ -174,7 +177,7 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
         raise ConfigError(
             f"the VLA reads {arch.image_size}px images, the demonstrations hold {demos.image_size}px"
         )
-    enc = Encoded(demos, norm, tokenizer, cfg.chunk)
+    enc = Encoded(demos, norm, tokenizer, cfg.chunk, cfg.gripper_state)
     train_idx, val_all = demos.index("train"), demos.index("val")
     if len(val_all) == 0:  # no held-out clip: score on training steps, said in val.json
         val_all = train_idx
@@ -223,8 +226,10 @@ def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: 
         "tokenizer": "tokenizer.json",
         "action_layout": {"arm": list(robot.arms), "gripper": ["left", "right"],
                           "command": ["s_x", "s_y", "s_psi", "h_star"]},
-        "state_layout": {"arm_joints": list(robot.arms), "gripper_joints": list(robot.grippers),
+        "state_layout": {"arm_joints": list(robot.arms),
+                         **({"gripper_joints": list(robot.grippers)} if cfg.gripper_state else {}),
                          "stance_height": "m"} if cfg.use_state else None,
+        "gripper_state": cfg.gripper_state,
         "rates_hz": {"vla": VLA_RATE_HZ, "lmo": LMO_RATE_HZ}, "control_dt": CONTROL_DT,
         "chunk": cfg.chunk, "ensemble": cfg.ensemble, "use_state": cfg.use_state,
         "decoder_width": cfg.decoder_width, "arch": arch.to_json(), "normalisation": norm,
@@ -261,9 +266,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[M.Actor, Inst
         )
     arch = VlaArch.from_json(meta["arch"])
     vla = LatentVLA(arch)
-    decoder = M.ActionDecoder(
-        arch.width, int(meta["decoder_width"]), int(meta["chunk"]), bool(meta["use_state"])
-    )
+    decoder = M.ActionDecoder(arch.width, int(meta["decoder_width"]), int(meta["chunk"]), bool(meta["use_state"]),
+                              state_dim=len(state_columns(bool(meta["gripper_state"]))))  # fmt: skip
     state = load_file(str(info.artifact("policy.safetensors")), device=device)
     vla.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("vla.")})
     decoder.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("decoder.")})
