@@ -222,3 +222,22 @@ def test_ddp_with_gloo_matches_one_process(vla_run, demo_store, tmp_path):
     init = load_file(str(Path(vla_run) / "vla.safetensors"))
     moved = sum(not np.allclose(wa[f"vla.{k}"], v) for k, v in init.items() if f"vla.{k}" in wa)
     assert moved > 0  # LoRA, merged, changed the trunk it was trained on
+
+
+def test_failed_demonstrations_are_left_out(demo_store, tmp_path):
+    """An episode the operator failed is a recorded failure, not a demonstration: finetune leaves it out."""
+    import shutil
+
+    import h5py
+
+    from wbvla_cli.data.store import ClipStore
+    from wbvla_cli.finetune import data
+
+    copy = tmp_path / "store"
+    shutil.copytree(demo_store, copy)
+    with ClipStore(copy) as st:
+        n, seg = len(st.clips), st.clips[0].segment
+    with h5py.File(copy / "segments" / f"{seg}.h5", "r+") as f:
+        f.attrs["success"] = False
+    d = data.load([str(copy)])
+    assert d.failed == 1 and len(d.frames) == n - 1

@@ -153,6 +153,41 @@ def test_teleop_demonstrations_of_all_tasks_in_one_store(tmp_path):
         assert np.array_equal(a.per_frame(i, "loco_command"), b.per_frame(0, "loco_command"))
 
 
+def test_arm_noise_is_executed_not_recorded():
+    """DART: the offset is held for 5 policy steps and drawn anew, is zero while a gripper is closed."""
+    from wbvla_cli.tasks.demos import ArmNoise
+
+    n = ArmNoise(0.05, np.random.default_rng(0))
+    arm, open_, closed = np.zeros(14), np.zeros(2), np.array([1.0, 0.0])
+    offs = [n(arm, open_) for _ in range(20)]
+    for k in range(0, 20, 5):
+        assert all(np.array_equal(offs[k], offs[j]) for j in range(k, k + 5))
+    assert any(np.abs(o).max() > 0 for o in offs) and any(np.abs(o).max() == 0 for o in offs)
+    assert np.array_equal(n(arm, closed), arm)
+
+
+@pytest.mark.slow
+def test_teleop_with_arm_noise_records_the_operators_corrections(tmp_path):
+    args = ["collect-ego", "--synthetic", "teleop", "--task", "cart-pushing", "--episodes", "1", "--size", "32",
+            "--workers", "1", "--json"]  # fmt: skip
+    gap = {}
+    for noise in ("0", "0.05"):
+        out = _json(run_cli(*args, "--arm-noise", noise, "--runs-root", str(tmp_path / noise)))
+        with ClipStore(out["store"]) as st:
+            # the measured joints follow what was executed; the recorded targets are the operator's
+            gap[noise] = float(
+                np.abs(st.per_frame(0, "arm_joints")[1:] - st.per_frame(0, "arm_targets")[:-1]).mean()
+            )
+            assert float(st.segment_attrs(0)["arm_noise"]) == float(noise)
+    assert gap["0.05"] > 2 * gap["0"], gap
+    p = run_cli_here(
+        "collect-ego", "--synthetic", "loco", "--arm-noise", "0.1", "--runs-root", str(tmp_path / "x")
+    )
+    assert_one_line_error(p, "--arm-noise")
+    p = run_cli_here(*args[:5], "--arm-noise", "2", "--runs-root", str(tmp_path / "x"))
+    assert_one_line_error(p, "--arm-noise")
+
+
 def test_bad_input(tmp_path, lmo_run):
     root = str(tmp_path / "runs")
     p = run_cli_here("eval-sim", "--metric", "tasks", "--task", "box-lodaing", "--runs-root", root)

@@ -59,6 +59,9 @@ collect_ego = c.stage_command(
         Option(None, "--episodes", "--synthetic teleop: episodes to record (default 50).", type=int),
         Option("variant", "--variant", "--synthetic teleop: the task variant (default: default)."),
         Option("executor", "--executor", "--synthetic teleop: kinematic (default) or lmo:RUN."),
+        Option(
+            "arm_noise", "--arm-noise", "--synthetic teleop: arm-target noise (rad) executed, not recorded."
+        ),
         Option("agibot", "--agibot", "An AgiBot World root to import.", type=Path),
         Option(None, "--inspect", "Summarise a clip store (a store, or a collect-ego run).", type=Path),
         Option(None, "--out", "With --inspect: where to write the contact sheet PNG.", type=Path),

@@ -13,7 +13,9 @@ sim = stage_command(
         Option("motion", "--motion", "stand, squat or stand-squat."),
         Option("num_envs", "--num-envs", "Environments simulated together."),
         Option("threads", "--threads", "Simulation threads (--backend mujoco)."),
-        Option("backend", "--backend", "mujoco (C MuJoCo, CPU threads) or warp (MuJoCo Warp: CUDA, else CPU)."),
+        Option(
+            "backend", "--backend", "mujoco (C MuJoCo, CPU threads) or warp (MuJoCo Warp: CUDA, else CPU)."
+        ),
         Option("stand_s", "--stand-seconds", "Standing phase (s)."),
         Option("squat_drop_m", "--squat-drop", "Pelvis drop of the squat (m)."),
         Option("randomize", "--randomize/--no-randomize", "Mild domain randomisation per env."),

@@ -49,6 +49,7 @@ class Demos:
     robot: str
     image_size: int
     stores: list[str] = field(default_factory=list)
+    failed: int = 0  # demonstrations left out: the operator's own episode failed (a recorded failure)
 
     def index(self, split: str) -> np.ndarray:
         """(N, 2) (clip, t) of every step of the clips of ``split``."""
@@ -87,6 +88,9 @@ def load(paths: list[str]) -> Demos:
             d.image_size = st.height
             for ci in clips:
                 a = st.segment_attrs(ci)
+                if not bool(a.get("success", True)):  # a failed demonstration teaches the failure
+                    d.failed += 1
+                    continue
                 robot = str(a.get("robot", ""))
                 if d.robot and robot != d.robot:
                     raise ConfigError(f"store {st.path} holds demonstrations of robot '{robot}', the others of "

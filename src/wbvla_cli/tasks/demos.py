@@ -45,6 +45,28 @@ class TeleopConfig:
     executor: str = "kinematic"
     robot: str = "x2"
     size: int = 128
+    arm_noise: float = 0.0  # rad: std of the arm-target noise executed (not recorded), DART
+
+
+class ArmNoise:
+    """Noise on the executed arm targets while the grippers are open (the approaches), held for ``hold``
+    policy steps and then drawn anew (half the holds clean), so the recorded operator corrects deviations the
+    way a policy will meet them (DART, Laskey et al. 2017): the demonstrations then cover the states a slightly
+    wrong policy visits on its way to a grasp."""
+
+    def __init__(self, std: float, rng: np.random.Generator, hold: int = 5):
+        self.std, self.rng, self.hold = float(std), rng, int(hold)
+        self.k, self.offset = 0, np.zeros(0)
+
+    def __call__(self, arm: np.ndarray, grip: np.ndarray) -> np.ndarray:
+        if (np.asarray(grip) >= 0.5).any():  # holding (or closing on) an object: the operator's hands are steady
+            self.k, self.offset = 0, np.zeros(arm.shape)
+            return arm
+        if self.k % self.hold == 0:
+            on = self.rng.random() < 0.5
+            self.offset = self.rng.normal(0.0, self.std, arm.shape) if on else np.zeros(arm.shape)
+        self.k += 1
+        return arm + self.offset
 
 
 class TeleopGenerator:
@@ -89,9 +111,14 @@ class TeleopGenerator:
             rows["arm_joints"].append(obs.joint_pos[world.arms])
 
         try:
+            noise = (
+                ArmNoise(cfg.arm_noise, np.random.default_rng([self.seed, episode, 1]))
+                if cfg.arm_noise
+                else None
+            )
             result = run_episode(task, world, ScriptedTeleop(task), executors.make(cfg.executor, self.robot),
                                  variant=cfg.variant, seed=self.seed, episode=episode, image_size=cfg.size,
-                                 recorder=record)  # fmt: skip
+                                 recorder=record, perturb=noise)  # fmt: skip
         finally:
             world.close()
         n = len(rows["frames"])
@@ -118,6 +145,7 @@ class TeleopGenerator:
                 "task": task.name,
                 "variant": cfg.variant,
                 "executor": cfg.executor,
+                "arm_noise": float(cfg.arm_noise),
                 "episode": int(episode),
                 "success": bool(result.success),
                 "reason": result.reason,
@@ -161,7 +189,7 @@ def _generator(settings: dict[str, Any], seed: int) -> TeleopGenerator:
 
 def _settings(cfg) -> dict[str, Any]:
     return {"task": cfg.task, "variant": cfg.variant, "executor": cfg.executor, "robot": cfg.robot,
-            "size": cfg.size}  # fmt: skip
+            "size": cfg.size, "arm_noise": cfg.arm_noise}  # fmt: skip
 
 
 def _check(cfg) -> None:

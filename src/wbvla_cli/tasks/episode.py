@@ -143,8 +143,11 @@ def run_episode(
     video: Callable[[TaskWorld], None] | None = None,
     hold_s: float = 0.3,
     max_drop: float = MAX_DROP,
+    perturb: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> EpisodeResult:
-    """Run one episode to success, failure or the layout's time limit."""
+    """Run one episode to success, failure or the layout's time limit. ``perturb`` (arm targets -> arm
+    targets, gripper closures -> arm targets) changes what is executed after the action is recorded: demonstrations with injected noise, whose
+    labels are the operator's corrections (DART)."""
     executor.reset(world)
     privileged = bool(getattr(policy, "privileged", False))
     if privileged:
@@ -181,6 +184,8 @@ def run_episode(
             recorder(obs, arm, grip, cmd, flags.copy())
         if video is not None:
             video(world)
+        if perturb is not None:
+            arm = np.clip(perturb(arm, grip), world.q_lower[world.arms], world.q_upper[world.arms])
         world.set_upper_body(arm, grip)
         for _ in range(inner):
             executor.step(cmd)
