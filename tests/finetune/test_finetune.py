@@ -241,3 +241,13 @@ def test_failed_demonstrations_are_left_out(demo_store, tmp_path):
         f.attrs["success"] = False
     d = data.load([str(copy)])
     assert d.failed == 1 and len(d.frames) == n - 1
+
+
+def test_grip_lead_labels_closings_early_and_leaves_openings():
+    from wbvla_cli.finetune.data import lead_closings
+
+    g = np.array([[0, 0], [0, 0], [0, 0], [1, 0], [1, 0], [0, 0], [0, 1]], np.float32)
+    out = lead_closings(g, 2)
+    assert out[:, 0].tolist() == [0, 1, 1, 1, 1, 0, 0]  # the closing at step 3 from step 1; the opening stays
+    assert out[:, 1].tolist() == [0, 0, 0, 0, 1, 1, 1]
+    assert np.array_equal(lead_closings(g, 0), g)

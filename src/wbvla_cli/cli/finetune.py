@@ -34,6 +34,7 @@ finetune = stage_command(
         Option("ensemble", "--ensemble", "Temporal-ensembling decay m: weights exp(-m * age)."),
         Option("decoder_width", "--decoder-width", "Width of the action decoder."),
         Option("grip_weight", "--grip-weight", "Weight of the gripper open/closed cross-entropy."),
+        Option("grip_lead", "--grip-lead", "Label each gripper closing this many 10 Hz steps early."),
         Option("flag_weight", "--flag-weight", "Weight of the locomotion-flag cross-entropy."),
         Option("steps", "--steps", "Optimiser steps."),
         Option("minutes", "--minutes", "Stop after this many minutes."),

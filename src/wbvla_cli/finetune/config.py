@@ -23,6 +23,9 @@ class FinetuneConfig:
     decoder_width: int = 128
     flag_weight: float = 1.0  # weight of the locomotion-flag cross-entropy beside the L1 regression
     grip_weight: float = 1.0  # weight of the gripper open/closed cross-entropy
+    grip_lead: int = (
+        0  # label each gripper closing this many 10 Hz steps early (the command leads the contact)
+    )
     # the VLA's architecture when --vla none (otherwise the pretrained run's)
     width: int = 192
     depth: int = 4
@@ -66,6 +69,8 @@ class FinetuneConfig:
                 raise ConfigError(f"--{name.replace('_', '-')} must be at least 1")
         if self.lora_rank < 0:
             raise ConfigError("--lora-rank must be >= 0 (0: full finetuning)")
+        if not 0 <= self.grip_lead <= 10:
+            raise ConfigError(f"--grip-lead must lie in [0, 10] steps (got {self.grip_lead})")
         if self.ensemble < 0:
             raise ConfigError("--ensemble must be >= 0")
         if self.lr <= 0:

@@ -69,8 +69,20 @@ class Demos:
         return reg, grip, fl
 
 
-def load(paths: list[str]) -> Demos:
-    """Every task clip of the stores, checked for the action layout, one robot and one image size."""
+def lead_closings(grip: np.ndarray, lead: int) -> np.ndarray:
+    """(T, GRIPPERS) 0/1 commands with each closing moved ``lead`` steps earlier (openings stay)."""
+    out = grip.copy()
+    if lead <= 0:
+        return out
+    for k in range(grip.shape[1]):
+        for t in np.flatnonzero((grip[1:, k] > 0.5) & (grip[:-1, k] < 0.5)) + 1:
+            out[max(0, t - lead) : t, k] = 1.0
+    return out
+
+
+def load(paths: list[str], grip_lead: int = 0) -> Demos:
+    """Every task clip of the stores, checked for the action layout, one robot and one image size;
+    ``grip_lead``: each gripper closing is labelled that many 10 Hz steps early (:func:`lead_closings`)."""
     from wbvla_cli.data.store import ClipStore
 
     d = Demos([], [], [], [], [], [], [], [], robot="", image_size=0)
@@ -120,7 +132,7 @@ def load(paths: list[str]) -> Demos:
                 d.state.append(np.concatenate([arrays["arm_joints"][:n], arrays["joint_pos"][:n, grip_idx],
                                                arrays["stance_height"][:n]], 1))  # fmt: skip
                 d.reg.append(np.concatenate([arrays["arm_targets"][:n], cmd[:, 3:4]], 1))
-                d.grip.append((arrays["gripper"][:n] >= 0.5).astype(np.float32))
+                d.grip.append(lead_closings((arrays["gripper"][:n] >= 0.5).astype(np.float32), grip_lead))
                 d.flags.append((np.clip(np.round(cmd[:, :3]), -1, 1) + 1).astype(np.int64))
                 d.instruction.append(str(st.clips[ci].instruction or a.get("instruction", "")))
                 d.task.append(str(a.get("task", "")))

@@ -46,7 +46,7 @@ class FinetuneStage(Stage[FinetuneConfig]):
 
         vla = check_vla(cfg)
         paths = [str(resolve_store_path(d)) for d in cfg.data]
-        demos = load(paths)
+        demos = load(paths, cfg.grip_lead)
         registry.get(demos.robot)  # a robot wbvla knows (its arm layout names the action)
         if vla is not None and vla["image_size"] != demos.image_size:
             raise ConfigError(f"the VLA {cfg.vla} reads {vla['image_size']}px images, the demonstrations hold "
