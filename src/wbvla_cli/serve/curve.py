@@ -101,7 +101,7 @@ class ServerCurve:
         self.auth.stop()
 
 
-def apply_client(sock: zmq.Socket, directory: str | Path) -> None:
+def apply_client(sock: zmq.Socket, directory: str | os.PathLike) -> None:
     """The client's half: its key pair and the server's public key on the socket (before connect)."""
     import zmq.auth
 

@@ -59,7 +59,7 @@ class ArmNoise:
         self.k, self.offset = 0, np.zeros(0)
 
     def __call__(self, arm: np.ndarray, grip: np.ndarray) -> np.ndarray:
-        if (np.asarray(grip) >= 0.5).any():  # holding (or closing on) an object: the operator's hands are steady
+        if (np.asarray(grip) >= 0.5).any():  # holding or closing on an object: steady hands
             self.k, self.offset = 0, np.zeros(arm.shape)
             return arm
         if self.k % self.hold == 0:
