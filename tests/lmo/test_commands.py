@@ -126,3 +126,13 @@ def test_command_sampler_uniform_goal_and_velocity_mode_ranges():
     cmd = v.observation[:, :3]
     assert (np.abs(cmd) <= np.array([0.5, 0.4, 0.6])).all()
     assert len(np.unique(cmd[:, 0])) > 100  # continuous
+
+
+def test_command_sampler_axis_weights_set_how_often_each_axis_moves():
+    rng = np.random.default_rng(2)
+    cfg = CommandConfig(goal="fixed", p_still=0.0, p_single_axis=1.0, axis_weights=(1.0, 0.0, 3.0))
+    s = CommandSampler(4000, cfg, DT, 0.74, rng)
+    s.resample(np.arange(4000))
+    on = s.flags != 0
+    assert (on.sum(axis=1) == 1).all() and not on[:, 1].any()  # one axis each, never lateral
+    assert on[:, 2].mean() == pytest.approx(0.75, abs=0.03)

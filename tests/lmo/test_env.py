@@ -190,6 +190,27 @@ def test_example_config_builds_both_stages():
     assert s2.weights()["direction"] == -1.0 and s1.weights()["direction"] == 0.0
 
 
+@pytest.mark.parametrize("leg", ["reference", "reference_sweep", "reference_push", "reference_settle"])
+def test_reference_leg_configs_validate(leg):
+    """Each leg of the reference controllers' record is a config that still builds and validates."""
+    from pathlib import Path
+
+    from wbvla_cli.config import build, load_file
+
+    ex = Path(__file__).resolve().parents[2] / "examples" / f"train_lmo_{leg}.yaml"
+    d = load_file(ex)
+    if d.get("stages") == [2]:  # a Stage II leg continues an earlier one (--init, as its header says)
+        d["init"] = "reference/train-lmo/x2-lmo"
+    cfg = build(TrainLmoConfig, d)
+    for stage in cfg.stages:
+        env_cfg = cfg.env_config(stage)
+        env_cfg.validate()
+    if leg == "reference_settle":
+        w = env_cfg.weights()
+        assert w["track_position"] == 1.0 and w["track_heading"] == 1.0
+        assert env_cfg.commands.axis_weights == (0.3, 0.35, 0.35)
+
+
 def test_user_spec_robot_without_arms(tmp_path):
     from tests.robots.test_robots import _user_spec
 
@@ -324,3 +345,33 @@ def test_recovery_stepping_runs_the_clock_at_a_zero_command_when_pushed_and_the_
             and not np.abs(plain.get_observations()["policy"][:, clock].numpy()).any()
         )
     assert ran.all()  # every pushed robot stepped to recover
+
+
+def test_anchor_integrates_the_reference_and_holds_the_spot_at_a_zero_command():
+    """The stop-and-settle terms: at a forward command the anchor runs ahead of a robot that does not walk
+    (zero actions) until the leash, and the position term drops; at a zero command it stays on the spot."""
+    from wbvla_cli.lmo.env import ANCHOR_LEASH_M
+
+    weights = {"track_position": 1.0, "track_heading": 1.0}
+    fwd = {"p_still": 0.0, "p_single_axis": 1.0, "axis_weights": [1.0, 0.0, 0.0], "move_s": [30.0, 30.0],
+           "p_squat": 0.0}  # fmt: skip
+    env = make_env(n=4, dr={"enabled": False}, arms={"mode": "default"}, reward_weights=weights, commands=fwd)
+    assert env.anchor_on and not make_env(n=2).anchor_on  # off unless weighted
+    env.commands.steps_left[:] = 1  # leave the initial still segment now
+    err = []
+    for _ in range(200):
+        _, _, done, ex = env.step(torch.zeros(4, env.num_actions))
+        assert not done.any()
+        d = env.anchor_xy - env.sim.qpos[:, :2]
+        err.append(np.linalg.norm(d, axis=1))
+    assert (env.commands.flags[:, 0] != 0).all()
+    err = np.array(err)
+    assert err[-1].min() == pytest.approx(ANCHOR_LEASH_M, abs=1e-6)  # ran ahead, held at the leash
+    assert (np.diff(err[:60], axis=0) >= -1e-6).all()  # monotone while the reference speeds up
+    still = {"p_still": 1.0, "still_s": [30.0, 30.0], "p_squat": 0.0}
+    calm = make_env(
+        n=4, dr={"enabled": False}, arms={"mode": "default"}, reward_weights=weights, commands=still
+    )
+    for _ in range(50):
+        calm.step(torch.zeros(4, calm.num_actions))
+    assert np.linalg.norm(calm.anchor_xy - calm.sim.qpos[:, :2], axis=1).max() < 0.05

@@ -186,11 +186,21 @@ def test_compute_sums_weighted_dt_scaled_terms_and_skips_zero_weights():
 
 def test_paper_table_weights():
     w1, w2 = R.stage_weights(1), R.stage_weights(2)
-    # the paper's table covers every term but the gait clock's two (a wbvla addition, off by default)
-    assert set(w1) | set(R.GAIT_WEIGHTS) == set(R.TERMS) and not set(w1) & set(R.GAIT_WEIGHTS)
+    # the paper's table covers every term but wbvla's additions: the gait clock's two and the anchor's two
+    extra = set(R.GAIT_WEIGHTS) | set(R.ANCHOR_WEIGHTS)
+    assert set(w1) | extra == set(R.TERMS) and not set(w1) & extra
+    assert all(w == (0.0, 0.0) for w in R.ANCHOR_WEIGHTS.values())  # off unless a config weights them
     assert (w1["track_lin_x"], w2["track_lin_x"]) == (1.5, 1.8)
     assert (w1["lin_vel_z"], w2["lin_vel_z"]) == (-0.5, -0.75)
     assert (w1["stand_still"], w2["stand_still"]) == (-0.05, -0.1)
     assert (w1["roll_action_zero"], w2["roll_action_zero"]) == (-0.05, -0.1)
     assert w1["direction"] == 0.0 and w2["direction"] < 0
     assert w1["dof_acc"] == pytest.approx(-2.5e-7)
+
+
+def test_anchor_terms_score_the_offset_from_the_integrated_reference():
+    s = state(pos_err=np.array([[0.1, 0.0], [0.0, 0.0]]), yaw_err=np.array([0.0, 0.3]))
+    np.testing.assert_allclose(R.track_position(s, P), [math.exp(-20.0 * 0.01), 1.0])
+    np.testing.assert_allclose(R.track_heading(s, P), [1.0, math.exp(-10.0 * 0.09)])
+    # an environment without an anchor pays nothing
+    assert not R.track_position(state(), P).any() and not R.track_heading(state(), P).any()

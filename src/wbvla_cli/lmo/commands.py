@@ -134,6 +134,8 @@ class CommandConfig:
     p_single_axis: float = 0.8
     p_squat: float = 0.25
     squat_drop_m: tuple[float, float] = (0.0, 0.15)
+    # discrete: how often x, y or yaw is a segment's (first) axis, relative weights
+    axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
 class CommandSampler:
@@ -176,7 +178,8 @@ class CommandSampler:
             goal = np.abs(cmd)
         else:
             flags = np.zeros((n, 3))
-            axis = rng.integers(0, 3, size=n)
+            w = np.asarray(c.axis_weights, dtype=np.float64)
+            axis = rng.integers(0, 3, size=n) if np.all(w == w[0]) else rng.choice(3, size=n, p=w / w.sum())
             flags[np.arange(n), axis] = rng.choice([-1.0, 1.0], size=n)
             combo = rng.random(n) >= c.p_single_axis
             extra = rng.choice([-1.0, 0.0, 1.0], size=(n, 3))

@@ -232,6 +232,11 @@ class LmoEnvConfig:
             self.commands.goal in ("uniform", "fixed"),
             f"commands.goal must be uniform or fixed (got {self.commands.goal!r})",
         )
+        aw = self.commands.axis_weights
+        require(
+            len(aw) == 3 and all(x >= 0 for x in aw) and sum(aw) > 0,
+            f"commands.axis_weights must be three weights >= 0, not all 0 (got {list(aw)})",
+        )
         require(0 < self.shaping.smoothing <= 1, "shaping.smoothing must lie in (0, 1]")
         require(self.shaping.alpha > 0, "shaping.alpha must be > 0")
         self.dr.validate()

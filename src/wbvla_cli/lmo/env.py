@@ -36,7 +36,7 @@ from wbvla_cli.lmo.arm_motion import (
     generate_library,
     read_clip_file,
 )
-from wbvla_cli.lmo.commands import CommandSampler, ReferenceShaper, SegmentTracker
+from wbvla_cli.lmo.commands import CommandSampler, ReferenceShaper, SegmentTracker, wrap_angle
 from wbvla_cli.lmo.config import LmoEnvConfig
 from wbvla_cli.lmo.runtime import GaitReference, RecoveryLatch
 from wbvla_cli.lmo.symmetry import Mirror, joint_mirror
@@ -55,6 +55,10 @@ def default_clip_library(robot: RobotSpec, model: mujoco.MjModel, seed: int = 0)
     default = robot.default_vector()[arms]
     rng = np.array([model.jnt_range[model.joint(j).id] for j in robot.arms])
     return generate_library(default, rng[:, 0], rng[:, 1], seed=seed)
+
+
+ANCHOR_LEASH_M = 0.5  # the anchor stays within this of the base: an error beyond it earns nothing anyway
+ANCHOR_LEASH_RAD = 0.6
 
 
 class LmoEnv(VecEnv):
@@ -178,6 +182,11 @@ class LmoEnv(VecEnv):
         self.air_time = np.zeros((self.num_envs, 2))
         self.v_ref = np.zeros((self.num_envs, 3))
         self.h_ref = np.full(self.num_envs, self.h_nom)
+        # the anchor: where the shaped reference, integrated from the last reset, puts the base (world xy and
+        # heading), kept within a leash of the base; read by the stop-and-settle terms when they are weighted
+        self.anchor_on = bool({"track_position", "track_heading"} & set(self.weights))
+        self.anchor_xy = np.zeros((self.num_envs, 2))
+        self.anchor_yaw = np.zeros(self.num_envs)
         self.gait_on = cfg.gait_period_s > 0
         self.phase = self.rng.uniform(0.0, 1.0, self.num_envs)  # gait clock, strides
         self.stance_ref = np.ones((self.num_envs, 2), dtype=bool)
@@ -277,6 +286,7 @@ class LmoEnv(VecEnv):
         self.v_ref, self.h_ref = v_ref, h_ref
         speed = np.linalg.norm(st["lin_vel"][:, :2], axis=1) + np.abs(st["ang_vel"][:, 2])
         _, j_dir = self.segments.step(flags, st["yaw"], speed)
+        pos_err, yaw_err = self._advance_anchor(st, v_ref) if self.anchor_on else (None, None)
         moving = np.any(flags != 0, axis=1)
         if self.gait_on:
             self.phase = (self.phase + self.dt / cfg.gait_period_s) % 1.0
@@ -309,7 +319,7 @@ class LmoEnv(VecEnv):
             action_prev2=self.actions_prev2, foot_contact=contact, first_contact=first, air_time=air_at_touchdown,
             foot_z=st["foot_z"], foot_vel=foot_vel, foot_force=st["foot_force"], foot_corner_z=st["corner_z"],
             foot_y=st["foot_y"], foot_toe_heel_y=st["toe_heel_y"], knee_y=st["knee_y"], j_dir=j_dir,
-            stance_ref=self.stance_ref if self.gait_on else None,
+            stance_ref=self.stance_ref if self.gait_on else None, pos_err=pos_err, yaw_err=yaw_err,
         )  # fmt: skip
         reward, terms = R.compute(rs, cfg.reward_params, self.weights)
         self.qd_prev = st["qd_leg"]
@@ -349,6 +359,24 @@ class LmoEnv(VecEnv):
         return self._obs, torch.from_numpy(reward.astype(np.float32)), torch.from_numpy(done), extras
 
     # ------------------------------------------------------------------ pieces
+    def _advance_anchor(self, st: dict[str, np.ndarray], v_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Integrate the reference one step (planar velocity in the reference's own heading frame) and return
+        (anchor - base) in the base's heading frame (N, 2) and the heading offset (N,), each within its leash."""
+        self.anchor_yaw += v_ref[:, 2] * self.dt
+        c, s_ = np.cos(self.anchor_yaw), np.sin(self.anchor_yaw)
+        self.anchor_xy[:, 0] += (c * v_ref[:, 0] - s_ * v_ref[:, 1]) * self.dt
+        self.anchor_xy[:, 1] += (s_ * v_ref[:, 0] + c * v_ref[:, 1]) * self.dt
+        base, yaw = st["base_pos"][:, :2], st["yaw"]
+        d = self.anchor_xy - base
+        leash = ANCHOR_LEASH_M / np.maximum(np.linalg.norm(d, axis=1), ANCHOR_LEASH_M)
+        d *= leash[:, None]
+        self.anchor_xy = base + d
+        dyaw = np.clip(wrap_angle(self.anchor_yaw - yaw), -ANCHOR_LEASH_RAD, ANCHOR_LEASH_RAD)
+        self.anchor_yaw = yaw + dyaw
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        local = np.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1]], axis=1)
+        return local, dyaw
+
     def _push_wrenches(self, ep: np.ndarray, done: np.ndarray) -> None:
         """Start a torso wrench where a push is due, hold it for push_duration_s, then clear it."""
         dr = self.dr_cfg
@@ -506,6 +534,11 @@ class LmoEnv(VecEnv):
         self._ep[torch.as_tensor(ids)] = 0
         self.v_ref[ids] = 0.0
         self.h_ref[ids] = self.h_nom
+        if self.anchor_on:
+            b = self.scene.base_qpos_adr
+            w, x, y, z = sim.qpos[ids, b + 3 : b + 7].T
+            self.anchor_xy[ids] = sim.qpos[ids, b : b + 2]
+            self.anchor_yaw[ids] = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
     def _readings(
         self, ids: np.ndarray | None = None, st: dict[str, np.ndarray] | None = None

@@ -75,6 +75,10 @@ class RewardState:
     knee_y: np.ndarray  # (N, 2) lateral knee position, base frame
     j_dir: np.ndarray  # (N,) J_dir charged this step (0 when no segment ended)
     stance_ref: np.ndarray | None = None  # (N, 2) bool: the gait clock's expected contact (None: no clock)
+    # where the integrated reference says the base should be, minus where it is (LmoEnv's anchor): planar in
+    # m (N, 2), heading in rad (N,); None where the environment keeps no anchor
+    pos_err: np.ndarray | None = None
+    yaw_err: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,8 @@ class RewardParams:
     contact_force_n: float = 500.0
     stumble_ratio: float = 3.0
     swing_height_m: float = 0.08  # gait clock: the sole height a swing foot should reach
+    track_k_pos: float = 20.0  # anchor terms: exp(-k e^2), e in m (0.1 m: 0.82, 0.3 m: 0.16)
+    track_k_heading: float = 10.0  # e in rad (0.1 rad: 0.90, 0.3 rad: 0.41)
 
 
 S = RewardState
@@ -268,6 +274,22 @@ def direction(s: S, p: P) -> np.ndarray:
     return s.j_dir
 
 
+# ------------------------------------------------------------------ stop-and-settle (wbvla's additions)
+def track_position(s: S, p: P) -> np.ndarray:
+    """Position of the base against the integrated reference (the anchor): covering the commanded distance,
+    stopping where the reference stops, and returning to the spot after a push at a zero command."""
+    if s.pos_err is None:
+        return np.zeros(len(s.base_height))
+    return np.exp(-p.track_k_pos * np.sum(s.pos_err**2, axis=1))
+
+
+def track_heading(s: S, p: P) -> np.ndarray:
+    """Heading against the integrated yaw reference: turning as far as commanded, holding it otherwise."""
+    if s.yaw_err is None:
+        return np.zeros(len(s.base_height))
+    return np.exp(-p.track_k_heading * s.yaw_err**2)
+
+
 TERMS: dict[str, Callable[[S, P], np.ndarray]] = {
     f.__name__: f
     for f in (
@@ -278,7 +300,7 @@ TERMS: dict[str, Callable[[S, P], np.ndarray]] = {
         foot_slip, foot_stumble, gait_contact, swing_height,
         action_rate, action_smoothness, joint_power, torques, feet_contact_forces, contact_momentum,
         action_vanish, roll_action_zero,
-        stand_still, joint_tracking_error, direction,
+        stand_still, joint_tracking_error, direction, track_position, track_heading,
     )
 }  # fmt: skip
 
@@ -325,8 +347,13 @@ GAIT_WEIGHTS: dict[str, tuple[float, float]] = {
     "gait_contact": (0.6, 0.6),
     "swing_height": (-20.0, -20.0),
 }
-if set(PAPER_WEIGHTS) | set(GAIT_WEIGHTS) != set(TERMS):  # pragma: no cover - a module invariant
-    raise RuntimeError("PAPER_WEIGHTS, GAIT_WEIGHTS and TERMS name different reward terms")
+# wbvla's stop-and-settle terms (docs/lmo.md): off unless a config weights them (reward_weights)
+ANCHOR_WEIGHTS: dict[str, tuple[float, float]] = {
+    "track_position": (0.0, 0.0),
+    "track_heading": (0.0, 0.0),
+}
+if set(PAPER_WEIGHTS) | set(GAIT_WEIGHTS) | set(ANCHOR_WEIGHTS) != set(TERMS):  # pragma: no cover
+    raise RuntimeError("PAPER_WEIGHTS, GAIT_WEIGHTS, ANCHOR_WEIGHTS and TERMS name different reward terms")
 
 
 def stage_weights(stage: int) -> dict[str, float]:
