@@ -10,6 +10,8 @@ Both servers run in their own process, as on a robot (the VLA on its workstation
   a fixed chunk (inference excluded). The two alternate request by request, so machine noise falls on both
   alike. ``overhead_ratio`` = our p50 / raw p50 (target <= 1.3); ``rtt_p99_ms`` ours (target <= 2 ms).
 - the 50 Hz robot loop on a robot without physics for --loop-seconds: |period - 20 ms| p99 (target <= 2 ms).
+- ``protocol_cpu_us``: the protocol's own CPU time per request (encode, decode and validate, reply), measured
+  in this process without sockets: what the overhead over raw pyzmq is made of.
 - the watchdog: the server process is killed mid-stream; the time from the last reply's due time (last reply +
   100 ms) to the safe-stand command (target <= 100 ms + one 20 ms period).
 """
@@ -80,6 +82,34 @@ def raw_server(endpoints, reply_bytes: int) -> None:
     while True:  # the same socket calls as ours, without the protocol
         parts = router.recv_multipart(copy=False)
         router.send_multipart([parts[0], reply], zmq.NOBLOCK)
+
+
+def protocol_cpu_us(obs: dict, joints: int, n: int = 2000) -> dict[str, float]:
+    """Per-request CPU time (us) of the protocol's own work, in this process without sockets: the client's
+    encoding, the server's decoding, validation and reply, the client's decoding of the reply."""
+    from wbvla_cli.serve import wire
+    from wbvla_cli.serve.server import PolicyServer
+
+    srv = PolicyServer(FixedPolicy(SIZE), "tcp://127.0.0.1:0")
+    srv.handle(wire.encode({"kind": "reset", "start": _start()}))
+    msg = {"kind": "act", "id": 1, "obs": obs}
+    frames = wire.encode(msg)
+    reply = srv.handle(frames)
+    assert reply["ok"], reply
+    rf = wire.encode(reply)
+    parts = {"encode_request": lambda: wire.encode(msg), "server_handle": lambda: srv.handle(frames),
+             "encode_reply": lambda: wire.encode(reply), "decode_reply": lambda: wire.decode(rf)}  # fmt: skip
+    out = {}
+    for name, f in parts.items():
+        for _ in range(200):
+            f()
+        t0 = time.perf_counter()
+        for _ in range(n):
+            f()
+        out[name] = round((time.perf_counter() - t0) / n * 1e6, 1)
+    srv.close()
+    out["total"] = round(sum(out.values()), 1)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -159,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         "rtt_p99_ms": _pct(ours, 99), "overhead_ratio": round(float(np.median(ours) / np.median(raw)), 3),
         "loop_jitter_p99_ms": round(float(np.percentile(jitter, 99)), 3),
         "watchdog_past_due_ms": None if reaction is None else round(reaction, 1),
+        "protocol_cpu_us": protocol_cpu_us(obs, joints),
         "targets": {"overhead_ratio": 1.3, "rtt_p99_ms": 2.0, "loop_jitter_p99_ms": 2.0,
                     "watchdog_past_due_ms": 120.0},
     }  # fmt: skip

@@ -149,6 +149,16 @@ class WholeBodyAction:
         )
         return out
 
+    @staticmethod
+    def stack_wire(actions: Sequence[WholeBodyAction], dtype: Any = np.float64) -> np.ndarray:
+        """(len(actions), WIRE_DIM): each action's :meth:`to_wire` as one row, in one pass per field."""
+        out = np.empty((len(actions), WIRE_DIM), dtype)
+        if len(actions):
+            out[:, :ARM_DOF] = [a.arm for a in actions]
+            out[:, ARM_DOF : ARM_DOF + GRIPPERS] = [a.gripper for a in actions]
+            out[:, ARM_DOF + GRIPPERS :] = [a.command for a in actions]
+        return out
+
     @classmethod
     def from_wire(cls, v: Any) -> WholeBodyAction:
         a = np.asarray(v, dtype=np.float64)

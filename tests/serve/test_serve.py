@@ -84,6 +84,20 @@ def test_wire_round_trips_arrays_and_refuses_bad_ones():
     ):
         with pytest.raises(wire.WireError, match=fragment):
             wire.decode(bad)
+    # checked layouts are remembered (a robot sends the same few every tick), boundedly, and a remembered
+    # layout never lets a different, bad one through
+    for n in range(300):
+        wire.decode([msgpack.packb({"a": {"__nd__": ["<f4", [n], b"\0" * 4 * n]}})])
+    assert len(wire._LAYOUTS) <= wire._MAX_LAYOUTS
+    for bad in (
+        ["<f4", [-3], b""],
+        ["<f4", [3.0], b"\0" * 12],
+        ["<f8", [2, 2], b"\0" * 16],
+        [["<f4"], [1], b"\0" * 4],
+    ):
+        with pytest.raises(wire.WireError, match="array"):
+            wire.decode([msgpack.packb({"a": {"__nd__": bad}})])
+    assert not wire.decode([msgpack.packb({"a": {"__nd__": ["<f4", [3], b"\0" * 12]}})])["a"].flags.writeable
 
 
 def test_the_mac_covers_every_frame_and_where_frames_are_cut():

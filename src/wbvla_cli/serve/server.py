@@ -137,7 +137,7 @@ class PolicyServer:
         return {
             "t_obs": o["time"],
             "action": action.to_wire(),
-            "chunk": np.array([a.to_wire() for a in chunk], np.float32),
+            "chunk": WholeBodyAction.stack_wire(chunk, np.float32),
             "timing": {"queue_ms": (t0 - t_recv) * 1e3, "infer_ms": self.last_infer_ms},
         }  # fmt: skip
 

@@ -43,13 +43,15 @@ def encode(obj: Any) -> list[Any]:
 
     def default(o: Any) -> Any:
         if isinstance(o, np.ndarray):
-            a = np.ascontiguousarray(o)
-            if a.dtype.str not in DTYPES:
+            a = o if o.flags.c_contiguous else np.ascontiguousarray(o)
+            ds = a.dtype.str
+            if ds not in DTYPES:
                 a = a.astype(np.float32 if a.dtype.kind == "f" else np.int64)
+                ds = a.dtype.str
             if a.nbytes > INLINE_BYTES and len(extra) < MAX_FRAMES - 1:
                 extra.append(a)
-                return {"__nd__": [a.dtype.str, list(a.shape), len(extra)]}
-            return {"__nd__": [a.dtype.str, list(a.shape), a.tobytes()]}
+                return {"__nd__": [ds, list(a.shape), len(extra)]}
+            return {"__nd__": [ds, list(a.shape), a.tobytes()]}
         if isinstance(o, np.generic):
             return o.item()
         raise TypeError(f"cannot send a {type(o).__name__}")
@@ -58,16 +60,34 @@ def encode(obj: Any) -> list[Any]:
 
 
 _ITEMSIZE = {k: np.dtype(v).itemsize for k, v in DTYPES.items()}
+_NP_DTYPE = {k: np.dtype(v) for k, v in DTYPES.items()}
+# (dtype, shape) pairs already checked -> (numpy dtype, byte length): a robot sends the same few every tick,
+# so the per-array checks run once per layout; bounded, so hostile layouts cannot grow it
+_LAYOUTS: dict[tuple[Any, ...], tuple[np.dtype, int]] = {}
+_MAX_LAYOUTS = 64
+
+
+def _layout(dtype: Any, shape: Any) -> tuple[np.dtype, int]:
+    if type(shape) is list and len(shape) <= 4 and all(type(s) is int for s in shape):  # hashable, small
+        key = (dtype, *shape)
+        hit = _LAYOUTS.get(key) if type(dtype) is str else None
+        if hit is not None:
+            return hit
+    if type(dtype) is not str or dtype not in DTYPES:
+        raise WireError(f"array dtype {str(dtype)[:40]!r} not allowed (one of {', '.join(DTYPES)})")
+    if type(shape) is not list or len(shape) > 4 or not all(type(s) is int and s >= 0 for s in shape):
+        raise WireError(f"array shape {str(shape)[:60]} is not a list of at most 4 non-negative ints")
+    out = (_NP_DTYPE[dtype], math.prod(shape) * _ITEMSIZE[dtype])
+    if len(_LAYOUTS) < _MAX_LAYOUTS:
+        _LAYOUTS[(dtype, *shape)] = out
+    return out
 
 
 def _array(spec: Any, frames: Frames, used: set[int]) -> np.ndarray:
     if type(spec) is not list or len(spec) != 3:
         raise WireError("an array is [dtype, shape, data]")
     dtype, shape, data = spec
-    if dtype not in DTYPES:
-        raise WireError(f"array dtype {dtype!r} not allowed (one of {', '.join(DTYPES)})")
-    if type(shape) is not list or len(shape) > 4 or not all(type(s) is int and s >= 0 for s in shape):
-        raise WireError(f"array shape {shape!r} is not a list of at most 4 non-negative ints")
+    np_dtype, want = _layout(dtype, shape)
     if type(data) is int:
         if not 1 <= data < len(frames) or data in used:
             raise WireError(f"array frame {data} is not an unused frame of this message")
@@ -75,10 +95,9 @@ def _array(spec: Any, frames: Frames, used: set[int]) -> np.ndarray:
         data = frames[data]
     elif type(data) is not bytes:
         raise WireError("array data is neither bytes nor a frame index")
-    want = math.prod(shape) * _ITEMSIZE[dtype]
     if len(data) != want:
         raise WireError(f"array of shape {shape} and dtype {dtype} needs {want} bytes, got {len(data)}")
-    return np.frombuffer(data, dtype=DTYPES[dtype]).reshape(shape)
+    return np.ndarray(shape, np_dtype, data)  # a read-only view of the received bytes
 
 
 def decode(frames: Frames, max_bytes: int = MAX_BYTES) -> dict[str, Any]:
