@@ -13,7 +13,9 @@ from wbvla_cli import contracts as C
 
 def test_stacked_wire_rows_are_each_actions_wire_form():
     rng = np.random.default_rng(0)
-    acts = [C.WholeBodyAction(rng.normal(size=C.ARM_DOF), rng.random(2), rng.normal(size=4)) for _ in range(5)]
+    acts = [
+        C.WholeBodyAction(rng.normal(size=C.ARM_DOF), rng.random(2), rng.normal(size=4)) for _ in range(5)
+    ]
     rows = C.WholeBodyAction.stack_wire(acts, np.float32)
     assert rows.shape == (5, C.WIRE_DIM) and rows.dtype == np.float32
     np.testing.assert_array_equal(rows, np.array([a.to_wire() for a in acts], np.float32))

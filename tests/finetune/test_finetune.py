@@ -251,3 +251,33 @@ def test_grip_lead_labels_closings_early_and_leaves_openings():
     assert out[:, 0].tolist() == [0, 1, 1, 1, 1, 0, 0]  # the closing at step 3 from step 1; the opening stays
     assert out[:, 1].tolist() == [0, 0, 0, 0, 1, 1, 1]
     assert np.array_equal(lead_closings(g, 0), g)
+
+
+def test_latent_cross_entropy_is_kept_as_an_option(vla_run, demo_store, tmp_path):
+    """--latent-weight: the VLA's LAMs label the demonstrations and the loss keeps predicting them; the LAM
+    runs are inputs of the run; held-out top-1 of the codes is reported; --vla none refuses it in one line."""
+    from wbvla_cli.finetune.data import load
+    from wbvla_cli.finetune.latents import IGNORE, label, load_heads
+
+    out = finetune_run(tmp_path, "--vla", vla_run, "--data", str(demo_store), "--latent-weight", "0.5")
+    assert {"latent_top1_mani", "latent_top1_loco"} <= set(out["val"])
+    assert all(0.0 <= out["val"][f"latent_top1_{h}"] <= 1.0 for h in ("mani", "loco"))
+    run = Path(out["run_dir"])
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x.strip()]
+    assert any("loss_latent_ce" in r and r["loss_latent_ce"] > 0 for r in rows)
+    roles = {i.get("role") for i in json.loads((run / "manifest.json").read_text())["inputs"]}
+    assert roles == {"demos", "vla", "lam-mani", "lam-loco"}
+    meta = json.loads((run / "policy.json").read_text())
+    assert "vla_meta" not in meta["vla"]  # the sidecar names the pretrained run, not its whole sidecar
+    # the labels: each head's codes from (o_t, o_t+k), none where t + k is past the clip's end
+    demos = load([str(demo_store)])
+    vmeta = json.loads((Path(vla_run) / "vla.json").read_text())
+    codes = label(demos, load_heads(vmeta, demos.image_size))
+    assert set(codes) == {"mani", "loco"}
+    for per_clip in codes.values():
+        c = per_clip[0]
+        assert c.shape[0] == len(demos.frames[0]) and (c[:5] != IGNORE).all() and (c[-1] == IGNORE).all()
+    p = run_cli("finetune", "--vla", "none", "--data", str(demo_store), "--latent-weight", "1",
+                "--runs-root", str(tmp_path / "x"))  # fmt: skip
+    assert_one_line_error(p, "--latent-weight needs a pretrained VLA")
+    assert not (tmp_path / "x").exists()

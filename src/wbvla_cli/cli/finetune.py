@@ -36,6 +36,11 @@ finetune = stage_command(
         Option("grip_weight", "--grip-weight", "Weight of the gripper open/closed cross-entropy."),
         Option("grip_lead", "--grip-lead", "Label each gripper closing this many 10 Hz steps early."),
         Option("flag_weight", "--flag-weight", "Weight of the locomotion-flag cross-entropy."),
+        Option(
+            "latent_weight",
+            "--latent-weight",
+            "Keep the latent-action cross-entropy with this weight (0: off).",
+        ),
         Option("steps", "--steps", "Optimiser steps."),
         Option("minutes", "--minutes", "Stop after this many minutes."),
         Option("batch_size", "--batch-size", "Global batch (all processes)."),

@@ -23,6 +23,7 @@ class FinetuneConfig:
     decoder_width: int = 128
     flag_weight: float = 1.0  # weight of the locomotion-flag cross-entropy beside the L1 regression
     grip_weight: float = 1.0  # weight of the gripper open/closed cross-entropy
+    latent_weight: float = 0.0  # weight of the latent-action cross-entropy kept from pretraining (0: off)
     grip_lead: int = (
         0  # label each gripper closing this many 10 Hz steps early (the command leads the contact)
     )
@@ -71,6 +72,12 @@ class FinetuneConfig:
             raise ConfigError("--lora-rank must be >= 0 (0: full finetuning)")
         if not 0 <= self.grip_lead <= 10:
             raise ConfigError(f"--grip-lead must lie in [0, 10] steps (got {self.grip_lead})")
+        if self.latent_weight < 0:
+            raise ConfigError("--latent-weight must be >= 0")
+        if self.latent_weight > 0 and self.from_scratch:
+            raise ConfigError(
+                "--latent-weight needs a pretrained VLA (--vla RUN): --vla none has no latent actions"
+            )
         if self.ensemble < 0:
             raise ConfigError("--ensemble must be >= 0")
         if self.lr <= 0:

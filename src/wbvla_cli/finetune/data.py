@@ -49,6 +49,7 @@ class Demos:
     robot: str
     image_size: int
     stores: list[str] = field(default_factory=list)
+    fps: list[float] = field(default_factory=list)  # per clip: frames per second of its recording
     failed: int = 0  # demonstrations left out: the operator's own episode failed (a recorded failure)
 
     def index(self, split: str) -> np.ndarray:
@@ -137,6 +138,7 @@ def load(paths: list[str], grip_lead: int = 0) -> Demos:
                 d.instruction.append(str(st.clips[ci].instruction or a.get("instruction", "")))
                 d.task.append(str(a.get("task", "")))
                 d.split.append(st.clips[ci].split)
+                d.fps.append(float(st.clips[ci].fps))
         d.stores.append(str(Path(path)))
     if not any(s == "train" for s in d.split):
         raise ConfigError("the demonstration stores have no training clips")

@@ -61,8 +61,21 @@ class Actor(nn.Module):
         self.vla: Any = vla  # a LatentVLA (LoRA layers injected in place, or merged)
         self.decoder = decoder
 
-    def forward(self, images: torch.Tensor, text: torch.Tensor, s_t: torch.Tensor | None):
-        return self.decoder(self.vla.action_states(images, text), s_t)
+    def forward(
+        self, images: torch.Tensor, text: torch.Tensor, s_t: torch.Tensor | None, latents: bool = False
+    ):
+        """The decoder's outputs; with ``latents`` also the VLA's code logits per head from the same pass
+        (a joint-decoding VLA: the queries' states are the ones the decoder reads)."""
+        if not latents:
+            return self.decoder(self.vla.action_states(images, text), s_t)
+        h = self.vla.hidden(images, text)
+        q = h[:, -self.vla.n_query :]
+        logits, start = {}, 0
+        for name, t, _ in self.vla.arch.head_tokens:
+            logits[name] = self.vla.out[name](q[:, start : start + t])
+            start += t
+        states = torch.cat([h[:, : self.vla.grid * self.vla.grid], q], 1)
+        return self.decoder(states, s_t), logits
 
 
 def loss(out: Outputs, reg_t: torch.Tensor, grip_t: torch.Tensor, flags_t: torch.Tensor, flag_weight: float,

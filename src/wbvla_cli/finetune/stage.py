@@ -26,7 +26,11 @@ def check_vla(cfg: FinetuneConfig) -> dict[str, Any] | None:
         from wbvla_cli.vla.model import LatentVLA, VlaArch
 
         check_lora_targets(LatentVLA(VlaArch.from_json(meta["arch"])), tuple(cfg.lora_targets))
-    return {"entry": {**info.as_input(), "role": "vla"}, "image_size": int(meta["image_size"])}
+    arch = meta.get("arch") or {}
+    if cfg.latent_weight > 0 and arch.get("decoding", "joint") != "joint":
+        raise ConfigError(f"--latent-weight: the VLA {cfg.vla} decodes its codes {arch.get('decoding')}; the latent "
+                          "cross-entropy is kept for joint-decoding VLAs")  # fmt: skip
+    return {"entry": {**info.as_input(), "role": "vla"}, "image_size": int(meta["image_size"]), "meta": meta}
 
 
 class FinetuneStage(Stage[FinetuneConfig]):
@@ -52,6 +56,13 @@ class FinetuneStage(Stage[FinetuneConfig]):
             raise ConfigError(f"the VLA {cfg.vla} reads {vla['image_size']}px images, the demonstrations hold "
                               f"{demos.image_size}px (collect them with --size {vla['image_size']})")  # fmt: skip
         inputs = [{**store_input(p), "role": "demos"} for p in paths] + ([vla["entry"]] if vla else [])
+        if vla is not None and cfg.latent_weight > 0:  # the LAMs load and read these frames, before any run
+            from wbvla_cli.finetune.latents import load_heads
+
+            for lam in load_heads(vla["meta"], demos.image_size):
+                inputs.append(
+                    {"run": lam.run, "manifest_sha256": lam.manifest_sha256, "role": f"lam-{lam.head}"}
+                )
         return {"demos": demos, "inputs": inputs}
 
     def inputs(self, cfg: FinetuneConfig, prepared: Any) -> list[dict[str, Any]]:

@@ -39,8 +39,9 @@ class Encoded:
     """A demonstration set as tensors for batches: normalised state and targets, instruction ids per clip."""
 
     def __init__(self, demos: Demos, norm: dict[str, list[float]], tokenizer: InstructionTokenizer, chunk: int,
-                 gripper_state: bool = False):  # fmt: skip
+                 gripper_state: bool = False, codes: dict[str, list[np.ndarray]] | None = None):  # fmt: skip
         self.d, self.chunk = demos, chunk
+        self.codes = codes  # head -> per clip (T, tokens) latent labels (--latent-weight), or None
         self.cols = state_columns(gripper_state)
         self.s_mean, self.s_std = (np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std"))
         self.r_mean, self.r_std = (np.asarray(norm[k], np.float32) for k in ("reg_mean", "reg_std"))
@@ -57,6 +58,13 @@ class Encoded:
         return (to(images), to(self.text[idx[:, 0]]), to(state), to(reg.astype(np.float32)), to(grip),
                 to(flags))  # fmt: skip
 
+    def latent_labels(self, idx: np.ndarray, device: str) -> dict[str, torch.Tensor]:
+        assert self.codes is not None
+        return {
+            h: torch.from_numpy(np.stack([c[ci][t] for ci, t in idx])).to(device)
+            for h, c in self.codes.items()
+        }
+
 
 class FinetuneTask:
     def __init__(self, cfg: FinetuneConfig, actor: M.Actor, enc: Encoded, train_idx: np.ndarray,
@@ -72,10 +80,20 @@ class FinetuneTask:
         rng = np.random.default_rng([self.cfg.seed, step])
         pick = rng.integers(0, len(self.train_idx), self.cfg.batch_size)
         share = np.array_split(pick, self.dist.world)[self.dist.rank]
-        images, text, state, reg_t, grip_t, flags_t = self.enc(self.train_idx[share], self.dist.device)
+        idx = self.train_idx[share]
+        images, text, state, reg_t, grip_t, flags_t = self.enc(idx, self.dist.device)
+        keep = self.cfg.latent_weight > 0
         with autocast(self.cfg.amp, self.dist.device):
-            out = module(images, text, state if self.cfg.use_state else None)
+            out = module(images, text, state if self.cfg.use_state else None, latents=keep)
+        if keep:
+            out, logits = out
         total, parts = M.loss(out, reg_t, grip_t, flags_t, self.cfg.flag_weight, self.cfg.grip_weight)
+        if keep:
+            from wbvla_cli.finetune.latents import ce
+
+            lat = ce(logits, self.enc.latent_labels(idx, self.dist.device))
+            total = total + self.cfg.latent_weight * lat
+            parts["latent_ce"] = lat.detach()
         return StepOutput(total, len(share), parts)
 
     def after_step(self, step: int, out: StepOutput) -> dict[str, float]:
@@ -101,9 +119,19 @@ def evaluate(actor: M.Actor, enc: Encoded, idx: np.ndarray, cfg: FinetuneConfig,
     err = np.zeros(REG_SLICES_N)
     hits = grip_hits = switch_hits = 0.0
     n = switches = 0
+    latent_hits: dict[str, list[float]] = {}  # head -> [right, labelled]
     for i in range(0, len(idx), batch):
         images, text, state, reg_t, grip_t, flags_t = enc(idx[i : i + batch], device)
-        reg, grip, flags = actor(images, text, state if cfg.use_state else None)
+        s_t = state if cfg.use_state else None
+        if enc.codes is not None:
+            (reg, grip, flags), logits = actor(images, text, s_t, latents=True)
+            for h, y in enc.latent_labels(idx[i : i + batch], device).items():
+                has = y != -100
+                r = latent_hits.setdefault(h, [0.0, 0.0])
+                r[0] += float((logits[h].argmax(-1) == y)[has].sum())
+                r[1] += float(has.sum())
+        else:
+            reg, grip, flags = actor(images, text, s_t)
         diff = (reg[:, 0] - reg_t[:, 0]).abs().cpu().numpy() * enc.r_std  # physical units
         for j, sl in enumerate(REG_SLICES.values()):
             err[j] += diff[:, sl].mean(1).sum()
@@ -121,6 +149,8 @@ def evaluate(actor: M.Actor, enc: Encoded, idx: np.ndarray, cfg: FinetuneConfig,
     out["flag_accuracy"] = hits / max(n, 1)
     out["gripper_accuracy"] = grip_hits / max(n, 1)
     out["gripper_switch_accuracy"] = switch_hits / max(switches, 1)
+    for h, (right, total) in latent_hits.items():  # what the VLA still predicts of its latent actions
+        out[f"latent_top1_{h}"] = right / max(total, 1.0)
     return out
 
 
@@ -145,7 +175,7 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
 
         vla, tokenizer, vmeta = load_vla(cfg.vla)  # type: ignore[assignment]
         arch = vla.arch  # type: ignore[assignment]
-        meta = {"pretrained": str(cfg.vla), "heads": vmeta["heads"]}
+        meta = {"pretrained": str(cfg.vla), "heads": vmeta["heads"], "vla_meta": vmeta}  # vla_meta: not saved
         torch.manual_seed(cfg.seed)
     if dist.is_main and not (run_path / "tokenizer.json").is_file():
         with run.artifact("tokenizer.json") as tmp:
@@ -177,7 +207,12 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
         raise ConfigError(
             f"the VLA reads {arch.image_size}px images, the demonstrations hold {demos.image_size}px"
         )
-    enc = Encoded(demos, norm, tokenizer, cfg.chunk, cfg.gripper_state)
+    vmeta, codes = meta.pop("vla_meta", None), None
+    if cfg.latent_weight > 0 and vmeta is not None:
+        from wbvla_cli.finetune.latents import label, load_heads
+
+        codes = label(demos, load_heads(vmeta, demos.image_size, dist.device), dist.device)
+    enc = Encoded(demos, norm, tokenizer, cfg.chunk, cfg.gripper_state, codes)
     train_idx, val_all = demos.index("train"), demos.index("val")
     if len(val_all) == 0:  # no held-out clip: score on training steps, said in val.json
         val_all = train_idx
@@ -245,8 +280,9 @@ def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: 
 def _curves(run) -> None:
     from wbvla_cli.plotting import loss_and_val_curves
 
-    loss_and_val_curves(run, "finetune", ["loss_l1", "loss_grip_bce", "loss_flag_ce"],
-                        ["val_arm_l1_rad", "val_gripper_accuracy", "val_flag_accuracy"],
+    loss_and_val_curves(run, "finetune", ["loss_l1", "loss_grip_bce", "loss_flag_ce", "loss_latent_ce"],
+                        ["val_arm_l1_rad", "val_gripper_accuracy", "val_flag_accuracy", "val_latent_top1_mani",
+                         "val_latent_top1_loco"],
                         ("loss", "held-out"), label=lambda k: k.split("_", 1)[1])  # fmt: skip
 
 
