@@ -244,3 +244,62 @@ def test_arm_motion_command_writes_a_readable_library(tmp_path):
     assert info["clips"] == len(lib.clips) == 20 and info["frames"] == lib.frames and lib.width == 14
     p = run_cli_here("arm-motion", "--out", str(tmp_path / "missing" / "x.h5"))
     assert_one_line_error(p, "does not exist")
+
+
+def _two_rank_iteration(rank: int, port: int, out_dir: str) -> None:
+    """One PPO iteration on each of two gloo ranks with different environments; each rank saves its actor."""
+    import torch.distributed as tdist
+
+    from wbvla_cli.lmo.config import TrainLmoConfig
+    from wbvla_cli.lmo.env import LmoEnv
+    from wbvla_cli.lmo.train import make_runner
+    from wbvla_cli.training.distributed import DistContext
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    tdist.init_process_group("gloo", rank=rank, world_size=2)
+    torch.set_num_threads(1)
+    cfg = TrainLmoConfig(num_envs=16, threads=1, stages=(1,), seed=rank)
+    env = LmoEnv(cfg.env_config(1))
+    torch.manual_seed(100 + rank)  # different initial weights: rank 0's must win (broadcast at start)
+    runner, _ = make_runner(env, cfg.ppo, Path(out_dir) / f"tb{rank}", lambda *a: None, "cpu",
+                            DistContext(rank=rank, world=2))  # fmt: skip
+    w0 = next(p for p in runner.alg.get_policy().parameters() if p.ndim == 2).detach().clone()
+    runner.learn(1)
+    torch.save(w0, f"{out_dir}/init{rank}.pt")
+    torch.save(
+        {k: v.clone() for k, v in runner.alg.get_policy().state_dict().items()}, f"{out_dir}/actor{rank}.pt"
+    )
+    tdist.destroy_process_group()
+
+
+def test_ppo_under_two_processes_keeps_the_ranks_in_step(tmp_path):
+    """rsl-rl's multi-GPU path on gloo: after an iteration on different environments both ranks hold the same
+    actor (parameters broadcast from rank 0, gradients averaged), and it moved from where it started."""
+    import torch.multiprocessing as tmp
+
+    tmp.start_processes(_two_rank_iteration, args=(29541, str(tmp_path)), nprocs=2, start_method="spawn")
+    a0 = torch.load(tmp_path / "actor0.pt", weights_only=True)
+    a1 = torch.load(tmp_path / "actor1.pt", weights_only=True)
+    assert set(a0) == set(a1)
+    i0, i1 = (torch.load(tmp_path / f"init{r}.pt", weights_only=True) for r in (0, 1))
+    assert not torch.equal(i0, i1)  # the ranks started apart
+    for k in a0:
+        if "normalizer" in k:  # each rank's running observation statistics are its own after the broadcast
+            continue
+        torch.testing.assert_close(a0[k], a1[k], msg=k)
+
+
+def test_train_lmo_under_torchrun_with_two_processes(tmp_path):
+    """`torchrun --nproc_per_node 2 -m wbvla_cli train-lmo`: one run, rank 0 writes it, the batch is both ranks'."""
+    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
+    p = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+                        "29543", "-m", "wbvla_cli", "train-lmo", "--iterations", "2", "--num-envs", "32", "--threads",
+                        "1", "--json", "--quiet", "--runs-root", str(tmp_path), "--name", "ddp"],
+                       env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = json.loads([ln for ln in p.stdout.splitlines() if ln.startswith("{")][0])
+    assert out["processes"] == 2 and out["env_steps"] == 2 * 32 * 24 * 2
+    runs = list((tmp_path / "train-lmo").iterdir())
+    assert len(runs) == 1 and (runs[0] / "COMPLETE").is_file() and (runs[0] / "policy.onnx").is_file()
+    rows = [json.loads(x) for x in (runs[0] / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [1, 2]  # rank 0 logs each iteration once

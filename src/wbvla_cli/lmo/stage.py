@@ -17,6 +17,7 @@ class TrainLmoStage(Stage[TrainLmoConfig]):
 
     name = "train-lmo"
     config = TrainLmoConfig
+    distributed = True  # under torchrun: every process its own environments, gradients averaged
 
     def overrides(self, given: Mapping[str, Any]) -> dict[str, Any]:
         g = dict(given)
@@ -65,7 +66,13 @@ class TrainLmoStage(Stage[TrainLmoConfig]):
     def run(self, run: Run, cfg: TrainLmoConfig, ctx: Context) -> Result:
         from wbvla_cli.lmo.train import train
 
-        summary = train(run, cfg, ctx.ui, ctx.resumed, ctx.prepared)
+        dist = ctx.dist
+        init = ctx.prepared
+        if init is None and cfg.init and dist is not None and not dist.is_main:
+            init = self.check(cfg)  # rank 0 checked it; the others find the same model
+        summary = train(run, cfg, ctx.ui, ctx.resumed, init, dist, ctx.run_path)
+        if dist is not None and not dist.is_main:
+            return Result(summary={}, json={})
         final = summary["stages"][str(max(cfg.stages))].get("final", {})
         msg = f"{summary['env_steps']} env steps; " + ", ".join(f"{k}={v:.3g}" for k, v in final.items())
         return Result(summary=summary, json=summary, message=msg)

@@ -76,9 +76,16 @@ def runner_config(ppo: PPOConfig, symmetry: bool) -> dict[str, Any]:
     }
 
 
-def make_runner(env, ppo: PPOConfig, log_dir: Path, on_iteration, device: str):
+def make_runner(env, ppo: PPOConfig, log_dir: Path, on_iteration, device: str, dist=None):
+    """rsl-rl's OnPolicyRunner over ``env``; with ``dist`` (a torchrun DistContext of several processes) its
+    multi-GPU path: parameters broadcast from rank 0, gradients and KL averaged over the ranks. rsl-rl joins a
+    NCCL group on CUDA itself; here the group is the one the stage harness joined (gloo on CPUs, NCCL on GPUs),
+    so the same training runs on several CPU processes or machines as on several GPUs."""
     from rsl_rl.runners import OnPolicyRunner
     from rsl_rl.utils.logger import Logger
+
+    world = dist.world if dist is not None else 1
+    rank = dist.rank if dist is not None else 0
 
     class _Logger(Logger):
         def log(self, it, *args, **kwargs):  # type: ignore[override]
@@ -90,6 +97,16 @@ def make_runner(env, ppo: PPOConfig, log_dir: Path, on_iteration, device: str):
 
     class _Runner(OnPolicyRunner):
         checkpoint_path: Path | None = None
+
+        def _configure_multi_gpu(self) -> None:  # the harness's process group, whatever the device
+            self.gpu_world_size, self.is_distributed = world, world > 1
+            self.gpu_global_rank = rank
+            self.gpu_local_rank = dist.local_rank if dist is not None else 0
+            self.cfg["multi_gpu"] = (
+                {"global_rank": rank, "local_rank": self.gpu_local_rank, "world_size": world}
+                if world > 1
+                else None
+            )
 
         def save(
             self, path: str, infos: dict | None = None
@@ -104,7 +121,8 @@ def make_runner(env, ppo: PPOConfig, log_dir: Path, on_iteration, device: str):
         runner = _Runner(env, cfg, log_dir=str(log_dir), device=device)
     old = runner.logger
     runner.logger = _Logger(log_dir=old.log_dir, cfg=old.cfg, env_cfg=old.env_cfg, num_envs=old.num_envs,
-                            is_distributed=False, gpu_world_size=1, gpu_global_rank=0, device=old.device)  # fmt: skip
+                            is_distributed=world > 1, gpu_world_size=world, gpu_global_rank=rank,
+                            device=old.device)  # fmt: skip
     runner.logger.git_status_repos = []
     return runner, use_sym
 
@@ -165,45 +183,73 @@ LOGGED = (
 )  # fmt: skip
 
 
-def train(run: Run, cfg: TrainLmoConfig, ui, resumed: bool, init_model: Path | None = None) -> dict[str, Any]:
+def train(run: Run | None, cfg: TrainLmoConfig, ui, resumed: bool, init_model: Path | None = None,
+          dist=None, run_path: Path | None = None) -> dict[str, Any]:  # fmt: skip
     """Train every stage of ``cfg.stages`` in order; each starts from the previous stage's model (the first
-    from ``init_model``, the ``--init`` run's model that :func:`check_init` found)."""
-    torch.manual_seed(cfg.seed)
+    from ``init_model``, the ``--init`` run's model that :func:`check_init` found).
+
+    Under torchrun (``dist`` of several processes) every rank simulates ``num_envs`` environments of its own
+    (seed + rank) and the gradients are averaged; rank 0 alone (``run``; None on the others) writes."""
+    rank = dist.rank if dist is not None else 0
+    torch.manual_seed(cfg.seed + rank)
     torch.set_num_threads(max(1, cfg.threads))
+    path = run.path if run is not None else run_path
+    assert path is not None
     prev_model = init_model
     summary: dict[str, Any] = {"controller": cfg.controller, "robot": cfg.robot, "stages": {}}
     base_it = 0
     for stage in cfg.stages:
-        sdir = run.path / f"stage{stage}"
+        sdir = path / f"stage{stage}"
         if (sdir / "model.pt").is_file() and (sdir / "policy.json").is_file():  # done in an earlier process
             summary["stages"][str(stage)] = read_stage_summary(sdir)
         else:
-            summary["stages"][str(stage)] = train_stage(run, cfg, ui, resumed, stage, base_it, prev_model)
+            summary["stages"][str(stage)] = train_stage(run, cfg, ui, resumed, stage, base_it, prev_model,
+                                                        dist, path)  # fmt: skip
+        if dist is not None:
+            dist.barrier()  # rank 0's model.pt exists before the next stage starts from it
         prev_model = sdir / "model.pt"
         base_it += cfg.stage_iterations(stage)
+    if run is None:  # not rank 0
+        return summary
+    if dist is not None and dist.world > 1:
+        summary["processes"] = dist.world
     last = max(cfg.stages)
     for name in ("policy.onnx", "policy.pt", "policy.json"):
         with run.artifact(name) as tmp:
             shutil.copyfile(run.path / f"stage{last}" / name, tmp)
     plot_curves(run)
     summary["policy"] = str(run.path / "policy.onnx")
-    summary["env_steps"] = int(sum(s.get("env_steps", 0) for s in summary["stages"].values()))
+    summary["env_steps"] = int(sum(s.get("env_steps", 0) for s in summary["stages"].values()))  # all ranks
     run.write_json("summary.json", summary)
     return summary
 
 
 def train_stage(
-    run: Run, cfg: TrainLmoConfig, ui, resumed: bool, stage: int, base_it: int, prev_model: Path | None
+    run: Run | None,
+    cfg: TrainLmoConfig,
+    ui,
+    resumed: bool,
+    stage: int,
+    base_it: int,
+    prev_model: Path | None,
+    dist=None,
+    path: Path | None = None,
 ) -> dict[str, Any]:
-    """One stage: build the env and runner, resume or initialise, learn, save, export."""
+    """One stage: build the env and runner, resume or initialise, learn, save, export (rank 0 writes)."""
+    import dataclasses
+
     from wbvla_cli.lmo.env import LmoEnv
     from wbvla_cli.lmo.export import export_policy
 
-    sdir = run.path / f"stage{stage}"
+    rank, world = (dist.rank, dist.world) if dist is not None else (0, 1)
+    path = run.path if run is not None else path
+    assert path is not None
+    sdir = path / f"stage{stage}"
     sdir.mkdir(exist_ok=True)
     n_it = cfg.stage_iterations(stage)
-    env = LmoEnv(cfg.env_config(stage))
-    steps_per_it = env.num_envs * cfg.ppo.num_steps_per_env
+    env_cfg = cfg.env_config(stage)
+    env = LmoEnv(dataclasses.replace(env_cfg, seed=env_cfg.seed + rank))  # every rank its own episodes
+    steps_per_it = env.num_envs * cfg.ppo.num_steps_per_env * world
     t0 = time.time()
     stats = {"collect_s": 0.0, "learn_s": 0.0}
     ck = sdir / "checkpoint.pt"
@@ -215,6 +261,8 @@ def train_stage(
             done = it + 1
             stats["collect_s"] += collect
             stats["learn_s"] += learn
+            if run is None:  # not rank 0: rank 0 logs and checkpoints
+                return
             runner = holder["runner"]
             rec: dict[str, Any] = {
                 "stage": stage,
@@ -236,18 +284,21 @@ def train_stage(
                 save_runner(runner, ck, done)
             advance(1)
 
-        runner, used_sym = make_runner(env, cfg.ppo, sdir / "tensorboard", on_iteration, cfg.device)
+        runner, used_sym = make_runner(env, cfg.ppo, sdir / "tensorboard", on_iteration, cfg.device, dist)
         holder["runner"] = runner
         start = 0
         if resumed and ck.is_file():
             start = load_weights(runner, ck, full=True)
-            run.truncate_metrics(base_it + start)
             advance(start)
         elif prev_model is not None:
             load_weights(runner, prev_model, full=False)
+        if run is not None and resumed and ck.is_file():
+            run.truncate_metrics(base_it + start)
         runner.current_learning_iteration = start
         if n_it - start > 0:
             runner.learn(n_it - start, init_at_random_ep_len=True)
+    if run is None:
+        return {}
     save_runner(runner, sdir / "model.pt", n_it)
     export_policy(runner, env, sdir, cfg.controller, stage)
     ck.unlink(missing_ok=True)
