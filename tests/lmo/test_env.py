@@ -190,7 +190,9 @@ def test_example_config_builds_both_stages():
     assert s2.weights()["direction"] == -1.0 and s1.weights()["direction"] == 0.0
 
 
-@pytest.mark.parametrize("leg", ["reference", "reference_sweep", "reference_push", "reference_settle"])
+@pytest.mark.parametrize(
+    "leg", ["reference", "reference_sweep", "reference_push", "reference_settle", "reference_squat"]
+)
 def test_reference_leg_configs_validate(leg):
     """Each leg of the reference controllers' record is a config that still builds and validates."""
     from pathlib import Path

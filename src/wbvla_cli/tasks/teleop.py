@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from wbvla_cli.contracts import PrivilegedObservation, WholeBodyAction
+from wbvla_cli.contracts import VLA_RATE_HZ, PrivilegedObservation, WholeBodyAction
 from wbvla_cli.tasks.world import HANDS, TaskWorld
 
 Vec = np.ndarray
@@ -185,6 +185,7 @@ class Walk(Phase):
     keep_line: bool = False  # hold the base on the line it started on (x walks: lateral drift)
     line_tol: float = 0.06
     max_correct_s: float = 3.0  # a correction that does not get there in this long is given up for the phase
+    steer: bool = True  # heading corrections keep the walk's flag on (see _steer); off: stop, turn, resume
 
     def start(self, op: ScriptedTeleop) -> None:
         super().start(op)
@@ -207,6 +208,15 @@ class Walk(Phase):
 
             self.kept["y"] = (off_line, self.line_tol)
 
+    def _steer(self, op: ScriptedTeleop, ax: str) -> None:
+        """While correcting the heading on a walk along x or y, keep the walk's own flag on (steering as one
+        walks, the joystick's two axes at once) unless the walk is nearly there."""
+        if not self.steer or ax != "yaw" or self.axis == "yaw":
+            return
+        e = float(self.error(op.world))
+        if abs(e) > max(self.tol, self.coast) + 0.1:
+            op.state.command[self.k] = math.copysign(1.0, e)
+
     def _correct(self, op: ScriptedTeleop) -> bool:
         """Command a correction of a kept axis if one is due; True while correcting."""
         w = op.world
@@ -216,6 +226,7 @@ class Walk(Phase):
             if abs(e) > tol and w.time - self.correct_t0 < self.max_correct_s:
                 op.state.command[:3] = 0.0
                 op.state.command[AXES[self.correcting]] = math.copysign(1.0, e)
+                self._steer(op, self.correcting)
                 return True
             if abs(e) > tol:  # not getting there (the axis does not move that error): stop trying
                 del self.kept[self.correcting]
@@ -227,6 +238,7 @@ class Walk(Phase):
                 self.still_since = None
                 op.state.command[:3] = 0.0
                 op.state.command[AXES[ax]] = math.copysign(1.0, e)
+                self._steer(op, ax)
                 return True
         return False
 
@@ -257,19 +269,33 @@ class Walk(Phase):
 
 @dataclass
 class Stance(Phase):
-    """Set the stance height h* (m, pelvis) and wait until the pelvis is there."""
+    """Set the stance height h* (m, pelvis) and wait until the pelvis is there.
+
+    An operator watching a controller that stops short of the height (a squat 5 cm too shallow leaves a box
+    out of reach) asks for more: after ``settle_s`` the command integrates the remaining error (gain
+    ``ki`` per second), within the command's range [h_nom - MAX_DROP, h_nom]. A kinematic executor reaches
+    the height exactly, so it never triggers."""
 
     height: Callable[[TaskWorld], float]
     tol: float = 0.01
     timeout: float = 3.0
+    settle_s: float = 1.0
+    ki: float = 1.5
 
     def start(self, op: ScriptedTeleop) -> None:
         super().start(op)
         self.h = float(self.height(op.world))
+        self.cmd = self.h
 
     def step(self, op: ScriptedTeleop) -> bool:
-        op.state.command[3] = self.h
-        return abs(op.world.base_pos[2] - self.h) < self.tol or self.timed_out(op)
+        from wbvla_cli.tasks.executors import MAX_DROP
+
+        w = op.world
+        err = w.base_pos[2] - self.h
+        if w.time - self.t0 > self.settle_s and abs(err) >= self.tol:
+            self.cmd = float(np.clip(self.cmd - self.ki * err / VLA_RATE_HZ, w.h_nom - MAX_DROP, w.h_nom))
+        op.state.command[3] = self.cmd
+        return abs(err) < self.tol or self.timed_out(op)
 
 
 @dataclass
