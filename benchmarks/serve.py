@@ -11,7 +11,8 @@ Both servers run in their own process, as on a robot (the VLA on its workstation
   alike. ``overhead_ratio`` = our p50 / raw p50 (target <= 1.3); ``rtt_p99_ms`` ours (target <= 2 ms).
 - the 50 Hz robot loop on a robot without physics for --loop-seconds: |period - 20 ms| p99 (target <= 2 ms).
 - ``protocol_cpu_us``: the protocol's own CPU time per request (encode, decode and validate, reply), measured
-  in this process without sockets: what the overhead over raw pyzmq is made of.
+  in this process without sockets, back to back (hot caches) and, for the server's part, once per 0.3 ms as
+  in the round trip (``server_handle_after_0.3ms_idle``): what the overhead over raw pyzmq is made of.
 - the watchdog: the server process is killed mid-stream; the time from the last reply's due time (last reply +
   100 ms) to the safe-stand command (target <= 100 ms + one 20 ms period).
 """
@@ -99,7 +100,7 @@ def protocol_cpu_us(obs: dict, joints: int, n: int = 2000) -> dict[str, float]:
     rf = wire.encode(reply)
     parts = {"encode_request": lambda: wire.encode(msg), "server_handle": lambda: srv.handle(frames),
              "encode_reply": lambda: wire.encode(reply), "decode_reply": lambda: wire.decode(rf)}  # fmt: skip
-    out = {}
+    out: dict[str, float] = {}
     for name, f in parts.items():
         for _ in range(200):
             f()
@@ -107,8 +108,17 @@ def protocol_cpu_us(obs: dict, joints: int, n: int = 2000) -> dict[str, float]:
         for _ in range(n):
             f()
         out[name] = round((time.perf_counter() - t0) / n * 1e6, 1)
-    srv.close()
     out["total"] = round(sum(out.values()), 1)
+    # the same work as a server does it: once per round trip, after waiting for the next request (here a sleep
+    # of one raw round trip, 0.3 ms): the interpreter's code and data are no longer in the caches
+    cold = []
+    for _ in range(min(n, 1000)):
+        time.sleep(3e-4)
+        t0 = time.perf_counter()
+        srv.handle(frames)
+        cold.append(time.perf_counter() - t0)
+    out["server_handle_after_0.3ms_idle"] = round(float(np.median(cold[100:])) * 1e6, 1)
+    srv.close()
     return out
 
 
