@@ -43,6 +43,16 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 _RESERVED = {MANIFEST, COMPLETE_MARKER}
 
 
+def portable_argv(argv: list[str]) -> list[str]:
+    """The command line as recorded: the program by name (``wbvla``), not by where it is installed, so that a
+    manifest says how a run was made without naming the machine's paths."""
+    out = [str(a) for a in argv]
+    if out:
+        prog = Path(out[0])
+        out[0] = "wbvla" if prog.name in ("__main__.py", "wbvla") else prog.name
+    return out
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).astimezone().isoformat(timespec="seconds")
 
@@ -148,7 +158,7 @@ class Run:
             "package": "wbvla",
             "package_version": __version__,
             "git_commit": git_commit(),
-            "argv": list(sys.argv if argv is None else argv),
+            "argv": portable_argv(sys.argv if argv is None else argv),
             "host": host_info(),
             "start_time": _now(),
             "end_time": None,
@@ -180,7 +190,7 @@ class Run:
         info = cls.resumable(run_dir, stage)
         manifest = dict(info.manifest)
         manifest.setdefault("resumes", []).append(
-            {"time": _now(), "argv": list(sys.argv if argv is None else argv)}
+            {"time": _now(), "argv": portable_argv(sys.argv if argv is None else argv)}
         )
         manifest["status"] = "running"
         run = cls(info.path, manifest, info.config)
