@@ -152,6 +152,8 @@ def test_manifest_names_the_program_not_where_it_is_installed(tmp_path):
 
     assert portable_argv(["/opt/x/venv/bin/wbvla", "rrg", "--json"]) == ["wbvla", "rrg", "--json"]
     assert portable_argv(["/home/u/src/wbvla_cli/__main__.py", "train-lmo"]) == ["wbvla", "train-lmo"]
-    assert portable_argv(["/usr/bin/python3", "-c", "x"]) == ["python3", "-c", "x"] and portable_argv([]) == []
+    assert (
+        portable_argv(["/usr/bin/python3", "-c", "x"]) == ["python3", "-c", "x"] and portable_argv([]) == []
+    )
     run = Run.create(tmp_path, "lam", "n", {"a": 1}, argv=["/abs/path/wbvla", "train-lam"])
     assert json.loads((run.path / "manifest.json").read_text())["argv"] == ["wbvla", "train-lam"]

@@ -47,9 +47,9 @@ def test_coms_reports_each_posture_with_falls_counted(tmp_path):
     for c in cells.values():
         assert c["trials"] == 2 and 0 <= c["falls"] <= 2
         if c["falls"] < 2:
-            assert 0 < c["coms_mean"] < 0.5
+            assert 0 < c["coms_mean"] < 0.5 and 0 <= c["height_err_mean"] < 0.5
         else:
-            assert c["coms_mean"] is None
+            assert c["coms_mean"] is None and c["height_err_mean"] is None
     res = json.loads((Path(out["run_dir"]) / "results.json").read_text())
     for c in res["policies"]["stand"].values():
         assert len(c["failures"]) == c["falls"]

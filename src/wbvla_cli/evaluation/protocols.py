@@ -232,6 +232,7 @@ def run_coms(
     targets = np.tile(sim.default_targets, (n, 1))
     fails = Failures(n, total)
     com = np.zeros((total, n, 2))
+    height = np.zeros((total, n))  # pelvis height: does the controller stand (or squat) at h*?
     for k in range(total):
         t = k * dt
         command = np.zeros((n, 4))
@@ -247,6 +248,7 @@ def run_coms(
         sim.step(targets)
         fails.mark(_fallen(sim, h_nom) | sim.failed, k, f"fell at t={t + dt:.2f} s")
         com[k] = sim.com[:, :2]
+        height[k] = sim.base_pos[:, 2]
         if progress:
             progress(1)
     sway = M.com_sway(com[n_warm:])
@@ -255,7 +257,11 @@ def run_coms(
         idx = np.flatnonzero(posture == j)
         good = idx[~fails.failed[idx]]
         cm, cs = M.mean_std(sway[good])
-        cells[name] = {"coms_mean": cm, "coms_std": cs, "falls": int(fails.failed[idx].sum()), "trials": int(len(idx)),
+        # mean pelvis height error over the measured window (the trials that stayed up): a wbvla addition
+        he = np.abs(height[n_warm:, good] - h_star[good]).mean(axis=0) if good.size else np.zeros(0)
+        hm, hs = M.mean_std(he)
+        cells[name] = {"coms_mean": cm, "coms_std": cs, "height_err_mean": hm, "height_err_std": hs,
+                       "falls": int(fails.failed[idx].sum()), "trials": int(len(idx)),
                        "failures": fails.of(idx)}  # fmt: skip
     traces = {"t": np.arange(total) * dt, "com": com, "posture": posture, "n_warm": n_warm,
               "pushes": pushes.events, "failed": fails.failed, "fail_step": fails.step}  # fmt: skip

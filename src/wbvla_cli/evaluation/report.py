@@ -42,13 +42,15 @@ def table_rows(metric: str, results: dict[str, dict[str, Any]]) -> tuple[list[st
         return head, rows
     head = ["policy"]
     for p in POSTURES:
-        head += [f"{LABELS[p]} CoMS (m)", f"{LABELS[p]} falls"]
+        head += [f"{LABELS[p]} CoMS (m)", f"{LABELS[p]} height error (m)", f"{LABELS[p]} falls"]
     rows = []
     for name, cells in results.items():
         r = [name]
         for p in POSTURES:
             c = cells[p]
-            r += [_pm(c["coms_mean"], c["coms_std"]), f"{c['falls']}/{c['trials']}"]
+            he = c.get("height_err_mean")
+            r += [_pm(c["coms_mean"], c["coms_std"]), "n/a" if he is None else _pm(he, c.get("height_err_std")),
+                  f"{c['falls']}/{c['trials']}"]  # fmt: skip
         rows.append(r)
     return head, rows
 
