@@ -105,6 +105,7 @@ class BagPacking(Task):
             T.Walk(
                 "y",
                 lambda w: float(w.to_base(w.body_pos("carton"))[1] - w.to_base(w.body_pos("bag"))[1]),
+                keep_heading=True,  # facing the table, as the operator keeps it (a side step may turn the robot)
             ),
             T.Stance(lambda w: h - 0.15),
             T.Carry(
