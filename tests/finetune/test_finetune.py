@@ -272,7 +272,7 @@ def test_latent_cross_entropy_is_kept_as_an_option(vla_run, demo_store, tmp_path
     # the labels: each head's codes from (o_t, o_t+k), none where t + k is past the clip's end
     demos = load([str(demo_store)])
     vmeta = json.loads((Path(vla_run) / "vla.json").read_text())
-    codes = label(demos, load_heads(vmeta, demos.image_size))
+    codes = label(demos, load_heads(vmeta["heads"], demos.image_size))
     assert set(codes) == {"mani", "loco"}
     for per_clip in codes.values():
         c = per_clip[0]

@@ -191,7 +191,15 @@ def test_example_config_builds_both_stages():
 
 
 @pytest.mark.parametrize(
-    "leg", ["reference", "reference_sweep", "reference_push", "reference_settle", "reference_squat", "reference_hold"]
+    "leg",
+    [
+        "reference",
+        "reference_sweep",
+        "reference_push",
+        "reference_settle",
+        "reference_squat",
+        "reference_hold",
+    ],
 )
 def test_reference_leg_configs_validate(leg):
     """Each leg of the reference controllers' record is a config that still builds and validates."""

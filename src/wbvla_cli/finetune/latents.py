@@ -20,14 +20,15 @@ from wbvla_cli.finetune.data import Demos
 IGNORE = -100  # no label (cross-entropy's ignore_index)
 
 
-def load_heads(vla_meta: dict[str, Any], image_size: int, device: str = "cpu") -> list:
-    """The pretrained VLA's LAMs (vla.labels.Lam), checked against the demonstrations' image size."""
+def load_heads(heads: dict[str, Any], image_size: int, device: str = "cpu") -> list:
+    """The pretrained VLA's LAMs (vla.labels.Lam) from its ``vla.json`` heads (head -> {"lam": run, ...}),
+    checked against the demonstrations' image size."""
     from wbvla_cli.lam.train import load_lam
     from wbvla_cli.vla.labels import Lam
     from wbvla_cli.vla.stage import LAM_KIND
 
     lams = []
-    for head, h in vla_meta["heads"].items():
+    for head, h in heads.items():
         try:
             backbone, model, meta, info = load_lam(h["lam"], LAM_KIND[head], device)
         except ConfigError as e:

@@ -69,13 +69,7 @@ class Actor(nn.Module):
         if not latents:
             return self.decoder(self.vla.action_states(images, text), s_t)
         h = self.vla.hidden(images, text)
-        q = h[:, -self.vla.n_query :]
-        logits, start = {}, 0
-        for name, t, _ in self.vla.arch.head_tokens:
-            logits[name] = self.vla.out[name](q[:, start : start + t])
-            start += t
-        states = torch.cat([h[:, : self.vla.grid * self.vla.grid], q], 1)
-        return self.decoder(states, s_t), logits
+        return self.decoder(self.vla.decoder_states(h), s_t), self.vla.code_logits(h)
 
 
 def loss(out: Outputs, reg_t: torch.Tensor, grip_t: torch.Tensor, flags_t: torch.Tensor, flag_weight: float,

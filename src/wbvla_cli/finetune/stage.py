@@ -59,10 +59,10 @@ class FinetuneStage(Stage[FinetuneConfig]):
         if vla is not None and cfg.latent_weight > 0:  # the LAMs load and read these frames, before any run
             from wbvla_cli.finetune.latents import load_heads
 
-            for lam in load_heads(vla["meta"], demos.image_size):
-                inputs.append(
-                    {"run": lam.run, "manifest_sha256": lam.manifest_sha256, "role": f"lam-{lam.head}"}
-                )
+            lams = load_heads(vla["meta"]["heads"], demos.image_size)
+            inputs += [{"run": lam.run, "manifest_sha256": lam.manifest_sha256, "role": f"lam-{lam.head}"}
+                       for lam in lams]  # fmt: skip
+            return {"demos": demos, "inputs": inputs, "lams": lams}
         return {"demos": demos, "inputs": inputs}
 
     def inputs(self, cfg: FinetuneConfig, prepared: Any) -> list[dict[str, Any]]:
@@ -74,7 +74,8 @@ class FinetuneStage(Stage[FinetuneConfig]):
 
         dist = ctx.dist or DistContext(device=cfg.device)
         prepared = ctx.prepared or self.check(cfg)
-        summary = train(run, ctx.run_path or run.path, cfg, ctx.ui, ctx.resumed, prepared["demos"], dist)
+        summary = train(run, ctx.run_path or run.path, cfg, ctx.ui, ctx.resumed, prepared["demos"], dist,
+                        prepared.get("lams"))  # fmt: skip
         if not dist.is_main:
             return Result(summary={}, json={})
         v = summary["val"]

@@ -25,6 +25,7 @@ from wbvla_cli.contracts import ARM_DOF, CONTROL_DT, LMO_RATE_HZ, VLA_RATE_HZ
 from wbvla_cli.finetune import model as M
 from wbvla_cli.finetune.config import FinetuneConfig
 from wbvla_cli.finetune.data import Demos, normalisation, state_columns
+from wbvla_cli.finetune.latents import IGNORE
 from wbvla_cli.training.distributed import DistContext
 from wbvla_cli.training.loop import StepOutput, adamw, autocast, fit
 from wbvla_cli.vla.model import LatentVLA, VlaArch
@@ -126,7 +127,7 @@ def evaluate(actor: M.Actor, enc: Encoded, idx: np.ndarray, cfg: FinetuneConfig,
         if enc.codes is not None:
             (reg, grip, flags), logits = actor(images, text, s_t, latents=True)
             for h, y in enc.latent_labels(idx[i : i + batch], device).items():
-                has = y != -100
+                has = y != IGNORE
                 r = latent_hits.setdefault(h, [0.0, 0.0])
                 r[0] += float((logits[h].argmax(-1) == y)[has].sum())
                 r[1] += float(has.sum())
@@ -175,7 +176,7 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
 
         vla, tokenizer, vmeta = load_vla(cfg.vla)  # type: ignore[assignment]
         arch = vla.arch  # type: ignore[assignment]
-        meta = {"pretrained": str(cfg.vla), "heads": vmeta["heads"], "vla_meta": vmeta}  # vla_meta: not saved
+        meta = {"pretrained": str(cfg.vla), "heads": vmeta["heads"]}
         torch.manual_seed(cfg.seed)
     if dist.is_main and not (run_path / "tokenizer.json").is_file():
         with run.artifact("tokenizer.json") as tmp:
@@ -195,7 +196,7 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
 
 
 def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: Demos,
-          dist: DistContext | None = None) -> dict[str, Any]:  # fmt: skip
+          dist: DistContext | None = None, lams: list | None = None) -> dict[str, Any]:  # fmt: skip
     dist = dist or DistContext(device=cfg.device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
@@ -207,11 +208,11 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
         raise ConfigError(
             f"the VLA reads {arch.image_size}px images, the demonstrations hold {demos.image_size}px"
         )
-    vmeta, codes = meta.pop("vla_meta", None), None
-    if cfg.latent_weight > 0 and vmeta is not None:
-        from wbvla_cli.finetune.latents import label, load_heads
+    codes = None
+    if cfg.latent_weight > 0 and lams:  # the pretrained VLA's LAMs, loaded and checked by the stage
+        from wbvla_cli.finetune.latents import label
 
-        codes = label(demos, load_heads(vmeta, demos.image_size, dist.device), dist.device)
+        codes = label(demos, lams, dist.device)
     enc = Encoded(demos, norm, tokenizer, cfg.chunk, cfg.gripper_state, codes)
     train_idx, val_all = demos.index("train"), demos.index("val")
     if len(val_all) == 0:  # no held-out clip: score on training steps, said in val.json

@@ -536,9 +536,9 @@ class LmoEnv(VecEnv):
         self.h_ref[ids] = self.h_nom
         if self.anchor_on:
             b = self.scene.base_qpos_adr
-            w, x, y, z = sim.qpos[ids, b + 3 : b + 7].T
+            Rb = quat_to_mat(sim.qpos[ids, b + 3 : b + 7])
             self.anchor_xy[ids] = sim.qpos[ids, b : b + 2]
-            self.anchor_yaw[ids] = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+            self.anchor_yaw[ids] = np.arctan2(Rb[:, 1, 0], Rb[:, 0, 0])
 
     def _readings(
         self, ids: np.ndarray | None = None, st: dict[str, np.ndarray] | None = None

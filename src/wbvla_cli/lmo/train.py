@@ -289,11 +289,11 @@ def train_stage(
         start = 0
         if resumed and ck.is_file():
             start = load_weights(runner, ck, full=True)
+            if run is not None:
+                run.truncate_metrics(base_it + start)
             advance(start)
         elif prev_model is not None:
             load_weights(runner, prev_model, full=False)
-        if run is not None and resumed and ck.is_file():
-            run.truncate_metrics(base_it + start)
         runner.current_learning_iteration = start
         if n_it - start > 0:
             runner.learn(n_it - start, init_at_random_ep_len=True)

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from wbvla_cli.contracts import VLA_RATE_HZ, PrivilegedObservation, WholeBodyAction
+from wbvla_cli.contracts import MAX_SQUAT_DROP, VLA_RATE_HZ, PrivilegedObservation, WholeBodyAction
 from wbvla_cli.tasks.world import HANDS, TaskWorld
 
 Vec = np.ndarray
@@ -273,7 +273,7 @@ class Stance(Phase):
 
     An operator watching a controller that stops short of the height (a squat 5 cm too shallow leaves a box
     out of reach) asks for more: after ``settle_s`` the command integrates the remaining error (gain
-    ``ki`` per second), within the command's range [h_nom - MAX_DROP, h_nom]. A kinematic executor reaches
+    ``ki`` per second), within the command's range [h_nom - MAX_SQUAT_DROP, h_nom]. A kinematic executor reaches
     the height exactly, so it never triggers."""
 
     height: Callable[[TaskWorld], float]
@@ -288,12 +288,12 @@ class Stance(Phase):
         self.cmd = self.h
 
     def step(self, op: ScriptedTeleop) -> bool:
-        from wbvla_cli.tasks.executors import MAX_DROP
-
         w = op.world
         err = w.base_pos[2] - self.h
         if w.time - self.t0 > self.settle_s and abs(err) >= self.tol:
-            self.cmd = float(np.clip(self.cmd - self.ki * err / VLA_RATE_HZ, w.h_nom - MAX_DROP, w.h_nom))
+            self.cmd = float(
+                np.clip(self.cmd - self.ki * err / VLA_RATE_HZ, w.h_nom - MAX_SQUAT_DROP, w.h_nom)
+            )
         op.state.command[3] = self.cmd
         return abs(err) < self.tol or self.timed_out(op)
 

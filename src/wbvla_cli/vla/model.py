@@ -114,12 +114,20 @@ class LatentVLA(nn.Module):
 
         ``codes`` (teacher forcing) matters only for autoregressive decoding; ``blank_image`` zeroes the
         image tokens' content (the language-only baseline)."""
-        q = self.hidden(images, text, codes, blank_image)[:, -self.n_query :]
+        return self.code_logits(self.hidden(images, text, codes, blank_image))
+
+    def code_logits(self, h: torch.Tensor) -> dict[str, torch.Tensor]:
+        """{head: logits (B, T_head, K_head)} from the trunk's final states (what :meth:`hidden` returns)."""
+        q = h[:, -self.n_query :]
         out, start = {}, 0
         for name, t, _ in self.arch.head_tokens:
             out[name] = self.out[name](q[:, start : start + t])
             start += t
         return out
+
+    def decoder_states(self, h: torch.Tensor) -> torch.Tensor:
+        """The image-patch and latent-query states (B, N_image + N_query, D) of the trunk's final states."""
+        return torch.cat([h[:, : self.grid * self.grid], h[:, -self.n_query :]], 1)
 
     def hidden(self, images: torch.Tensor, text: torch.Tensor, codes: dict[str, torch.Tensor] | None = None,
                blank_image: bool = False) -> torch.Tensor:  # fmt: skip
@@ -142,9 +150,7 @@ class LatentVLA(nn.Module):
         if self.arch.decoding == "autoregressive":
             with torch.no_grad():
                 codes = {h: lg.argmax(-1) for h, lg in self.predict(images, text).items()}
-        h = self.hidden(images, text, codes)
-        n_img = self.grid * self.grid
-        return torch.cat([h[:, :n_img], h[:, -self.n_query :]], 1)
+        return self.decoder_states(self.hidden(images, text, codes))
 
     @torch.no_grad()
     def predict(
