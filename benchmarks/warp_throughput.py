@@ -8,6 +8,12 @@ derived quantities refreshed after each control step as the C backend does); ``c
 same for C MuJoCo (``mujoco.batch``) on ``--threads`` CPU threads, at ``--c-worlds`` (default: the same count,
 capped at 1024: the C rate is flat in the world count); ``env_steps_per_s`` = physics / decimation.
 The first Warp call compiles its kernels (cached afterwards); it is excluded and reported as ``warp_compile_s``.
+
+``--lmo-envs N``: also the training environment (``LmoEnv``, the reference Stage II recipe: randomisation, lags,
+pushes, arm replay) stepped with random actions on both backends: ``lmo_{warp,c}_env_steps_per_s`` and
+``lmo_{warp,c}_host_ms_per_step``, the part of a step outside the physics (the environment's numpy: commands,
+references, rewards, observations, and on a GPU the state copies to the host). That part bounds training on a
+GPU until the environment itself runs on the device.
 """
 
 from __future__ import annotations
@@ -32,6 +38,33 @@ def rate(sim, seconds: float) -> float:
     return sim.num_envs * n * sim.decimation / (time.perf_counter() - t0)
 
 
+def lmo_rate(backend: str, num_envs: int, seconds: float, threads: int) -> tuple[float, float]:
+    """(env steps / s, host ms per step outside the physics) of LmoEnv on ``backend``."""
+    import dataclasses
+    from pathlib import Path
+
+    import torch
+    import yaml
+
+    from wbvla_cli.config import build
+    from wbvla_cli.lmo.config import TrainLmoConfig
+    from wbvla_cli.lmo.env import LmoEnv
+
+    raw = yaml.safe_load(
+        (Path(__file__).parents[1] / "examples" / "train_lmo_reference_hold.yaml").read_text()
+    )
+    cfg = build(TrainLmoConfig, {**raw, "num_envs": num_envs, "threads": threads, "init": "unused"})
+    env = LmoEnv(dataclasses.replace(cfg.env_config(2), backend=backend))
+    act = lambda: 0.3 * torch.randn(num_envs, env.num_actions)  # noqa: E731
+    env.step(act())
+    n, env.physics_s, t0 = 0, 0.0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        env.step(act())
+        n += 1
+    wall = time.perf_counter() - t0
+    return num_envs * n / wall, 1e3 * (wall - env.physics_s) / n
+
+
 def main(argv: list[str] | None = None) -> int:
     from wbvla_cli.robots import registry
     from wbvla_cli.sim.batched import BatchedSim
@@ -45,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="auto")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--lmo-envs", type=int, default=0, help="also time LmoEnv at this many envs (0: skip)")
     args = ap.parse_args(argv)
     scene = build_scene(registry.get("x2"))
     t0 = time.perf_counter()
@@ -60,6 +94,11 @@ def main(argv: list[str] | None = None) -> int:
            "warp_env_steps_per_s": round(warp / w.decimation), "c_worlds": cw, "c_threads": args.threads,
            "c_physics_steps_per_s": round(c), "c_env_steps_per_s": round(c / 4), "warp_over_c": round(warp / c, 3),
            "target_physics_steps_per_s": 500_000}  # fmt: skip
+    if args.lmo_envs:
+        for name, backend, n in (("warp", "warp", args.lmo_envs), ("c", "mujoco", min(args.lmo_envs, 1024))):
+            sps, host_ms = lmo_rate(backend, n, args.seconds, args.threads)
+            out.update({f"lmo_{name}_envs": n, f"lmo_{name}_env_steps_per_s": round(sps),
+                        f"lmo_{name}_host_ms_per_step": round(host_ms, 2)})  # fmt: skip
     print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
     return 0
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +18,8 @@ from tests.conftest import assert_one_line_error, run_cli, run_cli_here  # noqa:
 from wbvla_cli.errors import ConfigError  # noqa: E402
 from wbvla_cli.robots import registry  # noqa: E402
 from wbvla_cli.sim.batched import BatchedSim  # noqa: E402
-from wbvla_cli.sim.scene import build_scene  # noqa: E402
+from wbvla_cli.sim.randomization import DomainRandomization, Randomizer  # noqa: E402
+from wbvla_cli.sim.scene import SceneSpec, build_scene  # noqa: E402
 from wbvla_cli.sim.warp_backend import WarpSim  # noqa: E402
 
 # float32 kernels against float64 C: measured below 1e-6 rad/m over 400 physics steps of a falling robot
@@ -66,19 +68,111 @@ def test_warp_and_c_backends_agree_over_a_short_rollout(sims):
     np.testing.assert_allclose(w.qpos[1], c.qpos[1], atol=TOL)
 
 
+def test_native_action_lag_per_world_as_on_c():
+    """MuJoCo's actuator delay (the command applied at t is the one set at t - lag dt) is MuJoCo Warp's own:
+    three worlds lagged 0, 3 and 7 physics steps follow the C backend's, and the lag changes the motion."""
+    scene = build_scene(registry.get("x2"), SceneSpec(action_history=10))
+    c, w = BatchedSim(scene, 3), WarpSim(scene, 3, device="cpu")
+    lag = np.array([0, 3, 7])
+    for s in (c, w):
+        s.set_action_lag(lag)
+    for k in range(40):
+        targets = np.tile(c.default_targets + 0.3 * np.sin(0.5 * k + np.arange(scene.num_joints)), (3, 1))
+        c.step(targets)
+        w.step(targets)
+    assert np.abs(c.qpos[2] - c.qpos[0]).max() > 0.01  # 7 steps of lag are not 0
+    np.testing.assert_allclose(w.qpos, c.qpos, atol=TOL)
+    w.reset([1])  # the history refills with the reset targets: a reset world stands as a fresh one
+    w.step(np.tile(w.default_targets, (3, 1)))
+    fresh = WarpSim(scene, 1, device="cpu")
+    fresh.set_action_lag(lag[1:2])
+    fresh.step(fresh.default_targets[None])
+    np.testing.assert_allclose(w.qpos[1], fresh.qpos[0], atol=1e-6)
+    with pytest.raises(ValueError, match="action lag"):
+        w.set_action_lag(np.array([9, 0, 0]))
+
+
+def test_randomisation_hooks_are_per_world_model_arrays_as_on_c():
+    """sim/randomization.py's Randomizer on both backends from the same seed: the same per-world masses, COM
+    offsets, friction, restitution and gains, the same constants derived from them, the same rollout."""
+    scene = build_scene(registry.get("x2"))
+    c, w = BatchedSim(scene, 3, max_action_delay=2), WarpSim(scene, 3, device="cpu", max_action_delay=2)
+    dr = DomainRandomization(link_mass_scale=(0.8, 1.2), torso_payload_kg=(0, 5), com_offset_m=0.03,
+                             friction=(0.4, 1.2), restitution=(0, 0.5), kp_scale=(0.8, 1.2), kd_scale=(0.8, 1.2),
+                             actuation_offset_rad=0.02, action_delay_steps=(0, 2))  # fmt: skip
+    for s in (c, w):
+        Randomizer(s, dr, np.random.default_rng(3)).apply()
+    for field in ("body_subtreemass", "body_invweight0", "dof_invweight0", "actuator_acc0"):
+        cv = c.expand(field)
+        wv = w.tensor_model(field).cpu().numpy().reshape(cv.shape)
+        assert np.abs(cv[1] - cv[0]).max() > 1e-3  # the worlds differ
+        np.testing.assert_allclose(wv, cv, rtol=1e-3, atol=1e-4)
+    for k in range(40):
+        targets = np.tile(c.default_targets + 0.2 * np.sin(0.3 * k + np.arange(scene.num_joints)), (3, 1))
+        c.step(targets)
+        w.step(targets)
+    assert np.abs(c.qpos[1] - c.qpos[0]).max() > 0.01
+    np.testing.assert_allclose(w.qpos, c.qpos, atol=TOL)
+
+
+def test_the_lmo_training_environment_runs_on_warp_as_on_c():
+    """LmoEnv of the reference Stage II recipe (randomised masses and gains, action and sensor lags, torso
+    pushes, arm replay) on both backends: the same observations, rewards and resets over 110 steps with falls.
+    (Past that, these seeds reach a foot stamped 3 cm into the floor by random 0.5 rad targets, where float32
+    and float64 box-plane contacts part: measured at step 121.)"""
+    import dataclasses
+
+    import torch
+    import yaml
+
+    from wbvla_cli.config import build
+    from wbvla_cli.lmo.config import TrainLmoConfig
+    from wbvla_cli.lmo.env import LmoEnv
+
+    raw = yaml.safe_load(
+        (Path(__file__).parents[2] / "examples" / "train_lmo_reference_hold.yaml").read_text()
+    )
+    cfg = build(TrainLmoConfig, {**raw, "num_envs": 4, "threads": 1, "init": "unused"}).env_config(2)
+    envs = [LmoEnv(dataclasses.replace(cfg, backend=b, sim_device="cpu")) for b in ("mujoco", "warp")]
+    g = torch.Generator().manual_seed(0)
+    falls = 0
+    for k in range(110):
+        a = (0.3 if k < 40 else 2.0) * torch.randn(4, envs[0].num_actions, generator=g)  # then it falls
+        (oc, rc, dc, _), (ow, rw, dw, _) = (e.step(a) for e in envs)
+        assert torch.equal(dc, dw), k
+        falls += int(dc.sum())
+        assert (oc["policy"] - ow["policy"]).abs().max() < 1e-3, k
+        assert (rc - rw).abs().max() < 1e-3, k
+    assert falls > 0 and rc.abs().sum() > 0
+
+
+def test_train_lmo_on_warp_exports_a_policy_the_c_backend_runs(tmp_path):
+    """`train-lmo --backend warp` through the CLI (two PPO iterations of 8 worlds on Warp's CPU device); its
+    ONNX export runs the accuracy protocol on the C backend."""
+    p = run_cli("train-lmo", "--stages", "1", "--iterations", "2", "--num-envs", "8", "--threads", "1",
+                "--backend", "warp", "--runs-root", str(tmp_path), "--json", "--quiet", timeout=600)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    assert out["backend"] == "warp" and out["env_steps"] == 2 * 8 * 24
+    cfg = tmp_path / "short.yaml"
+    cfg.write_text("accuracy: {warmup_s: 0.5, active_s: 0.5, settle_s: 0.5}\n")
+    e = run_cli("eval-sim", "--metric", "accuracy", "--policy", out["run_dir"], "--trials", "1", "--config",
+                str(cfg), "--runs-root", str(tmp_path), "--json", "--quiet")  # fmt: skip
+    assert e.returncode == 0, e.stderr
+    cells = next(iter(json.loads(e.stdout)["policies"].values()))
+    assert set(cells) >= {"forward_backward", "left_right", "turning"}
+
+
 def test_warp_refuses_what_it_cannot_do_in_one_line(sims):
     _, _, w = sims
-    with pytest.raises(ConfigError, match="no native actuator delay"):
-        w.set_action_lag(np.zeros(3, dtype=int))
-    with pytest.raises(ConfigError, match="per-env model field 'geom_friction'"):
-        w.expand("geom_friction")
+    with pytest.raises(ConfigError, match="per world, not 'geom_size'"):
+        w.expand("geom_size")
     with pytest.raises(ConfigError, match="every world together"):
         w.step(np.zeros((1, w.nj)), env_ids=[0])
     assert_one_line_error(
         run_cli_here("eval-sim", "--metric", "tasks", "--policy", "scripted", "--backend", "warp"),
         "task suite",
     )
-    assert_one_line_error(run_cli_here("eval-sim", "--backend", "physx"), "mujoco or warp")
 
 
 def test_the_shipped_controller_runs_the_accuracy_protocol_on_warp_as_on_c(tmp_path):
@@ -112,8 +206,14 @@ def test_sim_stands_on_warp_as_on_c(tmp_path):
         assert out[backend]["backend"] == backend and out[backend]["falls"] == 0 and out[backend]["stood"]
     for k in ("pelvis_z_start_m", "stand_com_sway_m_max"):
         assert out["warp"][k] == pytest.approx(out["mujoco"][k], abs=1e-5), k
-    assert_one_line_error(run_cli_here("sim", "--backend", "warp", "--randomize", "--runs-root", str(tmp_path / "x")),
-                          "--randomize")  # fmt: skip
+    # randomised (masses, friction, gains, offsets, action delay): the same draws, the same stand
+    for backend in ("mujoco", "warp"):
+        p = run_cli(*args, "--randomize", "--backend", backend, "--runs-root", str(tmp_path / f"r{backend}"))
+        assert p.returncode == 0, p.stderr
+        out[backend] = json.loads(p.stdout)
+    assert out["warp"]["stand_com_sway_m_max"] == pytest.approx(
+        out["mujoco"]["stand_com_sway_m_max"], abs=1e-4
+    )
     assert_one_line_error(
         run_cli_here("sim", "--backend", "jax", "--runs-root", str(tmp_path / "x")), "--backend"
     )

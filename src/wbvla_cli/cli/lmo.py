@@ -30,6 +30,11 @@ train_lmo = stage_command(
         Option("num_envs", "--num-envs", "Environments simulated together."),
         Option("threads", "--threads", "Simulation threads."),
         Option(
+            "backend",
+            "--backend",
+            "mujoco (C MuJoCo, CPU threads; default) or warp (MuJoCo Warp: CUDA, else CPU).",
+        ),
+        Option(
             "arm_motion",
             "--arm-motion",
             "aligned_joints.h5-layout clips for Stage II (default: built in).",

@@ -92,9 +92,9 @@ def prepare(cfg: EvalSimConfig) -> Prepared:
     robot = registry.get(robot_name)
     scene = build_scene(robot)
     if cfg.backend == "warp":
-        from wbvla_cli.sim.warp_backend import _import
+        from wbvla_cli.sim.warp_backend import require_warp
 
-        _import()  # one line if MuJoCo Warp is not installed, before a run directory exists
+        require_warp()  # one line if MuJoCo Warp is not installed, before a run directory exists
     n = len(PRIMITIVES) * cfg.trials if cfg.metric == "accuracy" else len(POSTURES) * cfg.trials
     controllers: dict[str, Any] = {}
     for spec in cfg.policies:

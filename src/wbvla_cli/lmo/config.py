@@ -15,6 +15,8 @@ from wbvla_cli.errors import ConfigError
 from wbvla_cli.lmo.commands import CommandConfig, ShapingConfig
 from wbvla_cli.lmo.rewards import GAIT_WEIGHTS, PAPER_WEIGHTS, TERMS, RewardParams
 
+BACKENDS = ("mujoco", "warp")  # the batched simulators (sim/warp_backend.py make_sim)
+
 
 @dataclass(frozen=True)
 class LmoRandomization:
@@ -149,6 +151,8 @@ class LmoEnvConfig:
     stage: int = 1
     num_envs: int = 1024
     threads: int = 2
+    backend: str = "mujoco"  # the batched simulator: mujoco (C, CPU threads) or warp (MuJoCo Warp)
+    sim_device: str = "auto"  # warp: auto (CUDA if any), cpu, cuda or cuda:N (one per process under torchrun)
     decimation: int = 4
     episode_s: float = 20.0
     action_scale: float = 0.25
@@ -191,6 +195,7 @@ class LmoEnvConfig:
         require(self.stage in (1, 2), f"stage must be 1 or 2 (got {self.stage})")
         require(self.num_envs >= 1, "num_envs must be >= 1")
         require(self.threads >= 1, "threads must be >= 1")
+        require(self.backend in BACKENDS, f"backend must be {' or '.join(BACKENDS)} (got {self.backend!r})")
         require(self.history >= 1, "history must be >= 1")
         require(self.episode_s > 0, "episode_s must be > 0")
         require(self.action_scale > 0, "action_scale must be > 0")
@@ -341,6 +346,7 @@ class TrainLmoConfig:
     iterations_stage2: int | None = None  # Stage II's own budget when chained (default: iterations)
     num_envs: int = 1024
     threads: int = 2
+    backend: str = "mujoco"
     arm_motion: str | None = None
     checkpoint_every: int = 25
     seed: int = 0
@@ -386,6 +392,7 @@ class TrainLmoConfig:
             "robot": self.robot,
             "num_envs": self.num_envs,
             "threads": self.threads,
+            "backend": self.backend,
             "seed": self.seed + stage,
         }
         if self.arm_motion:

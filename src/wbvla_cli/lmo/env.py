@@ -43,10 +43,11 @@ from wbvla_cli.lmo.symmetry import Mirror, joint_mirror
 from wbvla_cli.robots import registry
 from wbvla_cli.robots.posture import squat_pose
 from wbvla_cli.robots.spec import RobotSpec
-from wbvla_cli.sim.batched import BatchedSim, quat_to_mat
+from wbvla_cli.sim.batched import quat_to_mat
 from wbvla_cli.sim.delay import FractionalDelay
 from wbvla_cli.sim.randomization import DomainRandomization, Randomizer
 from wbvla_cli.sim.scene import SceneSpec, build_scene
+from wbvla_cli.sim.warp_backend import make_sim
 
 
 def default_clip_library(robot: RobotSpec, model: mujoco.MjModel, seed: int = 0) -> ClipLibrary:
@@ -75,7 +76,8 @@ class LmoEnv(VecEnv):
         self.scene = build_scene(
             self.robot, SceneSpec(action_history=dr0.action_lag_steps[1] + 2 if dr0.enabled else 0)
         )
-        self.sim = BatchedSim(self.scene, cfg.num_envs, threads=cfg.threads, decimation=cfg.decimation)
+        self.sim = make_sim(cfg.backend, self.scene, cfg.num_envs, threads=cfg.threads, device=cfg.sim_device,
+                            decimation=cfg.decimation)  # fmt: skip
         sim, robot, m = self.sim, self.robot, self.scene.model
         self.num_envs = cfg.num_envs
         self.dt = sim.control_dt
@@ -341,10 +343,8 @@ class LmoEnv(VecEnv):
             if push.size:
                 ang = self.rng.uniform(0, 2 * math.pi, push.size)
                 mag = self.rng.uniform(0, self.dr_cfg.push_velocity_mps, push.size)
-                d0 = self.scene.base_dof_adr
-                sim.qvel[push, d0] += mag * np.cos(ang)
-                sim.qvel[push, d0 + 1] += mag * np.sin(ang)
-                sim.batch.forward(push, stage=3)  # mjSTAGE_VEL: velocity-dependent quantities follow the push
+                dv = np.stack([mag * np.cos(ang), mag * np.sin(ang), np.zeros(push.size)], axis=1)
+                sim.kick_base(dv, push)
         if self.dr_cfg.enabled and (self.dr_cfg.push_force_n > 0 or self.dr_cfg.push_torque_nm > 0):
             self._push_wrenches(ep, done)
 

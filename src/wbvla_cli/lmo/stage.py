@@ -38,6 +38,10 @@ class TrainLmoStage(Stage[TrainLmoConfig]):
         from wbvla_cli.runs import open_parent
 
         spec = registry.get(cfg.robot)
+        if cfg.backend == "warp":
+            from wbvla_cli.sim.warp_backend import require_warp
+
+            require_warp()
         if cfg.arm_motion:
             read_clip_file(cfg.arm_motion, width=len(spec.arms))
         if cfg.init:

@@ -196,7 +196,12 @@ def train(run: Run | None, cfg: TrainLmoConfig, ui, resumed: bool, init_model: P
     path = run.path if run is not None else run_path
     assert path is not None
     prev_model = init_model
-    summary: dict[str, Any] = {"controller": cfg.controller, "robot": cfg.robot, "stages": {}}
+    summary: dict[str, Any] = {
+        "controller": cfg.controller,
+        "robot": cfg.robot,
+        "backend": cfg.backend,
+        "stages": {},
+    }
     base_it = 0
     for stage in cfg.stages:
         sdir = path / f"stage{stage}"
@@ -248,7 +253,11 @@ def train_stage(
     sdir.mkdir(exist_ok=True)
     n_it = cfg.stage_iterations(stage)
     env_cfg = cfg.env_config(stage)
-    env = LmoEnv(dataclasses.replace(env_cfg, seed=env_cfg.seed + rank))  # every rank its own episodes
+    # every rank its own episodes; on the warp backend under torchrun, its own GPU when there are GPUs
+    sim_device = (
+        f"cuda:{dist.local_rank}" if dist is not None and str(dist.device).startswith("cuda") else "auto"
+    )
+    env = LmoEnv(dataclasses.replace(env_cfg, seed=env_cfg.seed + rank, sim_device=sim_device))
     steps_per_it = env.num_envs * cfg.ppo.num_steps_per_env * world
     t0 = time.time()
     stats = {"collect_s": 0.0, "learn_s": 0.0}

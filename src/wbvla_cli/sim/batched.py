@@ -71,6 +71,24 @@ class SimReads:
     def control_dt(self) -> float:
         return self.physics_dt * self.decimation
 
+    @property
+    def max_action_lag(self) -> int:
+        """Largest per-env action lag (physics steps) the model's actuator history supports."""
+        n = int(self.model.actuator_history[0, 0]) if self.model.nu else 0
+        return max(n - 2, 0)
+
+    def history_value_slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """Columns of the actuator history buffer that hold past commands, and the joint each belongs to
+        (MuJoCo's layout per actuator: 2 header slots, n times, n values)."""
+        cols: list[int] = []
+        act: list[int] = []
+        for a in range(self.nj):
+            n = int(self.model.actuator_history[a, 0])
+            adr = int(self.model.actuator_historyadr[a]) + 2 + n
+            cols.extend(range(adr, adr + n))
+            act.extend([a] * n)
+        return np.asarray(cols, dtype=np.int64), np.asarray(act, dtype=np.int64)
+
     def standing_qpos(self) -> np.ndarray:
         if self._stand is None:
             from wbvla_cli.robots.posture import standing_qpos
@@ -290,12 +308,6 @@ class BatchedSim(SimReads):
         self._ctrl[ids] = targets + self.actuation_offset[ids]
         self.batch.step(ids, nstep=self.decimation, stage=mujoco.mjtStage.mjSTAGE_VEL)
 
-    @property
-    def max_action_lag(self) -> int:
-        """Largest per-env action lag (physics steps) the model's actuator history supports."""
-        n = int(self.model.actuator_history[0, 0]) if self.model.nu else 0
-        return max(n - 2, 0)
-
     def set_action_lag(self, lag_steps: np.ndarray, env_ids: IdsLike = None) -> None:
         """Delay every actuator command of the envs by ``lag_steps`` (n,) physics steps, in C.
 
@@ -314,10 +326,8 @@ class BatchedSim(SimReads):
         """After a reset: the actuators' command history holds the current targets, not zeros."""
         if self._history is None or self.model.nu == 0:
             return
-        n = int(self.model.actuator_history[0, 0])
-        for a in range(self.nj):
-            adr = int(self.model.actuator_historyadr[a])
-            self._history[ids, adr + 2 + n : adr + 2 + 2 * n] = self._ctrl[ids, a : a + 1]
+        cols, act = self.history_value_slots()
+        self._history[np.ix_(ids, cols)] = self._ctrl[ids][:, act]
 
     def set_joint_torque(self, tau: np.ndarray, env_ids: IdsLike = None) -> None:
         """Add generalized forces (n, J) on the actuated joints (held until changed; cleared by reset)."""
@@ -354,6 +364,13 @@ class BatchedSim(SimReads):
 
     def clear_wrenches(self, env_ids: IdsLike = None) -> None:
         self._xfrc[self._ids(env_ids)] = 0.0
+
+    def kick_base(self, dv: np.ndarray, env_ids: IdsLike = None) -> None:
+        """Add ``dv`` (n, 3) to the base's world linear velocity; velocity-dependent quantities follow."""
+        ids = self._ids(env_ids)
+        d = self.scene.base_dof_adr
+        self._qvel[ids, d : d + 3] += dv
+        self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
 
     # ---------------------------------------------------- randomisation hooks
     def expand(self, field: str) -> np.ndarray:

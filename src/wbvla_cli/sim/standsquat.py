@@ -58,8 +58,6 @@ class SimDemoConfig:
         require(
             self.backend in ("mujoco", "warp"), f"--backend must be mujoco or warp (got {self.backend!r})"
         )
-        require(not (self.randomize and self.backend == "warp"),
-                "--randomize needs per-env model randomisation, which the warp backend lacks: use --backend mujoco")  # fmt: skip
 
 
 def phases(cfg: SimDemoConfig) -> list[tuple[str, float, float]]:
@@ -120,9 +118,9 @@ def check(cfg: SimDemoConfig) -> None:
     if cfg.motion != "stand":
         squat_pose(scene, cfg.squat_drop_m)
     if cfg.backend == "warp":
-        from wbvla_cli.sim.warp_backend import _import
+        from wbvla_cli.sim.warp_backend import require_warp
 
-        _import()  # installed, or one line saying how
+        require_warp()  # installed, or one line saying how
 
 
 def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str, Any]:
@@ -133,7 +131,8 @@ def run_stand_squat(run: Run, cfg: SimDemoConfig, ui, resumed: bool) -> dict[str
 
     spec = robots.get(cfg.robot)
     scene = build_scene(spec, SceneSpec(props=default_props() if cfg.props else ()))
-    extra = {"max_action_delay": 2, "threads": cfg.threads} if cfg.backend == "mujoco" else {"device": "auto"}
+    extra: dict[str, Any] = {"threads": cfg.threads} if cfg.backend == "mujoco" else {"device": "auto"}
+    extra["max_action_delay"] = 2
     sim = make_sim(cfg.backend, scene, cfg.num_envs, decimation=cfg.decimation, **extra)
     rng = np.random.default_rng(cfg.seed)
     if cfg.randomize:

@@ -6,9 +6,11 @@ memory (``wp.to_torch``, no copy), and the numpy reads of the shared interface (
 views on the CPU device and copies on a GPU. Writes (reset, targets, wrenches, torques) go through the torch
 views, so they land on the device either way.
 
-Not supported, refused in one line rather than dropped: MuJoCo's native actuator delay (the actuator history
-is not in MuJoCo Warp 4.0: ``set_action_lag``) and the per-env model randomisation hooks (``expand``,
-``set_const``); the accuracy and CoM-sway protocols use neither. Install with ``pip install 'wbvla[warp]'``.
+MuJoCo's native actuator delay (``set_action_lag``, the scene's ``action_history``) is MuJoCo Warp's own, per
+world. The randomisation hooks are per-world model arrays: the fields in ``RANDOMISABLE`` (and the constants
+derived from them) get a leading world dimension at ``put_model``; ``expand`` hands out their host values and
+``set_const`` sends them to the device and recomputes the derived constants there (``mujoco_warp.set_const``).
+Any other field is refused in one line. Install with ``pip install 'wbvla[warp]'``.
 """
 
 from __future__ import annotations
@@ -17,10 +19,16 @@ import numpy as np
 
 from wbvla_cli.errors import ConfigError
 from wbvla_cli.sim.batched import IdsLike, SimReads
+from wbvla_cli.sim.delay import DelayLine
 from wbvla_cli.sim.scene import Scene
 
 FIELDS = ("qpos", "qvel", "ctrl", "act", "qacc_warmstart", "xfrc_applied", "qfrc_applied", "time", "subtree_com",
           "xpos", "xquat", "xmat", "sensordata", "actuator_force")  # fmt: skip
+# model fields the randomisation hooks (sim/randomization.py) write per world, and the constants set_const
+# derives from them (mass and inertia feed subtree masses, inverse weights and actuator accelerations)
+RANDOMISABLE = ("body_mass", "body_inertia", "body_ipos", "geom_friction", "geom_solref", "actuator_gainprm",
+                "actuator_biasprm")  # fmt: skip
+DERIVED = ("body_subtreemass", "body_invweight0", "dof_invweight0", "actuator_acc0")
 
 
 def _import():
@@ -34,6 +42,11 @@ def _import():
             "--backend warp needs MuJoCo Warp: pip install 'wbvla[warp]' (mujoco-warp, warp-lang)"
         ) from None
     return wp, mjw
+
+
+def require_warp() -> None:
+    """Raise the one-line install hint unless MuJoCo Warp imports."""
+    _import()
 
 
 def warp_available() -> bool:
@@ -53,7 +66,7 @@ class WarpSim(SimReads):
     backend = "warp"
 
     def __init__(self, scene: Scene, num_envs: int, decimation: int = 4, device: str = "auto",
-                 nconmax: int = 48, njmax: int = 256):  # fmt: skip
+                 max_action_delay: int = 0, nconmax: int = 48, njmax: int = 256):  # fmt: skip
         import mujoco
         import torch
 
@@ -61,15 +74,12 @@ class WarpSim(SimReads):
             raise ConfigError(f"num_envs must be >= 1 (got {num_envs})")
         if int(decimation) < 1:
             raise ConfigError(f"decimation must be >= 1 (got {decimation})")
-        if scene.model.nhistory:
-            raise ConfigError("the scene has MuJoCo's native actuator delay (action_history), which MuJoCo Warp "
-                              "does not have: build it without action lag for --backend warp")  # fmt: skip
         wp, mjw = _import()
         self.wp, self.mjw, self.torch = wp, mjw, torch
         if device == "auto":
             device = "cuda" if wp.is_cuda_available() else "cpu"
-        if device not in ("cpu", "cuda"):
-            raise ConfigError(f"warp device must be cpu, cuda or auto (got {device!r})")
+        if not (device in ("cpu", "cuda") or (device.startswith("cuda:") and device[5:].isdigit())):
+            raise ConfigError(f"warp device must be cpu, cuda, cuda:N or auto (got {device!r})")
         self.device = device
         self.scene = scene
         self.model = scene.model
@@ -79,19 +89,28 @@ class WarpSim(SimReads):
         self.all_ids = np.arange(self.num_envs)
         self.default_targets = scene.robot.default_vector()
         self.actuation_offset = np.zeros((self.num_envs, self.nj))
+        self.action_delay = DelayLine(self.num_envs, self.nj, max_action_delay)  # in control steps
         self.failed = np.zeros(self.num_envs, dtype=bool)
         self._stand: np.ndarray | None = None
         d0 = mujoco.MjData(self.model)
         d0.qpos[:] = self.standing_qpos()
         mujoco.mj_forward(self.model, d0)
         with wp.ScopedDevice(device):
-            self.mw = mjw.put_model(self.model)
+            batched = RANDOMISABLE + DERIVED + (("actuator_delay",) if self.model.nhistory else ())
+            self.mw = mjw.put_model(self.model, batch_sizes=dict.fromkeys(batched, self.num_envs))
             # the scene caps the line search at ls_iterations (10), as the C backend does silently; Warp would
             # print a warning on stdout (into --json) each time the cap is met. Buffer overflows still warn.
             self.mw.opt.warn_overflow &= ~mjw.OverflowType.LS_ITERATIONS
             self.dw = mjw.put_data(self.model, d0, nworld=self.num_envs, nconmax=nconmax, njmax=njmax)
-        self.t = {k: wp.to_torch(getattr(self.dw, k)) for k in FIELDS}
+        fields = FIELDS + (("history",) if self.model.nhistory else ())
+        self.t = {k: wp.to_torch(getattr(self.dw, k)) for k in fields}
         self._row0 = {k: self.t[k][0].clone() for k in ("qpos", "qvel", "act", "qacc_warmstart")}
+        if self.model.nhistory:
+            self._row0["history"] = self.t["history"][0].clone()  # the history of a freshly reset MjData
+            cols, act = self.history_value_slots()
+            self._hist_cols = torch.as_tensor(cols, device=self.t["history"].device)
+            self._hist_act = torch.as_tensor(act, device=self.t["history"].device)
+        self._host: dict[str, np.ndarray] = {}  # expand()'s host values of per-world model fields
         self.reset()
 
     # ----------------------------------------------------------------- device views
@@ -158,6 +177,13 @@ class WarpSim(SimReads):
         full = np.zeros((n, self.model.nu))
         full[:, : self.nj] = ctrl
         self._put("ctrl", ids, full)
+        self.action_delay.reset(ids, ctrl)
+        if self.model.nhistory:  # the actuators' command history holds the current targets, not zeros
+            h = self.t["history"]
+            rows = self.torch.as_tensor(ids, device=h.device)
+            hist = self._row0["history"].repeat(n, 1)
+            hist[:, self._hist_cols] = self.t["ctrl"][rows][:, self._hist_act]
+            h[rows] = hist
         self.failed[ids] = False
         self.mjw.forward(self.mw, self.dw)  # derived quantities of every world (the others' are unchanged)
 
@@ -169,6 +195,9 @@ class WarpSim(SimReads):
         targets = np.asarray(joint_targets, dtype=np.float64)
         if targets.shape != (self.num_envs, self.nj):
             raise ValueError(f"joint_targets must be ({self.num_envs}, {self.nj}), got {targets.shape}")
+        if self.action_delay.max_delay > 0:
+            self.action_delay.push(targets)
+            targets = self.action_delay.get()
         ctrl = self.t["ctrl"]
         ctrl[:, : self.nj] = self.torch.as_tensor(targets + self.actuation_offset, dtype=ctrl.dtype).to(
             ctrl.device
@@ -228,17 +257,59 @@ class WarpSim(SimReads):
         cols = self.torch.as_tensor(np.asarray(self.scene.dof_adr), device=t.device)[None, :]
         t[rows, cols] = self.torch.as_tensor(np.asarray(tau), dtype=t.dtype).to(t.device)
 
-    # ------------------------------------------------------------ not in MuJoCo Warp
+    def kick_base(self, dv: np.ndarray, env_ids: IdsLike = None) -> None:
+        """Add ``dv`` (n, 3) to the base's world linear velocity; velocity-dependent quantities follow."""
+        ids = self._ids(env_ids)
+        d = self.scene.base_dof_adr
+        t = self.t["qvel"]
+        rows = self.torch.as_tensor(ids, device=t.device)
+        t[rows, d : d + 3] += self.torch.as_tensor(np.asarray(dv), dtype=t.dtype).to(t.device)
+        with self.wp.ScopedDevice(self.device):
+            self._derive()
+
+    # --------------------------------------------------------------- action lag
     def set_action_lag(self, lag_steps: np.ndarray, env_ids: IdsLike = None) -> None:
-        raise ConfigError("the warp backend has no native actuator delay (action lag): use --backend mujoco")
+        """Delay every actuator command of the worlds by ``lag_steps`` (n,) physics steps (MuJoCo Warp's
+        native actuator delay: the scene must be built with ``SceneSpec.action_history``)."""
+        ids = self._ids(env_ids)
+        lag = np.asarray(lag_steps, dtype=np.int64).reshape(-1)
+        if lag.size and (lag.min() < 0 or lag.max() > self.max_action_lag):
+            raise ValueError(f"action lag must lie in [0, {self.max_action_lag}] physics steps")
+        if not self.model.nhistory:
+            return  # only lag 0 fits a scene without history, and that is what it does
+        t = self.tensor_model("actuator_delay")
+        t[self.torch.as_tensor(ids, device=t.device)] = self.torch.as_tensor(
+            lag * self.physics_dt, dtype=t.dtype
+        ).to(t.device)[:, None]
+
+    # ---------------------------------------------------- randomisation hooks
+    def tensor_model(self, field: str):
+        """A per-world model field as a torch tensor on the device (shared memory)."""
+        return self.wp.to_torch(getattr(self.mw, field))
 
     def expand(self, field: str) -> np.ndarray:
-        raise ConfigError(
-            f"the warp backend has no per-env model field '{field}' (randomisation): use --backend mujoco"
-        )
+        """Per-world (N, ...) host values of a model field in ``RANDOMISABLE``. Writes take effect at
+        :meth:`set_const` (on the CPU device they are views and land at once; set_const then derives)."""
+        if field not in RANDOMISABLE:
+            raise ConfigError(
+                f"the warp backend randomises {', '.join(RANDOMISABLE)} per world, not '{field}': "
+                "use --backend mujoco"
+            )
+        if field not in self._host:
+            self._host[field] = getattr(self.mw, field).numpy()  # a view on the CPU device, a copy from a GPU
+        return self._host[field]
 
     def set_const(self, env_ids: IdsLike = None) -> None:
-        raise ConfigError("the warp backend has no per-env model randomisation: use --backend mujoco")
+        """Send the expanded fields to the device and recompute the constants derived from them (subtree
+        masses, inverse weights, actuator accelerations) for every world: it is one kernel pass, and a world
+        whose fields did not change gets the same constants again."""
+        self._ids(env_ids)
+        with self.wp.ScopedDevice(self.device):
+            if self.device != "cpu":
+                for field, host in self._host.items():
+                    getattr(self.mw, field).assign(host)
+            groups = self.mjw.SetConstGroup.FIXED | self.mjw.SetConstGroup.INERT0
+            self.mjw.set_const(self.mw, self.dw, groups=groups)
 
 
 def make_sim(backend: str, scene: Scene, num_envs: int, threads: int = 1, device: str = "auto", **kw):
