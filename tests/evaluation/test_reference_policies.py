@@ -45,8 +45,9 @@ def test_reference_controllers_by_name_in_eval_sim(tmp_path):
     assert set(out["policies"]) == {"x2-lmo", "x2-velocity"}
     for cells in out["policies"].values():
         assert all(c["falls"] == 0 for c in cells.values())
-        # they walk and turn: a controller that stands still scores 1.5 m and 1.5 rad here
-        assert cells["forward_backward"]["pos_err_mean"] < 1.0 and cells["left_right"]["pos_err_mean"] < 1.2
+        # they walk and turn: a controller that stands still scores 1.5 m and 1.5 rad here (x2-velocity walks
+        # sideways along an arc: 1.15 +- 0.13 m over 10 trials, docs/model_card_x2.md)
+        assert cells["forward_backward"]["pos_err_mean"] < 1.0 and cells["left_right"]["pos_err_mean"] < 1.3
         assert cells["turning"]["yaw_err_mean"] < 1.0
 
 
