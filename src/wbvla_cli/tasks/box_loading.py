@@ -22,6 +22,13 @@ from wbvla_cli.tasks.base import (
 )
 from wbvla_cli.tasks.world import Layout, TaskWorld
 
+SQUAT_REACH_X = 0.33  # box centre ahead of the pelvis (m) that both hands reach in the squat with margin
+# where the box goes down: on the deck by this much past its near edge, not over the deck's centre. The held box
+# is about 0.4 m ahead of the pelvis, so with the box over the centre (0.3 m in) the robot would stand over the
+# edge: the kinematic executor's legs do not collide, but a walking robot's push the trolley (on low-friction
+# wheels) ahead of it.
+PLACE_MARGIN = 0.04
+
 
 class BoxLoading(Task):
     name = "box-loading"
@@ -96,8 +103,11 @@ class BoxLoading(Task):
         both = ("left", "right")
         heading = info["side"] * math.pi / 2
 
-        def ahead(w: TaskWorld) -> float:
-            return float(w.to_base(w.body_pos("trolley"))[0] - w.to_base(w.body_pos("box"))[0])
+        inset = info["box_half"][0] + PLACE_MARGIN  # the box wholly on the deck, its near side PLACE_MARGIN in
+
+        def ahead(w: TaskWorld) -> float:  # to the box's place near the trolley's near edge
+            near_edge = w.to_base(w.body_pos("trolley"))[0] - th[1]  # the robot faces the trolley's y side
+            return float(near_edge + inset - w.to_base(w.body_pos("box"))[0])
 
         def beside(w: TaskWorld) -> float:
             return float(w.to_base(w.body_pos("trolley"))[1] - w.to_base(w.body_pos("box"))[1])
@@ -106,7 +116,13 @@ class BoxLoading(Task):
             deck = w.body_pos("trolley")[2] - 0.04 + 2 * th[2]
             return (0.0, 0.0, deck + 0.02 - (w.body_pos("box")[2] - info["box_half"][2]))
 
+        def beyond_reach(w: TaskWorld) -> float:  # how far the box is past a comfortable squatting reach
+            return float(w.to_base(w.body_pos("box"))[0] - SQUAT_REACH_X)
+
         return [
+            # an operator steps in first when the box is out of reach (a controller that squats short of h*
+            # reaches less far down and forward); within tol of the reach it is a no-op
+            T.Walk("x", beyond_reach, tol=0.03, keep_heading=True),
             T.Stance(lambda w: h - 0.13),
             T.Reach(
                 {k: (lambda w, k=k: outward(w, "box", k, 0.10) + np.array([0.0, 0.0, 0.14])) for k in both}
