@@ -103,7 +103,8 @@ class BoxLoading(Task):
         both = ("left", "right")
         heading = info["side"] * math.pi / 2
 
-        inset = info["box_half"][0] + PLACE_MARGIN  # the box wholly on the deck, its near side PLACE_MARGIN in
+        # the box wholly on the deck, its near side PLACE_MARGIN past the edge
+        inset = info["box_half"][0] + PLACE_MARGIN
 
         def ahead(w: TaskWorld) -> float:  # to the box's place near the trolley's near edge
             near_edge = w.to_base(w.body_pos("trolley"))[0] - th[1]  # the robot faces the trolley's y side
