@@ -113,6 +113,15 @@ def test_randomisation_hooks_are_per_world_model_arrays_as_on_c():
         w.step(targets)
     assert np.abs(c.qpos[1] - c.qpos[0]).max() > 0.01
     np.testing.assert_allclose(w.qpos, c.qpos, atol=TOL)
+    # a velocity kick (Stage I's pushes) lands the same on both
+    dv = np.array([[0.5, 0.0, 0.0], [0.0, -0.5, 0.0]])
+    for s in (c, w):
+        s.kick_base(dv, [0, 2])
+    np.testing.assert_allclose(w.base_lin_vel_world, c.base_lin_vel_world, atol=100 * TOL)
+    for _ in range(5):
+        c.step(targets)
+        w.step(targets)
+    np.testing.assert_allclose(w.qpos, c.qpos, atol=TOL)
 
 
 def test_the_lmo_training_environment_runs_on_warp_as_on_c():
