@@ -58,6 +58,12 @@ def squat_for(table_h: float) -> float:
     return float(np.clip((0.62 - table_h) * 0.4, 0.0, 0.15))
 
 
+# the bag is let go within this of the basket's centre (m, each axis): the basket's half-width less the bag's
+# leaves 0.11 m; an operator watching a robot that drifts does not chase the centre to 3 cm
+BASKET_TOL = 0.07
+APPROACH_MARGIN = 0.2  # m short of the basket where the first sideways walk stops
+
+
 class PickPlace(Task):
     name = "pick-place"
     subgoals = ("grasp-bag", "place-basket")
@@ -151,13 +157,20 @@ class PickPlace(Task):
         up = clear_above(info["table_top"] + 2 * info["bag_half"][2] + 0.16, back=0.0)
         face = (lambda w: wrap(0.0 - w.base_yaw), 0.1)  # the operator keeps the robot facing the table
 
-        def approach(dy, dx, tol_x: float) -> list:
+        def approach(dy, dx, tol_x: float, tol_y: float = 0.03) -> list:
             """Sideways to ``dy`` = 0, then ahead to ``dx`` = 0, facing the table and holding the line."""
-            return [T.Walk("y", dy, tol=0.03, keep={"yaw": face}),
-                    T.Walk("x", dx, tol=tol_x, keep={"yaw": face, "y": (dy, 0.03)})]  # fmt: skip
+            return [T.Walk("y", dy, tol=tol_y, keep={"yaw": face}),
+                    T.Walk("x", dx, tol=tol_x, keep={"yaw": face, "y": (dy, tol_y)})]  # fmt: skip
 
-        def over_basket() -> list:  # the bag over the basket
-            return approach(lambda w: rel(w, "basket", 1, "bag"), lambda w: rel(w, "basket", 0, "bag"), 0.04)
+        def short_of(err, margin: float):  # the same error, zero within ``margin`` of the goal
+            return lambda w: float(np.sign(err(w)) * max(abs(err(w)) - margin, 0.0))
+
+        def over_basket() -> list:  # the bag over the basket, within what keeps it inside
+            dy = lambda w: rel(w, "basket", 1, "bag")  # noqa: E731
+            # sideways in two walks, the first stopping short: at walking speed a controller runs on past the
+            # release (x2-lmo 0.24 m at 0.4 m/s) and, holding the bag out to the right, may not step back left
+            return [T.Walk("y", short_of(dy, APPROACH_MARGIN), tol=0.03, keep={"yaw": face}),
+                    *approach(dy, lambda w: rel(w, "basket", 0, "bag"), BASKET_TOL, BASKET_TOL)]  # fmt: skip
 
         ready = {"left": in_base(0.12, 0.25, h + 0.2), "right": in_base(0.12, -0.25, h + 0.2)}
         return [
