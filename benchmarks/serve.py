@@ -9,6 +9,9 @@ Both servers run in their own process, as on a robot (the VLA on its workstation
   PolicyServer (encoding, validation against the metadata, the reply with its chunk) with a policy that answers
   a fixed chunk (inference excluded). The two alternate request by request, so machine noise falls on both
   alike. ``overhead_ratio`` = our p50 / raw p50 (target <= 1.3); ``rtt_p99_ms`` ours (target <= 2 ms).
+- ``minimal_codec_ratio``: the same exchange with the least a msgpack protocol does in Python (pack and unpack
+  the maps, view the arrays, a finiteness check; no validation, no policy), in a third process, alternating
+  with the other two: the floor the interpreter sets under ours on this machine.
 - the 50 Hz robot loop on a robot without physics for --loop-seconds: |period - 20 ms| p99 (target <= 2 ms).
 - ``protocol_cpu_us``: the protocol's own CPU time per request (encode, decode and validate, reply), measured
   in this process without sockets, back to back (hot caches) and, for the server's part, once per 0.3 ms as
@@ -85,6 +88,43 @@ def raw_server(endpoints, reply_bytes: int) -> None:
         router.send_multipart([parts[0], reply], zmq.NOBLOCK)
 
 
+def minimal_server(endpoints, size: int, joints: int) -> None:
+    """The least a msgpack protocol does per request in Python (no validation, no policy): unpack the map,
+    view the arrays, check finiteness, pack a reply of our reply's layout. The floor under ours."""
+    import msgpack
+
+    router = zmq.Context.instance().socket(zmq.ROUTER)
+    port = router.bind_to_random_port("tcp://127.0.0.1")
+    endpoints.put(f"tcp://127.0.0.1:{port}")
+    act, chunk = np.zeros(20).tobytes(), np.zeros((5, 20), np.float32).tobytes()
+    while True:
+        parts = router.recv_multipart(copy=False)
+        m = msgpack.unpackb(parts[1], raw=False)
+        o = m["obs"]
+        image = np.ndarray((size, size, 3), np.uint8, parts[2])
+        v = np.frombuffer(b"".join([o[k]["__nd__"][2] for k in ("joint_pos", "joint_vel", "base_quat")]))
+        ok = bool(np.isfinite(v).all()) and image.shape[0] == size
+        reply = {"ok": ok, "id": m["id"], "t_obs": o["time"], "action": {"__nd__": ["<f8", [20], act]},
+                 "chunk": {"__nd__": ["<f4", [5, 20], chunk]}, "timing": {"queue_ms": 0.0, "infer_ms": 0.0}}  # fmt: skip
+        router.send_multipart([parts[0], msgpack.packb(reply)], zmq.NOBLOCK)
+
+
+def minimal_request(sock, obs: dict, rid: int) -> None:
+    """The client's half of the floor: pack the observation map by hand, unpack the reply, view its arrays."""
+    import msgpack
+
+    nd = {
+        k: {"__nd__": ["<f8", [len(obs[k])], obs[k].tobytes()]}
+        for k in ("joint_pos", "joint_vel", "base_quat")
+    }
+    img = {"__nd__": ["|u1", list(obs["image"].shape), 1]}
+    m = {"kind": "act", "id": rid, "obs": {**nd, "image": img, "stance_height": obs["stance_height"],
+                                           "time": obs["time"], "instruction": obs["instruction"]}}  # fmt: skip
+    sock.send_multipart([msgpack.packb(m), obs["image"]], copy=False)
+    r = msgpack.unpackb(sock.recv(), raw=False)
+    np.frombuffer(r["action"]["__nd__"][2], np.float64), np.frombuffer(r["chunk"]["__nd__"][2], np.float32)
+
+
 def protocol_cpu_us(obs: dict, joints: int, n: int = 2000) -> dict[str, float]:
     """Per-request CPU time (us) of the protocol's own work, in this process without sockets: the client's
     encoding, the server's decoding, validation and reply, the client's decoding of the reply."""
@@ -99,7 +139,7 @@ def protocol_cpu_us(obs: dict, joints: int, n: int = 2000) -> dict[str, float]:
     assert reply["ok"], reply
     rf = wire.encode(reply)
     parts = {"encode_request": lambda: wire.encode(msg), "server_handle": lambda: srv.handle(frames),
-             "encode_reply": lambda: wire.encode(reply), "decode_reply": lambda: wire.decode(rf)}  # fmt: skip
+             "encode_reply": lambda: wire.encode(reply), "decode_reply": lambda: wire.decode_flat(rf)}  # fmt: skip
     out: dict[str, float] = {}
     for name, f in parts.items():
         for _ in range(200):
@@ -148,8 +188,12 @@ def main(argv: list[str] | None = None) -> int:
     raw_p.start()
     d = zmq.Context.instance().socket(zmq.DEALER)
     d.connect(q.get(timeout=60))
+    min_p = mp_ctx.Process(target=minimal_server, args=(q, SIZE, joints), daemon=True)
+    min_p.start()
+    m = zmq.Context.instance().socket(zmq.DEALER)
+    m.connect(q.get(timeout=60))
     frames = wire.encode({"kind": "act", "id": 1, "obs": obs})
-    raw, ours = [], []
+    raw, ours, floor = [], [], []
     for i in range(args.requests + 200):  # alternating; the first 200 of each warm up
         t0 = time.perf_counter()
         d.send_multipart(frames, copy=False)
@@ -157,12 +201,17 @@ def main(argv: list[str] | None = None) -> int:
         t1 = time.perf_counter()
         c.request({"kind": "act", "obs": obs})
         t2 = time.perf_counter()
+        minimal_request(m, obs, i)
+        t3 = time.perf_counter()
         if i >= 200:
             raw.append(t1 - t0)
             ours.append(t2 - t1)
+            floor.append(t3 - t2)
     c.close()
     d.close(linger=0)
+    m.close(linger=0)
     raw_p.kill()
+    min_p.kill()
 
     class Robot:  # no physics: the loop's own timing
         def start(self):
@@ -197,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
         "frames": len(frames), "requests": args.requests,
         "raw_p50_ms": _pct(raw, 50), "raw_p99_ms": _pct(raw, 99), "rtt_p50_ms": _pct(ours, 50),
         "rtt_p99_ms": _pct(ours, 99), "overhead_ratio": round(float(np.median(ours) / np.median(raw)), 3),
+        "minimal_codec_ratio": round(float(np.median(floor) / np.median(raw)), 3),
         "loop_jitter_p99_ms": round(float(np.percentile(jitter, 99)), 3),
         "watchdog_past_due_ms": None if reaction is None else round(reaction, 1),
         "protocol_cpu_us": protocol_cpu_us(obs, joints),

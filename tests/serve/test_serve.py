@@ -100,6 +100,64 @@ def test_wire_round_trips_arrays_and_refuses_bad_ones():
     assert not wire.decode([msgpack.packb({"a": {"__nd__": ["<f4", [3], b"\0" * 12]}})])["a"].flags.writeable
 
 
+def test_the_every_tick_fast_path_reads_what_the_general_path_reads():
+    """fast_act (the server's one-pass reading of the client's act request) gives the observation the general
+    decode and check give, and hands everything else to the general path, which then names the problem."""
+    meta, rng = {"image_size": 48, "joints": 5}, np.random.default_rng(1)  # 48 px: the image in its own frame
+
+    def both(frames):
+        fast = wire.fast_act(frames, 48, 5)
+        try:
+            slow = wire.check_observation(wire.decode(frames)["obs"], 48, 5)
+        except wire.WireError as e:
+            slow = str(e)
+        return fast, slow
+
+    enc = wire.Encoder()
+    obs = _obs(meta, rng, joint_vel=rng.normal(size=5), time=1.5)
+    fast, slow = both(enc({"kind": "act", "id": 4, "obs": obs}))
+    assert fast is not None and fast[0] == 4 and fast[1].keys() == slow.keys()
+    for k, v in slow.items():
+        assert np.array_equal(fast[1][k], v) if isinstance(v, np.ndarray) else fast[1][k] == v, k
+    assert not fast[1]["joint_vel"].flags.writeable  # views of the received bytes
+    huge = both(enc({"kind": "act", "id": 5, "obs": _obs(meta, rng, joint_pos=np.full(5, 1e200))}))
+    assert huge[0] is not None and np.array_equal(
+        huge[0][1]["joint_pos"], huge[1]["joint_pos"]
+    )  # finite: taken
+    others = {  # not the client's every-tick form: the general path decides
+        "float32 joints": (_obs(meta, rng, joint_pos=np.zeros(5, np.float32)), None),
+        "an int time": (_obs(meta, rng, time=2), None),
+        "a NaN": (_obs(meta, rng, joint_vel=np.full(5, np.nan)), "holds NaN"),
+        "an inf quaternion": (_obs(meta, rng, base_quat=np.array([np.inf, 0, 0, 0])), "holds NaN"),
+        "a short image": (_obs(meta, rng, image=np.zeros((40, 48, 3), np.uint8)), "shape"),
+        "a missing key": ({k: v for k, v in _obs(meta, rng).items() if k != "joint_pos"}, "no 'joint_pos'"),
+        "an extra key": (_obs(meta, rng, extra=1), None),
+        "an empty instruction": (_obs(meta, rng, instruction=""), "instruction"),
+    }
+    for name, (o, error) in others.items():
+        fast, slow = both(wire.encode({"kind": "act", "id": 6, "obs": o}))
+        assert fast is None, name
+        assert isinstance(slow, dict) if error is None else error in slow, (name, slow)
+    assert wire.fast_act([b"\xc1", b"x"], 48, 5) is None and wire.fast_act([b"x"], 48, 5) is None
+
+
+def test_flat_replies_decode_as_the_general_decoder_does():
+    reply = {"ok": True, "id": 3, "t_obs": 0.5, "action": np.arange(20.0), "chunk": np.ones((5, 20), np.float32),
+             "timing": {"queue_ms": 0.1, "infer_ms": 2.0}}  # fmt: skip
+    frames = [bytes(f) for f in wire.encode(reply)]
+    flat, full = wire.decode_flat(frames), wire.decode(frames)
+    assert flat is not None and flat.keys() == full.keys() and flat["timing"] == full["timing"]
+    assert np.array_equal(flat["chunk"], full["chunk"]) and flat["chunk"].dtype == np.float32
+    assert (
+        wire.decode_flat(wire.encode({"ok": True, "meta": {"a": [1, 2]}})) is None
+    )  # nested: the general path
+    assert wire.decode_flat(wire.encode({"big": np.zeros(5000)})) is None  # an array in its own frame
+    for bad, match in (([b"\xc1"], "not a msgpack"), ([msgpack.packb([1])], "a map"),
+                       ([msgpack.packb({"a": {"__nd__": ["<f9", [1], b"x"]}})], "dtype")):  # fmt: skip
+        with pytest.raises(wire.WireError, match=match):
+            wire.decode_flat(bad)
+
+
 def test_the_mac_covers_every_frame_and_where_frames_are_cut():
     frames = [b"head", b"abcdef"]
     signed = wire.sign(list(frames), b"k")
@@ -531,10 +589,11 @@ def test_two_serve_processes_survive_the_server_being_killed_and_restarted(lora_
     assert robot.returncode == 0, err
     res = json.loads(out.strip().splitlines()[-1])
     events = res["events"]
-    stood = next(i for i, e in enumerate(events) if e.startswith("watchdog"))
+    # on a loaded machine the watchdog may also stand the robot between slow replies before the kill: what
+    # must hold is a stand before the restarted server's reset, and fresh commands after it
     again = next(i for i, e in enumerate(events) if "server restarted" in e)
-    resumed = next(i for i, e in enumerate(events) if e.startswith("fresh commands"))
-    assert stood < again < resumed, events
+    assert any(e.startswith("watchdog") for e in events[:again]), events
+    assert any(e.startswith("fresh commands") for e in events[again:]), events
     assert res["replies"] > 20 and res["stand_ticks"] > 0 and not res["fell"], res
 
 

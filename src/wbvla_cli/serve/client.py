@@ -46,6 +46,7 @@ class PolicyClient:
         self.ctx: zmq.Context = zmq.Context.instance()
         self.sock: zmq.Socket | None = None
         self.ids = itertools.count(1)
+        self.encode = wire.Encoder()
         self.reconnects = 0
         self._open()
 
@@ -68,7 +69,7 @@ class PolicyClient:
         """Send one request and wait for its reply; TimeoutError after the timeout (the socket is renewed)."""
         assert self.sock is not None
         rid = next(self.ids)
-        self.sock.send_multipart(wire.sign(wire.encode({**msg, "id": rid}), self.secret), copy=False)
+        self.sock.send_multipart(wire.sign(self.encode({**msg, "id": rid}), self.secret), copy=False)
         limit_ms = wait_ms = self.timeout_ms if timeout_ms is None else int(timeout_ms)
         deadline = time.monotonic() + wait_ms / 1e3
         while True:
@@ -83,7 +84,8 @@ class PolicyClient:
                 raise TimeoutError(f"no reply from {self.connect} within {limit_ms} ms") from None
             wait_ms = max(1, int((deadline - time.monotonic()) * 1e3))  # what is left, if this one was not it
             try:
-                reply = wire.decode(wire.verify(parts, self.secret), self.max_bytes)
+                frames = wire.verify(parts, self.secret)
+                reply = wire.decode_flat(frames, self.max_bytes) or wire.decode(frames, self.max_bytes)
             except wire.WireError:
                 continue  # not a reply of this server: dropped
             if reply.get("id") != rid:

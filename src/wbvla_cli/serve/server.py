@@ -50,6 +50,8 @@ class PolicyServer:
         self.policy, self.secret, self.max_bytes = policy, secret, max_bytes
         self.meta = metadata(policy)
         self.joints = int(self.meta["joints"])
+        self.image_size = int(self.meta["image_size"])
+        self.encode = wire.Encoder()
         self.counts: Counter[str] = Counter()
         self.served = 0
         self.started = time.monotonic()
@@ -78,6 +80,11 @@ class PolicyServer:
     def handle(self, frames: wire.Frames, t_recv: float | None = None) -> dict[str, Any]:
         """The reply map to one message's frames (never raises on bad input)."""
         t_recv = time.perf_counter() if t_recv is None else t_recv
+        if self.session:  # the every-tick request in the client's own form: one pass, no general decoding
+            fast = wire.fast_act(frames, self.image_size, self.joints, self.max_bytes)
+            if fast is not None:
+                self.served += 1
+                return {"ok": True, "id": fast[0], **self._infer(fast[1], t_recv)}
         rid = None
         try:
             msg = wire.decode(frames, self.max_bytes)
@@ -127,7 +134,9 @@ class PolicyServer:
     def _act(self, obs: Any, t_recv: float) -> dict[str, Any]:
         if not self.session:
             raise wire.WireError("act before reset")
-        o = wire.check_observation(obs, int(self.meta["image_size"]), self.joints)
+        return self._infer(wire.check_observation(obs, self.image_size, self.joints), t_recv)
+
+    def _infer(self, o: dict[str, Any], t_recv: float) -> dict[str, Any]:
         t0 = time.perf_counter()
         ro = RobotObservation(o["time"], o["image"], Proprioception(o["joint_pos"], o["joint_vel"], o["base_quat"],
                                                                   o["stance_height"]), o["instruction"])  # fmt: skip
@@ -165,7 +174,7 @@ class PolicyServer:
                 continue  # unauthenticated: no reply at all
             reply = self.handle(frames, t_recv)
             try:
-                self.sock.send_multipart([ident, *wire.sign(wire.encode(reply), self.secret)], zmq.NOBLOCK)
+                self.sock.send_multipart([ident, *wire.sign(self.encode(reply), self.secret)], zmq.NOBLOCK)
             except zmq.Again:
                 self.counts["reply dropped (peer not reading)"] += 1
             n += 1

@@ -37,17 +37,22 @@ class WireError(ValueError):
     """A message that is not what the protocol allows; its text names the problem in one line."""
 
 
-def encode(obj: Any) -> list[Any]:
-    """The frames of a message: its msgpack map, then each large array's own memory (not copied)."""
-    extra: list[np.ndarray] = []
+class Encoder:
+    """:func:`encode` with one msgpack packer kept between messages (a socket's owner keeps one: not for
+    several threads at once). What it sends is byte for byte what :func:`encode` sends."""
 
-    def default(o: Any) -> Any:
+    def __init__(self) -> None:
+        self._extra: list[np.ndarray] = []
+        self._packer = msgpack.Packer(default=self._default, use_bin_type=True, autoreset=True)
+
+    def _default(self, o: Any) -> Any:
         if isinstance(o, np.ndarray):
             a = o if o.flags.c_contiguous else np.ascontiguousarray(o)
             ds = a.dtype.str
             if ds not in DTYPES:
                 a = a.astype(np.float32 if a.dtype.kind == "f" else np.int64)
                 ds = a.dtype.str
+            extra = self._extra
             if a.nbytes > INLINE_BYTES and len(extra) < MAX_FRAMES - 1:
                 extra.append(a)
                 return {"__nd__": [ds, list(a.shape), len(extra)]}
@@ -56,7 +61,20 @@ def encode(obj: Any) -> list[Any]:
             return o.item()
         raise TypeError(f"cannot send a {type(o).__name__}")
 
-    return [msgpack.packb(obj, default=default, use_bin_type=True), *extra]
+    def __call__(self, obj: Any) -> list[Any]:
+        extra: list[np.ndarray] = []
+        self._extra = extra
+        try:
+            head = self._packer.pack(obj)
+        except Exception:
+            self._packer.reset()  # a failed pack leaves its partial bytes in the buffer
+            raise
+        return [head, *extra]
+
+
+def encode(obj: Any) -> list[Any]:
+    """The frames of a message: its msgpack map, then each large array's own memory (not copied)."""
+    return Encoder()(obj)
 
 
 _ITEMSIZE = {k: np.dtype(v).itemsize for k, v in DTYPES.items()}
@@ -219,3 +237,94 @@ def check_observation(obs: Any, image_size: int, joints: int) -> dict[str, Any]:
         raise WireError("observation 'instruction' is not a string of 1 to 512 characters")
     out["instruction"] = instr
     return out
+
+
+_ACT_KEYS = frozenset({"kind", "id", "obs"})
+_OBS_KEYS = frozenset(
+    {"image", "joint_pos", "joint_vel", "base_quat", "stance_height", "time", "instruction"}
+)
+
+
+def fast_act(
+    frames: Frames, image_size: int, joints: int, max_bytes: int = MAX_BYTES
+) -> tuple[int, dict] | None:
+    """``(id, observation)`` of an ``act`` request in the exact form :class:`~wbvla_cli.serve.client.PolicyClient`
+    sends every tick (two frames, the image in the second, float64 proprioception), checked as
+    :func:`decode` and :func:`check_observation` check it, in one pass with the three proprioception arrays as
+    views of one buffer; ``None`` for any other message, which then takes the general path (and gets its
+    one-line error there). Never raises."""
+    try:
+        if len(frames) != 2:
+            return None
+        head, img = memoryview(frames[0]), memoryview(frames[1])
+        if head.nbytes + img.nbytes > max_bytes or img.nbytes != image_size * image_size * 3:
+            return None
+        m = msgpack.unpackb(head, raw=False, strict_map_key=True, max_str_len=1 << 16, max_bin_len=max_bytes,
+                            max_array_len=1 << 16, max_map_len=256, max_ext_len=0)  # fmt: skip
+        if type(m) is not dict or m.keys() != _ACT_KEYS or m["kind"] != "act" or type(m["id"]) is not int:
+            return None
+        o = m["obs"]
+        if type(o) is not dict or o.keys() != _OBS_KEYS:
+            return None
+        spec = o["image"]
+        if (
+            type(spec) is not dict
+            or len(spec) != 1
+            or spec.get("__nd__") != ["|u1", [image_size, image_size, 3], 1]
+        ):
+            return None
+        raw = []
+        for key, n in (("joint_pos", joints), ("joint_vel", joints), ("base_quat", 4)):
+            spec = o[key]
+            if type(spec) is not dict or len(spec) != 1:
+                return None
+            a = spec.get("__nd__")
+            if type(a) is not list or len(a) != 3 or a[0] != "<f8" or a[1] != [n]:
+                return None
+            if type(a[2]) is not bytes or len(a[2]) != 8 * n:
+                return None
+            raw.append(a[2])
+        v = np.frombuffer(b"".join(raw), np.float64)
+        if not np.isfinite(v).all():
+            return None
+        sh, t, instr = o["stance_height"], o["time"], o["instruction"]
+        if type(sh) is not float or type(t) is not float or not math.isfinite(sh) or not math.isfinite(t):
+            return None
+        if type(instr) is not str or not 0 < len(instr) <= 512:
+            return None
+        j2 = 2 * joints
+        return m["id"], {"image": np.ndarray((image_size, image_size, 3), np.uint8, img), "joint_pos": v[:joints],
+                         "joint_vel": v[joints:j2], "base_quat": v[j2:], "stance_height": sh, "time": t,
+                         "instruction": instr}  # fmt: skip
+    except Exception:  # anything odd: the general path decides and names the problem
+        return None
+
+
+def decode_flat(frames: Frames, max_bytes: int = MAX_BYTES) -> dict[str, Any] | None:
+    """:func:`decode` of a one-frame message whose values are scalars, strings, inline arrays or maps of
+    scalars (a server's ``act`` reply), without a Python call per map; ``None`` for anything else (deeper
+    nesting, lists, extra frames), which then takes :func:`decode`. Raises WireError as :func:`decode` does."""
+    if len(frames) != 1:
+        return None
+    head = memoryview(frames[0])
+    if head.nbytes > max_bytes:
+        raise WireError(f"message of {head.nbytes} bytes over the {max_bytes}-byte limit")
+    try:
+        m = msgpack.unpackb(head, raw=False, strict_map_key=True, max_bin_len=max_bytes, max_str_len=1 << 16,
+                            max_array_len=1 << 16, max_map_len=256, max_ext_len=0)  # fmt: skip
+    except Exception as e:
+        raise WireError(f"not a msgpack message ({type(e).__name__})") from None
+    if type(m) is not dict:
+        raise WireError("a message is a map")
+    for k, v in m.items():
+        tv = type(v)
+        if tv is dict:
+            if "__nd__" in v:
+                if len(v) != 1:
+                    raise WireError("an array map has the single key __nd__")
+                m[k] = _array(v["__nd__"], (), set())
+            elif any(type(x) in (dict, list) for x in v.values()):
+                return None
+        elif tv is list:
+            return None
+    return m
