@@ -20,6 +20,8 @@ from wbvla_cli.tasks.base import (
 )
 from wbvla_cli.tasks.world import Layout, TaskWorld
 
+CARTON_REACH_X = 0.37  # carton centre ahead of the pelvis (m) within the squatting arms' reach
+
 
 class BagPacking(Task):
     name = "bag-packing"
@@ -106,6 +108,13 @@ class BagPacking(Task):
                 "y",
                 lambda w: float(w.to_base(w.body_pos("carton"))[1] - w.to_base(w.body_pos("bag"))[1]),
                 keep_heading=True,  # facing the table, as the operator keeps it (a side step may turn the robot)
+            ),
+            # a controller that drifts back while side-stepping ends with the carton out of the arms' reach in the
+            # squat (x2-lmo: 0.47 m ahead, the hands reach 0.36): the operator steps in (a no-op within reach)
+            T.Walk(
+                "x",
+                lambda w: max(0.0, float(w.to_base(w.body_pos("carton"))[0]) - CARTON_REACH_X),
+                keep_heading=True,
             ),
             T.Stance(lambda w: h - 0.15),
             T.Carry(

@@ -28,6 +28,7 @@ SQUAT_REACH_X = 0.33  # box centre ahead of the pelvis (m) that both hands reach
 # edge: the kinematic executor's legs do not collide, but a walking robot's push the trolley (on low-friction
 # wheels) ahead of it.
 PLACE_MARGIN = 0.04
+SQUARE_TOL = 0.06  # rad off square to the box before the hands go in (the box itself sits within 0.05)
 
 
 class BoxLoading(Task):
@@ -124,6 +125,9 @@ class BoxLoading(Task):
             # an operator steps in first when the box is out of reach (a controller that squats short of h*
             # reaches less far down and forward); within tol of the reach it is a no-op
             T.Walk("x", beyond_reach, tol=0.03, keep_heading=True),
+            # a controller that turned on the way in leaves one hand short of the box (at 0.15 rad, 3 cm): the
+            # operator squares the robot to the box before the squat (a no-op for a square robot)
+            T.Walk("yaw", lambda w: wrap(w.body_yaw("box") - w.base_yaw), tol=SQUARE_TOL, timeout=6.0),
             T.Stance(lambda w: h - 0.13),
             T.Reach(
                 {k: (lambda w, k=k: outward(w, "box", k, 0.10) + np.array([0.0, 0.0, 0.14])) for k in both}
