@@ -18,7 +18,7 @@ class FinetuneConfig:
     export: str = "merged"  # merged: LoRA folded into the weights | adapter: base VLA + LoRA weights
     use_state: bool = True  # the decoder reads the robot state s_t (--no-state: the ablation)
     gripper_state: bool = False  # s_t also holds the measured gripper joints (off: the decoder copies them)
-    chunk: int = 5  # actions predicted per tick (10 Hz), executed with temporal ensembling
+    chunk: int = 10  # actions predicted per tick (10 Hz; 1 s), executed with temporal ensembling (docs/vla.md: measured)
     ensemble: float = 0.5  # ACT's exponential weight exp(-m * age) over the predictions for one tick
     decoder_width: int = 128
     flag_weight: float = 1.0  # weight of the locomotion-flag cross-entropy beside the L1 regression
