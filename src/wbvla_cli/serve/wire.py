@@ -118,6 +118,12 @@ def _array(spec: Any, frames: Frames, used: set[int]) -> np.ndarray:
     return np.ndarray(shape, np_dtype, data)  # a read-only view of the received bytes
 
 
+def _unpack(head: Any, max_bytes: int, hook: Any = None) -> Any:
+    """msgpack's unpacking with the protocol's limits (no extension types, bounded strings, lists and maps)."""
+    return msgpack.unpackb(head, raw=False, strict_map_key=True, object_hook=hook, max_bin_len=max_bytes,
+                           max_str_len=1 << 16, max_array_len=1 << 16, max_map_len=256, max_ext_len=0)  # fmt: skip
+
+
 def decode(frames: Frames, max_bytes: int = MAX_BYTES) -> dict[str, Any]:
     """The message map of a message's frames; a WireError on anything malformed (never another exception)."""
     if not 1 <= len(frames) <= MAX_FRAMES:
@@ -138,8 +144,7 @@ def decode(frames: Frames, max_bytes: int = MAX_BYTES) -> dict[str, Any]:
         return m
 
     try:
-        obj = msgpack.unpackb(frames[0], raw=False, strict_map_key=True, object_hook=hook, max_bin_len=max_bytes,
-                              max_str_len=1 << 16, max_array_len=1 << 16, max_map_len=256, max_ext_len=0)  # fmt: skip
+        obj = _unpack(frames[0], max_bytes, hook)
     except WireError:
         raise
     except Exception as e:  # msgpack raises several types for bad bytes (and for keys that are not strings)
@@ -259,8 +264,7 @@ def fast_act(
         head, img = memoryview(frames[0]), memoryview(frames[1])
         if head.nbytes + img.nbytes > max_bytes or img.nbytes != image_size * image_size * 3:
             return None
-        m = msgpack.unpackb(head, raw=False, strict_map_key=True, max_str_len=1 << 16, max_bin_len=max_bytes,
-                            max_array_len=1 << 16, max_map_len=256, max_ext_len=0)  # fmt: skip
+        m = _unpack(head, max_bytes)
         if type(m) is not dict or m.keys() != _ACT_KEYS or m["kind"] != "act" or type(m["id"]) is not int:
             return None
         o = m["obs"]
@@ -310,8 +314,7 @@ def decode_flat(frames: Frames, max_bytes: int = MAX_BYTES) -> dict[str, Any] | 
     if head.nbytes > max_bytes:
         raise WireError(f"message of {head.nbytes} bytes over the {max_bytes}-byte limit")
     try:
-        m = msgpack.unpackb(head, raw=False, strict_map_key=True, max_bin_len=max_bytes, max_str_len=1 << 16,
-                            max_array_len=1 << 16, max_map_len=256, max_ext_len=0)  # fmt: skip
+        m = _unpack(head, max_bytes)
     except Exception as e:
         raise WireError(f"not a msgpack message ({type(e).__name__})") from None
     if type(m) is not dict:
