@@ -10,10 +10,11 @@ capped at 1024: the C rate is flat in the world count); ``env_steps_per_s`` = ph
 The first Warp call compiles its kernels (cached afterwards); it is excluded and reported as ``warp_compile_s``.
 
 ``--lmo-envs N``: also the training environment (``LmoEnv``, the reference Stage II recipe: randomisation, lags,
-pushes, arm replay) stepped with random actions on both backends: ``lmo_{warp,c}_env_steps_per_s`` and
-``lmo_{warp,c}_host_ms_per_step``, the part of a step outside the physics (the environment's numpy: commands,
-references, rewards, observations, and on a GPU the state copies to the host). That part bounds training on a
-GPU until the environment itself runs on the device.
+pushes, arm replay) stepped with random actions made on its device: ``lmo_{warp,c,c_torch}_env_steps_per_s``
+and ``lmo_{...}_host_ms_per_step``, the part of a step outside the physics (commands, references, rewards,
+observations, resets): on warp the environment's torch on the simulator's device, on C its numpy, and
+``c_torch`` the same torch code on CPU tensors over the C backend's memory (what the Array API port costs on a
+CPU). On a GPU the physics launches asynchronously, so there the split is indicative; the env steps/s are not.
 """
 
 from __future__ import annotations
@@ -38,7 +39,9 @@ def rate(sim, seconds: float) -> float:
     return sim.num_envs * n * sim.decimation / (time.perf_counter() - t0)
 
 
-def lmo_rate(backend: str, num_envs: int, seconds: float, threads: int) -> tuple[float, float]:
+def lmo_rate(
+    backend: str, num_envs: int, seconds: float, threads: int, arrays: str = "auto"
+) -> tuple[float, float]:
     """(env steps / s, host ms per step outside the physics) of LmoEnv on ``backend``."""
     import dataclasses
     from pathlib import Path
@@ -54,8 +57,8 @@ def lmo_rate(backend: str, num_envs: int, seconds: float, threads: int) -> tuple
         (Path(__file__).parents[1] / "examples" / "train_lmo_reference_hold.yaml").read_text()
     )
     cfg = build(TrainLmoConfig, {**raw, "num_envs": num_envs, "threads": threads, "init": "unused"})
-    env = LmoEnv(dataclasses.replace(cfg.env_config(2), backend=backend))
-    act = lambda: 0.3 * torch.randn(num_envs, env.num_actions)  # noqa: E731
+    env = LmoEnv(dataclasses.replace(cfg.env_config(2), backend=backend, arrays=arrays))
+    act = lambda: 0.3 * torch.randn(num_envs, env.num_actions, device=env.device)  # noqa: E731
     env.step(act())
     n, env.physics_s, t0 = 0, 0.0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
@@ -95,8 +98,10 @@ def main(argv: list[str] | None = None) -> int:
            "c_physics_steps_per_s": round(c), "c_env_steps_per_s": round(c / 4), "warp_over_c": round(warp / c, 3),
            "target_physics_steps_per_s": 500_000}  # fmt: skip
     if args.lmo_envs:
-        for name, backend, n in (("warp", "warp", args.lmo_envs), ("c", "mujoco", min(args.lmo_envs, 1024))):
-            sps, host_ms = lmo_rate(backend, n, args.seconds, args.threads)
+        n_c = min(args.lmo_envs, 1024)
+        for name, backend, n, arrays in (("warp", "warp", args.lmo_envs, "auto"), ("c", "mujoco", n_c, "numpy"),
+                                         ("c_torch", "mujoco", n_c, "torch")):  # fmt: skip
+            sps, host_ms = lmo_rate(backend, n, args.seconds, args.threads, arrays)
             out.update({f"lmo_{name}_envs": n, f"lmo_{name}_env_steps_per_s": round(sps),
                         f"lmo_{name}_host_ms_per_step": round(host_ms, 2)})  # fmt: skip
     print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))

@@ -204,3 +204,36 @@ def test_anchor_terms_score_the_offset_from_the_integrated_reference():
     np.testing.assert_allclose(R.track_heading(s, P), [1.0, math.exp(-10.0 * 0.09)])
     # an environment without an anchor pays nothing
     assert not R.track_position(state(), P).any() and not R.track_heading(state(), P).any()
+
+
+def test_every_term_gives_the_same_on_torch_tensors_as_on_numpy():
+    """The terms are written once against the Array API: random states (contacts, swings, limits crossed) give
+    the same values from torch tensors as from numpy arrays, and torch in gives torch out."""
+    import torch
+
+    rng = np.random.default_rng(3)
+    n = 64
+    kw = {}
+    for name, v in state().__dict__.items():
+        if name in ("dt", "xp") or v is None:
+            continue
+        if name.endswith("_idx"):
+            kw[name] = v
+        elif v.dtype == bool:
+            kw[name] = rng.random((n,) + v.shape[1:]) < 0.5 if v.ndim > 1 or name == "moving" else v
+        elif v.shape[:1] == (N,):
+            kw[name] = rng.normal(0.0, 1.5, (n,) + v.shape[1:])
+        else:
+            kw[name] = v
+    kw["stance_ref"] = rng.random((n, 2)) < 0.5
+    kw["pos_err"], kw["yaw_err"] = rng.normal(0, 0.3, (n, 2)), rng.normal(0, 0.3, n)
+    s_np = R.RewardState(dt=0.02, **kw)
+    s_t = R.RewardState(dt=0.02, **{k: torch.as_tensor(v) for k, v in kw.items()})
+    for name, term in R.TERMS.items():
+        a, b = term(s_np, P), term(s_t, P)
+        assert isinstance(b, torch.Tensor) and b.shape == (n,), name
+        np.testing.assert_allclose(b.numpy(), a, rtol=1e-10, atol=1e-12, err_msg=name)
+    weights = {k: 1.0 for k in R.TERMS}
+    tot_np, _ = R.compute(s_np, P, weights)
+    tot_t, _ = R.compute(s_t, P, weights)
+    np.testing.assert_allclose(tot_t.numpy(), tot_np, rtol=1e-10)

@@ -126,7 +126,9 @@ def test_randomisation_hooks_are_per_world_model_arrays_as_on_c():
 
 def test_the_lmo_training_environment_runs_on_warp_as_on_c():
     """LmoEnv of the reference Stage II recipe (randomised masses and gains, action and sensor lags, torso
-    pushes, arm replay) on both backends: the same observations, rewards and resets over 110 steps with falls.
+    pushes, arm replay) on both backends, its arithmetic in torch on each (Warp's: on its device; the C
+    backend's: CPU tensors on the simulator's memory, the same torch draws): the same observations, rewards and
+    resets over 110 steps with falls.
     (Past that, these seeds reach a foot stamped 3 cm into the floor by random 0.5 rad targets, where float32
     and float64 box-plane contacts part: measured at step 121.)"""
     import dataclasses
@@ -142,7 +144,10 @@ def test_the_lmo_training_environment_runs_on_warp_as_on_c():
         (Path(__file__).parents[2] / "examples" / "train_lmo_reference_hold.yaml").read_text()
     )
     cfg = build(TrainLmoConfig, {**raw, "num_envs": 4, "threads": 1, "init": "unused"}).env_config(2)
-    envs = [LmoEnv(dataclasses.replace(cfg, backend=b, sim_device="cpu")) for b in ("mujoco", "warp")]
+    envs = [
+        LmoEnv(dataclasses.replace(cfg, backend=b, sim_device="cpu", arrays="torch"))
+        for b in ("mujoco", "warp")
+    ]
     g = torch.Generator().manual_seed(0)
     falls = 0
     for k in range(110):
@@ -153,6 +158,46 @@ def test_the_lmo_training_environment_runs_on_warp_as_on_c():
         assert (oc["policy"] - ow["policy"]).abs().max() < 1e-3, k
         assert (rc - rw).abs().max() < 1e-3, k
     assert falls > 0 and rc.abs().sum() > 0
+
+
+def test_the_warp_training_environment_keeps_its_rollout_on_the_device(monkeypatch):
+    """On warp the environment's arithmetic is torch on the simulator's device: with every host read of the
+    simulation state disabled (WarpSim's numpy views and its host copy of the failure flags raise), 60 steps of
+    the Stage II reference recipe with falls and resets run, and observations, rewards, dones and time-outs come
+    back as tensors on the simulator's device. (What crosses at a reset is the randomised model: its draws are
+    made on the host and sent with set_const, and the reset envs' indices go to the host for that.)"""
+    import dataclasses
+
+    import torch
+    import yaml
+
+    from wbvla_cli.config import build
+    from wbvla_cli.lmo.config import TrainLmoConfig
+    from wbvla_cli.lmo.env import LmoEnv
+
+    raw = yaml.safe_load(
+        (Path(__file__).parents[2] / "examples" / "train_lmo_reference_hold.yaml").read_text()
+    )
+    cfg = build(TrainLmoConfig, {**raw, "num_envs": 4, "threads": 1, "init": "unused"}).env_config(2)
+    env = LmoEnv(dataclasses.replace(cfg, backend="warp", sim_device="cpu"))
+    assert not env.A.is_numpy and env.device == str(env.sim.tensor("qpos").device)
+
+    def host_read(*_a, **_k):
+        raise AssertionError("the rollout read simulation state on the host")
+
+    monkeypatch.setattr(WarpSim, "_np", host_read)
+    monkeypatch.setattr(WarpSim, "failed", property(host_read))
+    g = torch.Generator().manual_seed(0)
+    resets = 0
+    for k in range(60):
+        obs, rew, done, extras = env.step(
+            (0.3 if k < 20 else 2.0) * torch.randn(4, env.num_actions, generator=g)
+        )
+        for t in (obs["policy"], obs["privileged"], rew, done, extras["time_outs"]):
+            assert isinstance(t, torch.Tensor) and str(t.device) == env.device
+        assert torch.isfinite(obs["policy"]).all() and torch.isfinite(rew).all()
+        resets += int(done.sum())
+    assert resets > 0
 
 
 def test_train_lmo_on_warp_exports_a_policy_the_c_backend_runs(tmp_path):

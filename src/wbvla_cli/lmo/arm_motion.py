@@ -16,9 +16,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from wbvla_cli.arrays import arrays_of
 from wbvla_cli.contracts import ARM_DOF
 from wbvla_cli.errors import ConfigError
 
@@ -228,7 +230,7 @@ class ClipPlayer:
         lib: ClipLibrary,
         num_envs: int,
         control_dt: float,
-        rng: np.random.Generator,
+        rng: Any,
         default: np.ndarray,
         *,
         segment_s: tuple[float, float] = (0.8, 2.5),
@@ -238,63 +240,65 @@ class ClipPlayer:
         speed: float = 1.0,
         amplitude: float | tuple[float, float] = 1.0,
     ):
-        self.lib, self.dt, self.rng = lib, control_dt, rng
-        self.data = np.concatenate(lib.clips, axis=0)  # (F, A)
+        # rng: a numpy Generator (numpy arrays) or an Arrays (its backend and its draws)
+        self.lib, self.dt = lib, control_dt
+        self.A = A = arrays_of(rng)
+        self.data = A.asarray(np.concatenate(lib.clips, axis=0))  # (F, A)
         lens = np.array([len(c) for c in lib.clips])
-        self.starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
-        self.durations = (lens - 1) / lib.fps
-        self.default = np.asarray(default, dtype=np.float64)
+        self.starts = A.index(np.concatenate([[0], np.cumsum(lens)[:-1]]))
+        self.durations = A.asarray((lens - 1) / lib.fps)
+        self.default = A.asarray(np.asarray(default, dtype=np.float64))
         self.segment_s, self.rate, self.jitter, self.noise = segment_s, rate, rate_jitter, noise_std
         # amplitude: one scale, or a range drawn per segment
         self.speed = speed
         lo, hi = (amplitude, amplitude) if isinstance(amplitude, (int, float)) else amplitude
         self.amp_range: tuple[float, float] = (float(lo), float(hi))
         n = num_envs
-        self.amplitude = np.full((n, 1), self.amp_range[0])
-        self.clip = np.zeros(n, dtype=np.int64)
-        self.t0 = np.zeros(n)
-        self.omega = np.zeros(n)
-        self.length = np.ones(n)
-        self.gamma = np.ones(n)
-        self.reset(np.arange(n))
+        self.amplitude = A.full((n, 1), self.amp_range[0])
+        self.clip = A.zeros_int(n)
+        self.t0 = A.zeros(n)
+        self.omega = A.zeros(n)
+        self.length = A.full(n, 1.0)
+        self.gamma = A.full(n, 1.0)
+        self.reset(A.arange(n))
 
-    def reset(self, ids: np.ndarray) -> None:
-        n = len(ids)
+    def reset(self, ids) -> None:
+        n, A = len(ids), self.A
         if n == 0:
             return
-        clip = self.rng.integers(0, len(self.lib.clips), size=n)
+        clip = A.integers(0, len(self.lib.clips), size=n)
         dur = self.durations[clip]
-        L = np.minimum(self.rng.uniform(*self.segment_s, size=n), dur)
+        L = A.xp.minimum(A.uniform(*self.segment_s, size=n), dur)
         self.clip[ids] = clip
         self.length[ids] = L
-        self.t0[ids] = self.rng.uniform(0.0, 1.0, size=n) * (dur - L)
+        self.t0[ids] = A.uniform(0.0, 1.0, size=n) * (dur - L)
         self.omega[ids] = 0.0
-        self.gamma[ids] = self.rng.uniform(*self.rate, size=n)
+        self.gamma[ids] = A.uniform(*self.rate, size=n)
         if self.amp_range[1] > self.amp_range[0]:
-            self.amplitude[ids, 0] = self.rng.uniform(*self.amp_range, size=n)
+            self.amplitude[ids, 0] = A.uniform(*self.amp_range, size=n)
 
-    def positions(self, ids: np.ndarray | None = None) -> np.ndarray:
+    def positions(self, ids=None):
         """Noise-free clip positions at the current warp (n, A), amplitude-scaled about the default."""
-        ids = np.arange(len(self.clip)) if ids is None else ids
+        xp = self.A.xp
+        ids = self.A.arange(len(self.clip)) if ids is None else ids
         f = (self.t0[ids] + self.omega[ids]) * self.lib.fps
-        i0 = np.floor(f).astype(np.int64)
+        i0 = xp.astype(xp.floor(f), xp.int64)
         frac = (f - i0)[:, None]
-        last = self.starts[self.clip[ids]] + np.round(self.durations[self.clip[ids]] * self.lib.fps).astype(
-            np.int64
-        )
-        a = np.minimum(self.starts[self.clip[ids]] + i0, last)
-        b = np.minimum(a + 1, last)
+        clip = self.clip[ids]
+        last = self.starts[clip] + xp.astype(xp.round(self.durations[clip] * self.lib.fps), xp.int64)
+        a = xp.minimum(self.starts[clip] + i0, last)
+        b = xp.minimum(a + 1, last)
         q = self.data[a] * (1 - frac) + self.data[b] * frac
         return self.default + self.amplitude[ids] * (q - self.default)
 
-    def step(self) -> np.ndarray:
-        n = len(self.clip)
-        delta = self.rng.uniform(-self.jitter, self.jitter, size=n)
-        self.omega = np.minimum(self.length, self.omega + (self.gamma + delta) * self.speed * self.dt)
+    def step(self):
+        A, n = self.A, len(self.clip)
+        delta = A.uniform(-self.jitter, self.jitter, size=n)
+        self.omega = A.xp.minimum(self.length, self.omega + (self.gamma + delta) * self.speed * self.dt)
         q = self.positions()
-        done = np.flatnonzero(self.omega >= self.length - 1e-9)
+        done = A.flatnonzero(self.omega >= self.length - 1e-9)
         self.reset(done)
-        return q + self.rng.normal(0.0, self.noise, size=q.shape) if self.noise > 0 else q
+        return q + A.normal(self.noise, q.shape) if self.noise > 0 else q
 
 
 class RandomArmTargets:
@@ -305,17 +309,20 @@ class RandomArmTargets:
     """
 
     def __init__(self, num_envs: int, control_dt: float, rng, default, lower, upper, interval_s: float = 1.0):
-        self.rng, self.dt = rng, control_dt
-        self.default = np.asarray(default, dtype=np.float64)
-        self.lower, self.upper = np.asarray(lower), np.asarray(upper)
+        self.dt = control_dt
+        self.A = A = arrays_of(rng)
+        self.default = A.asarray(np.asarray(default, dtype=np.float64))
+        lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+        self.lower: Any = lo if A.is_numpy else A.asarray(lo)
+        self.upper: Any = hi if A.is_numpy else A.asarray(hi)
         self.steps = max(1, int(round(interval_s / control_dt)))
-        self.prev = np.tile(self.default, (num_envs, 1))
-        self.next = self.prev.copy()
-        self.k = np.zeros(num_envs, dtype=np.int64)
+        self.prev = A.zeros((num_envs, len(self.default))) + self.default
+        self.next = A.copy(self.prev)
+        self.k = A.zeros_int(num_envs)
         self.factor = 0.0
 
-    def _draw(self, n: int) -> np.ndarray:
-        u = self.rng.uniform(self.lower, self.upper, size=(n, len(self.default)))
+    def _draw(self, n: int):
+        u = self.A.uniform(self.lower, self.upper, size=(n, len(self.default)))
         return self.default + self.factor * (u - self.default)
 
     def reset(self, ids: np.ndarray) -> None:
@@ -326,10 +333,10 @@ class RandomArmTargets:
     def step(self) -> np.ndarray:
         self.k += 1
         w = (self.k / self.steps)[:, None]
-        q = self.prev + (self.next - self.prev) * np.minimum(w, 1.0)
-        roll = np.flatnonzero(self.k >= self.steps)
-        if roll.size:
+        q = self.prev + (self.next - self.prev) * self.A.xp.clip(w, max=1.0)
+        roll = self.A.flatnonzero(self.k >= self.steps)
+        if len(roll):
             self.prev[roll] = self.next[roll]
-            self.next[roll] = self._draw(roll.size)
+            self.next[roll] = self._draw(len(roll))
             self.k[roll] = 0
         return q

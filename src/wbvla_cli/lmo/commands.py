@@ -23,12 +23,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wbvla_cli.arrays import Arrays, arrays_of
 from wbvla_cli.contracts import CRUISE_SPEED
 
 
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap angles to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+def wrap_angle(a):
+    """Wrap angles to [-pi, pi) (numpy arrays, tensors, or anything numpy takes)."""
+    if not hasattr(a, "shape"):
+        a = np.asarray(a)
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)
@@ -40,13 +43,15 @@ class ShapingConfig:
 
 
 class ReferenceShaper:
-    """Per-env smoothed flags and the shaped references v_ref (N, 3) and h_ref (N,)."""
+    """Per-env smoothed flags and the shaped references v_ref (N, 3) and h_ref (N,) (numpy by default, or
+    the arrays of ``arrays``)."""
 
-    def __init__(self, num_envs: int, cfg: ShapingConfig, control_dt: float):
+    def __init__(self, num_envs: int, cfg: ShapingConfig, control_dt: float, arrays: Arrays | None = None):
         self.cfg = cfg
         self.dt = control_dt
-        self.s_bar = np.zeros((num_envs, 3))
-        self.h_ref = np.zeros(num_envs)
+        self.A = A = arrays or Arrays.numpy()
+        self.s_bar = A.zeros((num_envs, 3))
+        self.h_ref = A.zeros(num_envs)
         self._norm = math.tanh(cfg.alpha)
 
     def reset(self, ids: np.ndarray, height: np.ndarray, flags: np.ndarray | None = None) -> None:
@@ -59,12 +64,13 @@ class ReferenceShaper:
         """Advance one control step. flags (N, 3) in {-1, 0, 1}, v_goal (N, 3) >= 0, h_star (N,)."""
         c = self.cfg
         self.s_bar += c.smoothing * (flags - self.s_bar)
-        close = np.abs(flags - self.s_bar) < c.snap
+        xp = self.A.xp
+        close = xp.abs(flags - self.s_bar) < c.snap
         self.s_bar[close] = flags[close]
-        v_ref = v_goal * np.tanh(c.alpha * self.s_bar) / self._norm
-        dh = np.clip(h_star - self.h_ref, -c.height_rate_mps * self.dt, c.height_rate_mps * self.dt)
+        v_ref = v_goal * xp.tanh(c.alpha * self.s_bar) / self._norm
+        dh = xp.clip(h_star - self.h_ref, min=-c.height_rate_mps * self.dt, max=c.height_rate_mps * self.dt)
         self.h_ref += dh
-        return v_ref, self.h_ref.copy()
+        return v_ref, self.A.copy(self.h_ref)
 
     def max_step_change(self, v_goal: float) -> float:
         """The bound on |v_ref(t+1) - v_ref(t)| for a goal speed ``v_goal``."""
@@ -78,12 +84,14 @@ class SegmentTracker:
     A segment without yaw intent (s_psi stayed 0) is charged at its end; segments with yaw intent are not.
     """
 
-    def __init__(self, num_envs: int, settle_speed: float = 0.05, settle_timeout_steps: int = 75):
-        self.active = np.zeros(num_envs, dtype=bool)
-        self.stopping = np.zeros(num_envs, dtype=bool)
-        self.yaw_intent = np.zeros(num_envs, dtype=bool)
-        self.psi_start = np.zeros(num_envs)
-        self.stop_steps = np.zeros(num_envs, dtype=np.int64)
+    def __init__(self, num_envs: int, settle_speed: float = 0.05, settle_timeout_steps: int = 75,
+                 arrays: Arrays | None = None):  # fmt: skip
+        self.A = A = arrays or Arrays.numpy()
+        self.active = A.zeros_bool(num_envs)
+        self.stopping = A.zeros_bool(num_envs)
+        self.yaw_intent = A.zeros_bool(num_envs)
+        self.psi_start = A.zeros(num_envs)
+        self.stop_steps = A.zeros_int(num_envs)
         self.settle_speed = settle_speed
         self.timeout = settle_timeout_steps
 
@@ -95,7 +103,8 @@ class SegmentTracker:
 
     def step(self, flags: np.ndarray, yaw: np.ndarray, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """flags (N, 3), base yaw (N,), base planar+yaw speed (N,). Returns (ended (N,) bool, J_dir (N,))."""
-        moving = np.any(flags != 0, axis=1)
+        xp = self.A.xp
+        moving = xp.any(flags != 0, axis=1)
         start = moving & ~self.active
         self.psi_start[start] = yaw[start]
         self.yaw_intent[start] = False
@@ -107,7 +116,7 @@ class SegmentTracker:
         self.stopping |= newly_stopping
         self.stop_steps[self.stopping] += 1
         settled = self.stopping & ((speed < self.settle_speed) | (self.stop_steps >= self.timeout))
-        j_dir = np.where(settled & ~self.yaw_intent, np.abs(wrap_angle(yaw - self.psi_start)), 0.0)
+        j_dir = xp.where(settled & ~self.yaw_intent, xp.abs(wrap_angle(yaw - self.psi_start)), 0.0)
         self.active[settled] = False
         self.stopping[settled] = False
         self.stop_steps[settled] = 0
@@ -142,15 +151,18 @@ class CommandSampler:
     """Per-env command timelines. Arrays: flags (N, 3) in {-1,0,1}, v_goal (N, 3) >= 0, h_star (N,)."""
 
     def __init__(self, num_envs: int, cfg: CommandConfig, control_dt: float, nominal_height: float, rng):
-        self.cfg, self.dt, self.h_nom, self.rng = cfg, control_dt, nominal_height, rng
-        self.flags = np.zeros((num_envs, 3))
-        self.v_goal = np.zeros((num_envs, 3))
-        self.h_star = np.full(num_envs, nominal_height)
-        self.steps_left = np.zeros(num_envs, dtype=np.int64)
-        self.moving_segment = np.zeros(num_envs, dtype=bool)
+        # rng: a numpy Generator (numpy arrays) or an Arrays (its backend and its draws)
+        self.cfg, self.dt, self.h_nom = cfg, control_dt, nominal_height
+        self.A = A = arrays_of(rng)
+        self.flags = A.zeros((num_envs, 3))
+        self.v_goal = A.zeros((num_envs, 3))
+        self.h_star = A.full(num_envs, nominal_height)
+        self.steps_left = A.zeros_int(num_envs)
+        self.moving_segment = A.zeros_bool(num_envs)
 
-    def _steps(self, lo_hi: tuple[float, float], n: int) -> np.ndarray:
-        return np.maximum(1, np.round(self.rng.uniform(*lo_hi, size=n) / self.dt)).astype(np.int64)
+    def _steps(self, lo_hi: tuple[float, float], n: int):
+        xp = self.A.xp
+        return xp.astype(xp.clip(xp.round(self.A.uniform(*lo_hi, size=n) / self.dt), min=1), xp.int64)
 
     def reset(self, ids: np.ndarray) -> None:
         """Episodes start standing still for a short while, then follow the timeline."""
@@ -160,53 +172,55 @@ class CommandSampler:
         self.moving_segment[ids] = False
         self.steps_left[ids] = self._steps((0.5, 1.5), len(ids))
 
-    def resample(self, ids: np.ndarray) -> None:
-        c, rng, n = self.cfg, self.rng, len(ids)
+    def resample(self, ids) -> None:
+        c, A, n = self.cfg, self.A, len(ids)
         if n == 0:
             return
+        xp = A.xp
         # alternate: after a moving segment comes a still one with probability 0.5, otherwise draw
-        still = rng.random(n) < np.where(self.moving_segment[ids], 0.5, c.p_still)
-        vmax = np.asarray(c.v_max)
+        still = A.random(n) < xp.where(self.moving_segment[ids], 0.5, c.p_still)
+        vmax = A.asarray(c.v_max)
         if c.mode == "velocity":
-            cmd = rng.uniform(-1, 1, size=(n, 3)) * vmax
-            single = rng.random(n) < c.p_single_axis
-            axis = rng.integers(0, 3, size=n)
-            mask = np.where(single[:, None], np.eye(3)[axis], 1.0)
+            cmd = A.uniform(-1, 1, size=(n, 3)) * vmax
+            single = A.random(n) < c.p_single_axis
+            axis = A.integers(0, 3, size=n)
+            mask = xp.where(single[:, None], xp.eye(3, dtype=A.float, device=A.device)[axis], 1.0)
             cmd = cmd * mask
             cmd[still] = 0.0
-            flags = np.sign(cmd)
-            goal = np.abs(cmd)
+            flags = xp.sign(cmd)
+            goal = xp.abs(cmd)
         else:
-            flags = np.zeros((n, 3))
+            flags = A.zeros((n, 3))
             w = np.asarray(c.axis_weights, dtype=np.float64)
-            axis = rng.integers(0, 3, size=n) if np.all(w == w[0]) else rng.choice(3, size=n, p=w / w.sum())
-            flags[np.arange(n), axis] = rng.choice([-1.0, 1.0], size=n)
-            combo = rng.random(n) >= c.p_single_axis
-            extra = rng.choice([-1.0, 0.0, 1.0], size=(n, 3))
-            flags = np.where(combo[:, None] & (flags == 0), extra, flags)
+            axis = A.integers(0, 3, size=n) if np.all(w == w[0]) else A.choice(3, size=n, p=w / w.sum())
+            flags[A.arange(n), axis] = A.choice([-1.0, 1.0], size=n)
+            combo = A.random(n) >= c.p_single_axis
+            extra = A.choice([-1.0, 0.0, 1.0], size=(n, 3))
+            flags = xp.where(combo[:, None] & (flags == 0), extra, flags)
             flags[still] = 0.0
             if c.goal == "fixed":
-                goal = np.broadcast_to(np.asarray(c.cruise), (n, 3)).copy()
+                goal = xp.broadcast_to(A.asarray(c.cruise), (n, 3))
             else:
-                goal = rng.uniform(0.0, 1.0, size=(n, 3)) * vmax
+                goal = A.uniform(0.0, 1.0, size=(n, 3)) * vmax
             goal = goal * (flags != 0)
         self.flags[ids] = flags
         self.v_goal[ids] = goal
-        squat = rng.random(n) < c.p_squat
-        drop = rng.uniform(*c.squat_drop_m, size=n)
-        self.h_star[ids] = self.h_nom - np.where(squat, drop, 0.0)
+        squat = A.random(n) < c.p_squat
+        drop = A.uniform(*c.squat_drop_m, size=n)
+        self.h_star[ids] = self.h_nom - xp.where(squat, drop, 0.0)
         moving = ~still
         self.moving_segment[ids] = moving
-        dur = np.where(moving, self._steps(c.move_s, n), self._steps(c.still_s, n))
+        dur = xp.where(moving, self._steps(c.move_s, n), self._steps(c.still_s, n))
         self.steps_left[ids] = dur
 
     def step(self) -> None:
         self.steps_left -= 1
-        self.resample(np.flatnonzero(self.steps_left <= 0))
+        self.resample(self.A.flatnonzero(self.steps_left <= 0))
 
     @property
     def observation(self) -> np.ndarray:
         """u_t (N, 4): the flags and h* (discrete), or the commanded velocities and h* (velocity)."""
+        xp = self.A.xp
         if self.cfg.mode == "velocity":
-            return np.concatenate([self.flags * self.v_goal, self.h_star[:, None]], axis=1)
-        return np.concatenate([self.flags, self.h_star[:, None]], axis=1)
+            return xp.concat([self.flags * self.v_goal, self.h_star[:, None]], axis=1)
+        return xp.concat([self.flags, self.h_star[:, None]], axis=1)

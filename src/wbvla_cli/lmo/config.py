@@ -153,6 +153,9 @@ class LmoEnvConfig:
     threads: int = 2
     backend: str = "mujoco"  # the batched simulator: mujoco (C, CPU threads) or warp (MuJoCo Warp)
     sim_device: str = "auto"  # warp: auto (CUDA if any), cpu, cuda or cuda:N (one per process under torchrun)
+    # the environment's own arithmetic (commands, references, rewards, observations): auto is numpy next to
+    # the C backend and torch on the simulator's device next to warp; torch on the C backend shares its memory
+    arrays: str = "auto"
     decimation: int = 4
     episode_s: float = 20.0
     action_scale: float = 0.25
@@ -196,6 +199,14 @@ class LmoEnvConfig:
         require(self.num_envs >= 1, "num_envs must be >= 1")
         require(self.threads >= 1, "threads must be >= 1")
         require(self.backend in BACKENDS, f"backend must be {' or '.join(BACKENDS)} (got {self.backend!r})")
+        require(
+            self.arrays in ("auto", "numpy", "torch"),
+            f"arrays must be auto, numpy or torch (got {self.arrays!r})",
+        )
+        require(
+            not (self.arrays == "numpy" and self.backend == "warp"),
+            "the warp backend's environment runs on torch",
+        )
         require(self.history >= 1, "history must be >= 1")
         require(self.episode_s > 0, "episode_s must be > 0")
         require(self.action_scale > 0, "action_scale must be > 0")

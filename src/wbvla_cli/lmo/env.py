@@ -27,6 +27,7 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from wbvla_cli.arrays import Arrays
 from wbvla_cli.errors import ConfigError
 from wbvla_cli.lmo import rewards as R
 from wbvla_cli.lmo.arm_motion import (
@@ -62,6 +63,30 @@ ANCHOR_LEASH_M = 0.5  # the anchor stays within this of the base: an error beyon
 ANCHOR_LEASH_RAD = 0.6
 
 
+class _Constants:
+    """The environment's constant vectors and index arrays on its arrays (numpy, or tensors on the device)."""
+
+    def __init__(self, env: LmoEnv, A: Arrays):
+        sc, legs = env.scene, env.legs
+        f, i = A.asarray, A.index
+        self.default = f(env.default)
+        self.default_leg = f(env.default_leg)
+        self.default_obs = f(env.default[env.obs_joints])
+        self.kp_leg, self.tl_leg = f(env.kp_leg), f(env.tl_leg)
+        self.q_lower_leg, self.q_upper_leg = f(env.q_lower[legs]), f(env.q_upper[legs])
+        self.qd_limit = f(np.full(env.num_actions, env.cfg.qd_limit))
+        self.knee_default = f(env.default_leg[env.knee_idx])
+        self.knee_travel = f(env.knee_squat - env.default_leg[env.knee_idx])
+        self.knee_idx, self.hip_idx = i(env.knee_idx), i(env.hip_idx)
+        self.ankle_idx, self.roll_idx = i(env.ankle_idx), i(env.roll_idx)
+        self.knee_body, self.foot_ids = i(env.knee_body), i(np.asarray(sc.foot_ids))
+        self.qpos_adr, self.dof_adr = i(np.asarray(sc.qpos_adr)), i(np.asarray(sc.dof_adr))
+        self.leg_qpos_adr = i(np.asarray(sc.qpos_adr)[legs])
+        self.obs_joints = i(env.obs_joints)
+        self.foot_corners = f(env.foot_corners)
+        self.stand = f(env.sim.standing_qpos())
+
+
 class LmoEnv(VecEnv):
     """N envs of the LMO task. Shapes: N = num_envs, L = leg joints = num_actions."""
 
@@ -82,8 +107,20 @@ class LmoEnv(VecEnv):
         self.num_envs = cfg.num_envs
         self.dt = sim.control_dt
         self.max_episode_length = int(round(cfg.episode_s / self.dt))
+        # host draws (the randomisation hooks write the model on the host); the environment's own draws come
+        # from A: this same Generator on numpy, a torch Generator on the simulator's device on torch
         self.rng = np.random.default_rng(cfg.seed)
-        self._ep = torch.zeros(self.num_envs, dtype=torch.long)
+        on_torch = cfg.arrays == "torch" or (cfg.arrays == "auto" and sim.backend == "warp")
+        if on_torch:
+            dev = sim.tensor("qpos").device
+            self.A = Arrays.torch(
+                str(dev), seed=cfg.seed, dtype=torch.float32 if dev.type == "cuda" else None
+            )
+            self.device = str(dev)
+        else:
+            self.A = Arrays.numpy(self.rng)
+        A = self.A
+        self._ep = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
 
         # ---- joint groups
         self.legs = robot.group_slice("legs")
@@ -121,9 +158,9 @@ class LmoEnv(VecEnv):
         self.foot_corners = self._sole_corners()
 
         # ---- commands, shaping, segments
-        self.commands = CommandSampler(self.num_envs, cfg.commands, self.dt, self.h_nom, self.rng)
-        self.shaper = ReferenceShaper(self.num_envs, cfg.shaping, self.dt)
-        self.segments = SegmentTracker(self.num_envs)
+        self.commands = CommandSampler(self.num_envs, cfg.commands, self.dt, self.h_nom, A)
+        self.shaper = ReferenceShaper(self.num_envs, cfg.shaping, self.dt, A)
+        self.segments = SegmentTracker(self.num_envs, arrays=A)
         self.weights = {k: v for k, v in cfg.weights().items() if v != 0.0}
 
         # ---- arms
@@ -145,11 +182,11 @@ class LmoEnv(VecEnv):
                 )
             self.clip_library = lib
             a = cfg.arms
-            self.arm_gen = ClipPlayer(lib, self.num_envs, self.dt, self.rng, arm_default, segment_s=a.segment_s,
+            self.arm_gen = ClipPlayer(lib, self.num_envs, self.dt, A, arm_default, segment_s=a.segment_s,
                                            rate=a.rate, rate_jitter=a.rate_jitter, noise_std=a.noise_std,
                                       amplitude=(a.amplitude[0], a.amplitude[1]))  # fmt: skip
         elif cfg.arms.mode == "random":
-            gen = RandomArmTargets(self.num_envs, self.dt, self.rng, arm_default, self.q_lower[self.arms],
+            gen = RandomArmTargets(self.num_envs, self.dt, A, arm_default, self.q_lower[self.arms],
                                    self.q_upper[self.arms], cfg.arms.interval_s)  # fmt: skip
             gen.factor = cfg.arms.curriculum_start
             self.arm_gen = gen
@@ -162,39 +199,46 @@ class LmoEnv(VecEnv):
         self.dr_cfg = dr.at_level(self.dr_level)
         self.randomizer = Randomizer(sim, self._sim_randomization(self.dr_cfg), self.rng)
         self.max_lag = lag_max
-        self.action_lag = np.zeros(self.num_envs, dtype=np.int64)
-        self.imu_delay = FractionalDelay(self.num_envs, 6, self.max_lag, cfg.decimation)
-        self.joint_delay = FractionalDelay(self.num_envs, 2 * n_obs_j, self.max_lag, cfg.decimation)
+        self.action_lag = A.zeros_int(self.num_envs)
+        self.imu_delay = FractionalDelay(self.num_envs, 6, self.max_lag, cfg.decimation, A)
+        self.joint_delay = FractionalDelay(self.num_envs, 2 * n_obs_j, self.max_lag, cfg.decimation, A)
         self.push_steps = max(1, int(round(dr.push_interval_s / self.dt)))
-        self.push_phase = np.zeros(self.num_envs, dtype=np.int64)
+        self.push_phase = A.zeros_int(self.num_envs)
         # torso wrench pushes (the CoM-sway protocol's kind): force and yaw torque held for push_duration_s
         self.push_level = dr.push_curriculum_start if dr.enabled else 0.0
         self.push_len = max(1, int(round(dr.push_duration_s / self.dt)))
-        self.push_left = np.zeros(self.num_envs, dtype=np.int64)
-        self.push_wrench = np.zeros((self.num_envs, 6))
+        self.push_left = A.zeros_int(self.num_envs)
+        self.push_wrench = A.zeros((self.num_envs, 6))
+        # the randomisation parameters the critic observes, on the environment's arrays (copied at resets)
+        self.priv_params = A.zeros((self.num_envs, 3))
+        self.priv_params[:, 0] = 1.0
+        self.priv_params[:, 2] = 1.0
+
+        # ---- constants on the environment's arrays (the numpy attributes above stay numpy)
+        self.k = _Constants(self, A)
 
         # ---- buffers
         L = self.num_actions
-        self.actions = np.zeros((self.num_envs, L))
-        self.actions_prev = np.zeros((self.num_envs, L))
-        self.actions_prev2 = np.zeros((self.num_envs, L))
-        self.qd_prev = np.zeros((self.num_envs, L))
-        self.foot_pos_prev = np.zeros((self.num_envs, 2, 3))
-        self.contact_prev = np.ones((self.num_envs, 2), dtype=bool)
-        self.air_time = np.zeros((self.num_envs, 2))
-        self.v_ref = np.zeros((self.num_envs, 3))
-        self.h_ref = np.full(self.num_envs, self.h_nom)
+        self.actions = A.zeros((self.num_envs, L))
+        self.actions_prev = A.zeros((self.num_envs, L))
+        self.actions_prev2 = A.zeros((self.num_envs, L))
+        self.qd_prev = A.zeros((self.num_envs, L))
+        self.foot_pos_prev = A.zeros((self.num_envs, 2, 3))
+        self.contact_prev = A.ones_bool((self.num_envs, 2))
+        self.air_time = A.zeros((self.num_envs, 2))
+        self.v_ref = A.zeros((self.num_envs, 3))
+        self.h_ref = A.full(self.num_envs, self.h_nom)
         # the anchor: where the shaped reference, integrated from the last reset, puts the base (world xy and
         # heading), kept within a leash of the base; read by the stop-and-settle terms when they are weighted
         self.anchor_on = bool({"track_position", "track_heading"} & set(self.weights))
-        self.anchor_xy = np.zeros((self.num_envs, 2))
-        self.anchor_yaw = np.zeros(self.num_envs)
+        self.anchor_xy = A.zeros((self.num_envs, 2))
+        self.anchor_yaw = A.zeros(self.num_envs)
         self.gait_on = cfg.gait_period_s > 0
-        self.phase = self.rng.uniform(0.0, 1.0, self.num_envs)  # gait clock, strides
-        self.stance_ref = np.ones((self.num_envs, 2), dtype=bool)
+        self.phase = A.uniform(0.0, 1.0, self.num_envs)  # gait clock, strides
+        self.stance_ref = A.ones_bool((self.num_envs, 2))
         self.recovery = RecoveryLatch(self.num_envs, cfg.recovery_tilt, cfg.recovery_rate,
-                                      int(round(cfg.recovery_hold_s / self.dt)))  # fmt: skip
-        self.stepping = np.zeros(self.num_envs, dtype=bool)  # a flag is on, or recovering: the clock runs
+                                      int(round(cfg.recovery_hold_s / self.dt)), A)  # fmt: skip
+        self.stepping = A.zeros_bool(self.num_envs)  # a flag is on, or recovering: the clock runs
         self.frame_dim = 4 + (2 if self.gait_on else 0) + 6 + 2 * n_obs_j + L
         self.gait_ref = (
             GaitReference.for_robot(robot, cfg.gait_reference_rad, cfg.gait_stance, cfg.gait_sweep_rad)
@@ -204,15 +248,15 @@ class LmoEnv(VecEnv):
         self.sweep_speed = np.asarray(
             cfg.commands.cruise, dtype=np.float64
         )  # unit sweep direction (velocity)
-        self.obs_hist = np.zeros((self.num_envs, cfg.history, self.frame_dim), dtype=np.float32)
-        self.ep_sums: dict[str, np.ndarray] = {k: np.zeros(self.num_envs) for k in self.weights}
+        self.obs_hist = A.zeros((self.num_envs, cfg.history, self.frame_dim), dtype=A.xp.float32)
+        self.ep_sums: dict[str, Any] = {k: A.zeros(self.num_envs) for k in self.weights}
         self.nan_resets = 0
         self.total_falls = 0
         self.physics_s = 0.0  # wall time inside the simulator's step (for the overhead benchmark)
         self.mirror = self._build_mirror(m)
 
-        self._reset_envs(np.arange(self.num_envs))
-        self._obs = self._observe(np.arange(self.num_envs), fresh=True)
+        self._reset_envs(A.arange(self.num_envs))
+        self._obs = self._observe(A.arange(self.num_envs), fresh=True)
 
     # ------------------------------------------------------------------ VecEnv
     @property
@@ -221,22 +265,27 @@ class LmoEnv(VecEnv):
 
     @episode_length_buf.setter
     def episode_length_buf(self, value: torch.Tensor) -> None:
-        self._ep = value.to(torch.long).cpu().clone()
+        self._ep = value.to(dtype=torch.long, device=self.device).clone()
 
     def get_observations(self) -> TensorDict:
         return self._obs
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         """actions (N, L) -> (obs, rewards (N,), dones (N,), extras)."""
-        cfg, sim = self.cfg, self.sim
-        a = actions.detach().cpu().numpy().astype(np.float64)
-        bad_action = ~np.isfinite(a).all(axis=1)
-        a = np.clip(np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0), -100.0, 100.0)
+        cfg, sim, A, k = self.cfg, self.sim, self.A, self.k
+        xp = A.xp
+        a: Any = (
+            actions.detach().cpu().numpy().astype(np.float64)
+            if A.is_numpy
+            else actions.detach().to(device=A.device, dtype=A.float)
+        )
+        bad_action = ~xp.all(xp.isfinite(a), axis=1)
+        a = xp.clip(xp.where(xp.isfinite(a), a, 0.0), min=-100.0, max=100.0)
         self.actions_prev2[:] = self.actions_prev
         self.actions_prev[:] = self.actions
         self.actions[:] = a
-        targets = np.tile(self.default, (self.num_envs, 1))
-        targets[:, self.legs] = self.default_leg + cfg.action_scale * a
+        targets = A.zeros((self.num_envs, sim.nj)) + k.default
+        targets[:, self.legs] = k.default_leg + cfg.action_scale * a
         if self.gait_ref is not None:  # the stepping reference of the phase and flags the policy observed
             u = self.commands.observation
             direction = self.gait_ref.direction(u, cfg.commands.mode, self.sweep_speed)
@@ -244,31 +293,30 @@ class LmoEnv(VecEnv):
         if self.arm_gen is not None:
             targets[:, self.arms] = self.arm_gen.step()
         if self.dr_cfg.enabled and self.dr_cfg.torque_injection > 0:
-            tau = np.zeros((self.num_envs, sim.nj))
+            tau = A.zeros((self.num_envs, sim.nj))
             tau[:, self.legs] = (
-                self.rng.uniform(-1, 1, (self.num_envs, self.num_actions))
-                * self.dr_cfg.torque_injection
-                * self.tl_leg
+                A.uniform(-1, 1, (self.num_envs, self.num_actions)) * self.dr_cfg.torque_injection * k.tl_leg
             )
-            sim.set_joint_torque(tau)
+            sim.set_joint_torque(self._out(tau))
         # a state that diverged (or was written) non-finite: MuJoCo would silently reset it to qpos0 in the step
-        sim.failed[:] = ~np.isfinite(sim.qpos).all(axis=1) | ~np.isfinite(sim.qvel).all(axis=1)
+        qpos, qvel = self._field("qpos"), self._field("qvel")
+        failed = self._failed()
+        failed[:] = ~xp.all(xp.isfinite(qpos), axis=1) | ~xp.all(xp.isfinite(qvel), axis=1)
         t_phys = time.perf_counter()
-        sim.step(targets)
+        sim.step(self._out(targets))
         self.physics_s += time.perf_counter() - t_phys
 
         # ---- read the state
-        qpos, qvel = sim.qpos, sim.qvel
+        qpos, qvel = self._field("qpos"), self._field("qvel")
         broken = (
-            sim.failed
-            | ~np.isfinite(qpos).all(axis=1)
-            | ~np.isfinite(qvel).all(axis=1)
-            | (np.abs(qvel).max(axis=1) > 1e3)
+            self._failed()
+            | ~xp.all(xp.isfinite(qpos), axis=1)
+            | ~xp.all(xp.isfinite(qvel), axis=1)
+            | (xp.max(xp.abs(xp.where(xp.isfinite(qvel), qvel, 0.0)), axis=1) > 1e3)
             | bad_action
         )
-        if broken.any():  # sanitise before anything reads it; these envs are reset below
-            bi = np.flatnonzero(broken)
-            sim.reset(bi)
+        if xp.any(broken):  # sanitise before anything reads it; these envs are reset below
+            sim.reset(self._out(A.flatnonzero(broken)))
         st = self._state(targets)
 
         # ---- commands and references
@@ -276,27 +324,23 @@ class LmoEnv(VecEnv):
         flags = self.commands.flags
         if cfg.commands.mode == "velocity":
             v_ref = flags * self.commands.v_goal
-            dh = np.clip(
-                self.commands.h_star - self.shaper.h_ref,
-                -cfg.shaping.height_rate_mps * self.dt,
-                cfg.shaping.height_rate_mps * self.dt,
-            )
-            self.shaper.h_ref += dh
-            h_ref = self.shaper.h_ref.copy()
+            rate = cfg.shaping.height_rate_mps * self.dt
+            self.shaper.h_ref += xp.clip(self.commands.h_star - self.shaper.h_ref, min=-rate, max=rate)
+            h_ref = A.copy(self.shaper.h_ref)
         else:
             v_ref, h_ref = self.shaper.step(flags, self.commands.v_goal, self.commands.h_star)
         self.v_ref, self.h_ref = v_ref, h_ref
-        speed = np.linalg.norm(st["lin_vel"][:, :2], axis=1) + np.abs(st["ang_vel"][:, 2])
+        speed = xp.linalg.vector_norm(st["lin_vel"][:, :2], axis=1) + xp.abs(st["ang_vel"][:, 2])
         _, j_dir = self.segments.step(flags, st["yaw"], speed)
         pos_err, yaw_err = self._advance_anchor(st, v_ref) if self.anchor_on else (None, None)
-        moving = np.any(flags != 0, axis=1)
+        moving = xp.any(flags != 0, axis=1)
         if self.gait_on:
             self.phase = (self.phase + self.dt / cfg.gait_period_s) % 1.0
             # the clock runs while a flag is on or while the IMU says the robot was disturbed (recovery)
             moving = moving | self.recovery.update(st["gravity"], st["ang_vel"])
             self.stepping = moving
-            legs_phase = np.stack([self.phase, (self.phase + 0.5) % 1.0], axis=1)
-            self.stance_ref = np.where(moving[:, None], legs_phase < cfg.gait_stance, True)
+            legs_phase = xp.stack([self.phase, (self.phase + 0.5) % 1.0], axis=1)
+            self.stance_ref = xp.where(moving[:, None], legs_phase < cfg.gait_stance, True)
 
         # ---- feet
         contact = st["contact"]
@@ -308,20 +352,18 @@ class LmoEnv(VecEnv):
         foot_vel = (st["foot_pos"] - self.foot_pos_prev) / self.dt
         self.foot_pos_prev = st["foot_pos"]
 
-        knee_ref = self.default_leg[self.knee_idx] + ((self.h_nom - h_ref) / max(self.max_drop, 1e-6))[
-            :, None
-        ] * (self.knee_squat - self.default_leg[self.knee_idx])
+        knee_ref = k.knee_default + ((self.h_nom - h_ref) / max(self.max_drop, 1e-6))[:, None] * k.knee_travel
         rs = R.RewardState(
             dt=self.dt, lin_vel=st["lin_vel"], ang_vel=st["ang_vel"], gravity=st["gravity"], v_ref=v_ref,
             base_height=st["height"], h_ref=h_ref, moving=moving, q=st["q_leg"], qd=st["qd_leg"], qd_prev=self.qd_prev,
-            q_default=self.default_leg, q_target=targets[:, self.legs], q_lower=self.q_lower[self.legs],
-            q_upper=self.q_upper[self.legs], qd_limit=np.full(self.num_actions, cfg.qd_limit), tau=st["tau_leg"],
-            tau_limit=self.tl_leg, kp=self.kp_leg, knee_ref=knee_ref, knee_idx=self.knee_idx, hip_idx=self.hip_idx,
-            ankle_idx=self.ankle_idx, roll_idx=self.roll_idx, action=self.actions, action_prev=self.actions_prev,
+            q_default=k.default_leg, q_target=targets[:, self.legs], q_lower=k.q_lower_leg,
+            q_upper=k.q_upper_leg, qd_limit=k.qd_limit, tau=st["tau_leg"],
+            tau_limit=k.tl_leg, kp=k.kp_leg, knee_ref=knee_ref, knee_idx=k.knee_idx, hip_idx=k.hip_idx,
+            ankle_idx=k.ankle_idx, roll_idx=k.roll_idx, action=self.actions, action_prev=self.actions_prev,
             action_prev2=self.actions_prev2, foot_contact=contact, first_contact=first, air_time=air_at_touchdown,
             foot_z=st["foot_z"], foot_vel=foot_vel, foot_force=st["foot_force"], foot_corner_z=st["corner_z"],
             foot_y=st["foot_y"], foot_toe_heel_y=st["toe_heel_y"], knee_y=st["knee_y"], j_dir=j_dir,
-            stance_ref=self.stance_ref if self.gait_on else None, pos_err=pos_err, yaw_err=yaw_err,
+            stance_ref=self.stance_ref if self.gait_on else None, pos_err=pos_err, yaw_err=yaw_err, xp=xp,
         )  # fmt: skip
         reward, terms = R.compute(rs, cfg.reward_params, self.weights)
         self.qd_prev = st["qd_leg"]
@@ -329,71 +371,97 @@ class LmoEnv(VecEnv):
         # ---- terminations
         fell = (st["up"] < cfg.terminate_tilt_cos) | (st["height"] < cfg.terminate_height_frac * self.h_nom)
         terminated = fell | broken
-        reward = np.where(broken, 0.0, np.nan_to_num(reward, nan=0.0, posinf=0.0, neginf=0.0))
-        for k, v in terms.items():
-            self.ep_sums[k] += np.where(broken, 0.0, v)
+        reward = xp.where(broken | ~xp.isfinite(reward), 0.0, reward)
+        for name, v in terms.items():
+            self.ep_sums[name] += xp.where(broken, 0.0, v)
         self._ep += 1
-        ep = self._ep.numpy()
+        ep = self._ep.numpy() if A.is_numpy else self._ep
         time_out = (ep >= self.max_episode_length) & ~terminated
         done = terminated | time_out
 
         # ---- pushes
         if self.dr_cfg.enabled and self.dr_cfg.push_velocity_mps > 0:
-            push = np.flatnonzero(((ep + self.push_phase) % self.push_steps == 0) & ~done)
-            if push.size:
-                ang = self.rng.uniform(0, 2 * math.pi, push.size)
-                mag = self.rng.uniform(0, self.dr_cfg.push_velocity_mps, push.size)
-                dv = np.stack([mag * np.cos(ang), mag * np.sin(ang), np.zeros(push.size)], axis=1)
-                sim.kick_base(dv, push)
+            push = A.flatnonzero(((ep + self.push_phase) % self.push_steps == 0) & ~done)
+            if len(push):
+                ang = A.uniform(0, 2 * math.pi, len(push))
+                mag = A.uniform(0, self.dr_cfg.push_velocity_mps, len(push))
+                dv = xp.stack([mag * xp.cos(ang), mag * xp.sin(ang), xp.zeros_like(mag)], axis=1)
+                sim.kick_base(self._out(dv), self._out(push))
         if self.dr_cfg.enabled and (self.dr_cfg.push_force_n > 0 or self.dr_cfg.push_torque_nm > 0):
             self._push_wrenches(ep, done)
 
         # ---- logging and resets
         log = self._log(st, flags, v_ref, done, time_out, fell & ~broken, broken)
-        self._update_curriculum(int((fell & ~broken).sum()))
-        ids = np.flatnonzero(done)
-        if ids.size:
+        self._update_curriculum(fell & ~broken)
+        ids = A.flatnonzero(done)
+        if len(ids):
             self._reset_envs(ids)
         self._obs = self._observe(ids, fresh=False, st=st)
-        extras = {"time_outs": torch.from_numpy(time_out), "log": log}
-        return self._obs, torch.from_numpy(reward.astype(np.float32)), torch.from_numpy(done), extras
+        if A.is_numpy:
+            extras = {"time_outs": torch.from_numpy(time_out), "log": log}
+            return self._obs, torch.from_numpy(reward.astype(np.float32)), torch.from_numpy(done), extras
+        return self._obs, reward.to(torch.float32), done, {"time_outs": time_out, "log": log}
+
+    # ------------------------------------------------------------------ the simulator, on the env's arrays
+    def _field(self, name: str):
+        """A state array of the simulator (qpos, qvel, xpos, xmat, sensordata, actuator_force) on the
+        environment's arrays: the simulator's own memory (numpy on C, tensors on Warp), in the env's float."""
+        if self.A.is_numpy:
+            return self.sim.raw(name)
+        t = self.sim.tensor(name)
+        return t if t.dtype == self.A.float else t.to(self.A.float)
+
+    def _failed(self):
+        """The simulator's per-env failure flags, writable, on the environment's arrays."""
+        return self.sim.failed if self.A.is_numpy else self.sim.failed_t
+
+    def _out(self, x):
+        """An array of the environment's going to the simulator: as is, or a numpy view of a CPU tensor
+        when the environment runs on torch next to the C backend."""
+        if isinstance(x, torch.Tensor) and self.sim.backend == "mujoco":
+            return x.numpy()
+        return x
 
     # ------------------------------------------------------------------ pieces
-    def _advance_anchor(self, st: dict[str, np.ndarray], v_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _advance_anchor(self, st: dict[str, Any], v_ref) -> tuple[Any, Any]:
         """Integrate the reference one step (planar velocity in the reference's own heading frame) and return
         (anchor - base) in the base's heading frame (N, 2) and the heading offset (N,), each within its leash."""
+        xp = self.A.xp
         self.anchor_yaw += v_ref[:, 2] * self.dt
-        c, s_ = np.cos(self.anchor_yaw), np.sin(self.anchor_yaw)
+        c, s_ = xp.cos(self.anchor_yaw), xp.sin(self.anchor_yaw)
         self.anchor_xy[:, 0] += (c * v_ref[:, 0] - s_ * v_ref[:, 1]) * self.dt
         self.anchor_xy[:, 1] += (s_ * v_ref[:, 0] + c * v_ref[:, 1]) * self.dt
         base, yaw = st["base_pos"][:, :2], st["yaw"]
         d = self.anchor_xy - base
-        leash = ANCHOR_LEASH_M / np.maximum(np.linalg.norm(d, axis=1), ANCHOR_LEASH_M)
-        d *= leash[:, None]
+        leash = ANCHOR_LEASH_M / xp.clip(xp.linalg.vector_norm(d, axis=1), min=ANCHOR_LEASH_M)
+        d = d * leash[:, None]
         self.anchor_xy = base + d
-        dyaw = np.clip(wrap_angle(self.anchor_yaw - yaw), -ANCHOR_LEASH_RAD, ANCHOR_LEASH_RAD)
+        dyaw = xp.clip(wrap_angle(self.anchor_yaw - yaw), min=-ANCHOR_LEASH_RAD, max=ANCHOR_LEASH_RAD)
         self.anchor_yaw = yaw + dyaw
-        cy, sy = np.cos(yaw), np.sin(yaw)
-        local = np.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1]], axis=1)
+        cy, sy = xp.cos(yaw), xp.sin(yaw)
+        local = xp.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1]], axis=1)
         return local, dyaw
 
-    def _push_wrenches(self, ep: np.ndarray, done: np.ndarray) -> None:
+    def _push_wrenches(self, ep, done) -> None:
         """Start a torso wrench where a push is due, hold it for push_duration_s, then clear it."""
-        dr = self.dr_cfg
-        start = np.flatnonzero(((ep + self.push_phase) % self.push_steps == 0) & ~done)
-        if start.size:
-            ang = self.rng.uniform(0, 2 * math.pi, start.size)
-            mag = self.push_level * self.rng.uniform(0, dr.push_force_n, start.size)
-            w = np.zeros((start.size, 6))
-            w[:, 0], w[:, 1] = mag * np.cos(ang), mag * np.sin(ang)
-            w[:, 5] = self.push_level * self.rng.uniform(-dr.push_torque_nm, dr.push_torque_nm, start.size)
+        dr, A = self.dr_cfg, self.A
+        xp = A.xp
+        start = A.flatnonzero(((ep + self.push_phase) % self.push_steps == 0) & ~done)
+        if len(start):
+            n = len(start)
+            ang = A.uniform(0, 2 * math.pi, n)
+            mag = self.push_level * A.uniform(0, dr.push_force_n, n)
+            w = A.zeros((n, 6))
+            w[:, 0], w[:, 1] = mag * xp.cos(ang), mag * xp.sin(ang)
+            w[:, 5] = self.push_level * A.uniform(-dr.push_torque_nm, dr.push_torque_nm, n)
             self.push_wrench[start] = w
             self.push_left[start] = self.push_len
         on = (self.push_left > 0)[:, None]
         self.sim.set_torso_wrench(
-            np.where(on, self.push_wrench[:, :3], 0.0), np.where(on, self.push_wrench[:, 3:], 0.0)
+            self._out(xp.where(on, self.push_wrench[:, :3], 0.0)),
+            self._out(xp.where(on, self.push_wrench[:, 3:], 0.0)),
         )
-        self.push_left = np.maximum(self.push_left - 1, 0)
+        self.push_left = xp.clip(self.push_left - 1, min=0)
 
     @staticmethod
     def _sim_randomization(dr) -> DomainRandomization:
@@ -460,210 +528,231 @@ class LmoEnv(VecEnv):
             )
         return np.array(out)
 
-    def _state(self, targets: np.ndarray) -> dict[str, np.ndarray]:
-        sim = self.sim
-        qpos, qvel = sim.qpos, sim.qvel
+    def _state(self, targets) -> dict[str, Any]:
+        xp, k, n = self.A.xp, self.k, self.num_envs
+        qpos, qvel = self._field("qpos"), self._field("qvel")
         b, d = self.scene.base_qpos_adr, self.scene.base_dof_adr
         Rb = quat_to_mat(qpos[:, b + 3 : b + 7])  # (N, 3, 3) base -> world
         base = qpos[:, b : b + 3]
-        lin = np.matmul(qvel[:, None, d : d + 3], Rb)[:, 0]  # R^T v
+        lin = xp.matmul(qvel[:, None, d : d + 3], Rb)[:, 0]  # R^T v
         ang = qvel[:, d + 3 : d + 6]
         grav = -Rb[:, 2, :]
-        yaw = np.arctan2(Rb[:, 1, 0], Rb[:, 0, 0])
-        q, qd = qpos[:, self.scene.qpos_adr], qvel[:, self.scene.dof_adr]
-        foot_pos = sim.foot_pos  # (N, 2, 3)
-        Rf = sim.body_rot(self.scene.foot_ids)  # (N, 2, 3, 3)
-        corners = foot_pos[:, :, None, :] + np.matmul(
-            self.foot_corners[None], np.swapaxes(Rf, 2, 3)
+        yaw = xp.atan2(Rb[:, 1, 0], Rb[:, 0, 0])
+        q, qd = qpos[:, k.qpos_adr], qvel[:, k.dof_adr]
+        xpos = self._field("xpos")
+        foot_pos = xpos[:, k.foot_ids]  # (N, 2, 3)
+        Rf = xp.reshape(self._field("xmat")[:, k.foot_ids], (n, 2, 3, 3))
+        corners = foot_pos[:, :, None, :] + xp.matmul(
+            k.foot_corners[None, ...], xp.permute_dims(Rf, (0, 1, 3, 2))
         )  # (N, 2, 4, 3)
         corner_z = corners[..., 2]
-        rel_b = np.matmul(corners - base[:, None, None, :], Rb[:, None])  # base frame
-        toe_heel_y = np.stack(
-            [rel_b[:, :, 2:, 1].mean(-1), rel_b[:, :, :2, 1].mean(-1)], axis=-1
+        rel_b = xp.matmul(corners - base[:, None, None, :], Rb[:, None, ...])  # base frame
+        toe_heel_y = xp.stack(
+            [xp.mean(rel_b[:, :, 2:, 1], axis=-1), xp.mean(rel_b[:, :, :2, 1], axis=-1)], axis=-1
         )  # (N, 2, 2)
-        foot_y = rel_b[:, :, :, 1].mean(-1)
-        knees = sim._xpos[:, self.knee_body]  # (N, 2, 3)
-        knee_y = np.matmul(knees - base[:, None, :], Rb)[:, :, 1]
+        foot_y = xp.mean(rel_b[:, :, :, 1], axis=-1)
+        knees = xpos[:, k.knee_body]  # (N, 2, 3)
+        knee_y = xp.matmul(knees - base[:, None, :], Rb)[:, :, 1]
+        sens = self._field("sensordata")
+        contact, force = self._feet(sens)
         return {
             "lin_vel": lin, "ang_vel": ang, "gravity": grav, "yaw": yaw, "height": base[:, 2], "up": Rb[:, 2, 2],
             "q": q, "qd": qd, "q_leg": q[:, self.legs], "qd_leg": qd[:, self.legs],
-            "tau_leg": sim.actuator_force[:, self.legs], "contact": sim.foot_contact, "foot_force": sim.foot_force,
-            "foot_pos": foot_pos, "foot_z": corner_z.min(axis=2), "corner_z": corner_z, "foot_y": foot_y,
+            "tau_leg": self._field("actuator_force")[:, self.legs], "contact": contact, "foot_force": force,
+            "foot_pos": foot_pos, "foot_z": xp.min(corner_z, axis=2), "corner_z": corner_z, "foot_y": foot_y,
             "toe_heel_y": toe_heel_y, "knee_y": knee_y, "base_pos": base,
         }  # fmt: skip
 
-    def _reset_envs(self, ids: np.ndarray) -> None:
-        sim, n = self.sim, len(ids)
-        self.randomizer.apply(ids)
-        q0 = np.tile(sim.standing_qpos(), (n, 1))
+    def _feet(self, sens) -> tuple[Any, Any]:
+        """Foot contacts (N, 2) bool and ground reaction forces (N, 2, 3) from the foot sensors (as the
+        simulators' ``foot_contact`` and ``foot_force``)."""
+        xp = self.A.xp
+        a = self.scene.foot_sensor_adr
+        contact = xp.stack([sens[:, i] > 0 for i in a], axis=1)
+        force = -xp.stack([sens[:, i + 1 : i + 4] for i in a], axis=1)
+        return contact, force
+
+    def _reset_envs(self, ids) -> None:
+        sim, A, k, n = self.sim, self.A, self.k, len(ids)
+        xp = A.xp
+        host_ids = A.to_numpy(ids)
+        self.randomizer.apply(host_ids)
+        p = self.randomizer.params  # what the critic observes of the draws, onto the environment's arrays
+        for col, key, scale in ((0, "friction", 1.0), (1, "torso_payload", 0.1), (2, "kp_scale", None)):
+            if key in p:
+                v = p[key][host_ids]
+                self.priv_params[ids, col] = A.asarray(v.mean(axis=1) if scale is None else v * scale)
+        q0 = A.zeros((n, self.scene.model.nq)) + k.stand
         b = self.scene.base_qpos_adr
         dr = self.dr_cfg
         if dr.enabled:
-            scale = self.rng.uniform(*dr.init_joint_scale, size=(n, self.num_actions))
-            q0[:, self.scene.qpos_adr[self.legs]] = self.default_leg * scale
-            q0[:, b : b + 2] += self.rng.uniform(-dr.body_displacement_m, dr.body_displacement_m, size=(n, 2))
+            scale = A.uniform(*dr.init_joint_scale, size=(n, self.num_actions))
+            q0[:, k.leg_qpos_adr] = k.default_leg * scale
+            q0[:, b : b + 2] += A.uniform(-dr.body_displacement_m, dr.body_displacement_m, size=(n, 2))
             q0[:, b + 2] += 0.01
-        yaw = self.rng.uniform(-math.pi, math.pi, n)
-        q0[:, b + 3 : b + 7] = np.stack([np.cos(yaw / 2), np.zeros(n), np.zeros(n), np.sin(yaw / 2)], axis=1)
-        sim.reset(ids, qpos=q0)
-        sim.set_joint_torque(np.zeros((n, sim.nj)), ids)
+        yaw = A.uniform(-math.pi, math.pi, n)
+        zero = xp.zeros_like(yaw)
+        q0[:, b + 3 : b + 7] = xp.stack([xp.cos(yaw / 2), zero, zero, xp.sin(yaw / 2)], axis=1)
+        sim.reset(self._out(ids), qpos=self._out(q0))
+        sim.set_joint_torque(self._out(A.zeros((n, sim.nj))), self._out(ids))
         if dr.enabled:
             lo, hi = dr.action_lag_steps
-            self.action_lag[ids] = self.rng.integers(lo, hi + 1, n)
-            sim.set_action_lag(self.action_lag[ids], ids)
-            self.imu_delay.set_lags(self.rng.integers(dr.imu_lag_steps[0], dr.imu_lag_steps[1] + 1, n), ids)
-            self.joint_delay.set_lags(
-                self.rng.integers(dr.joint_lag_steps[0], dr.joint_lag_steps[1] + 1, n), ids
-            )
-        self.push_phase[ids] = self.rng.integers(0, self.push_steps, n)
+            self.action_lag[ids] = A.integers(lo, hi + 1, n)
+            sim.set_action_lag(self._out(self.action_lag[ids]), self._out(ids))
+            self.imu_delay.set_lags(A.integers(dr.imu_lag_steps[0], dr.imu_lag_steps[1] + 1, n), ids)
+            self.joint_delay.set_lags(A.integers(dr.joint_lag_steps[0], dr.joint_lag_steps[1] + 1, n), ids)
+        self.push_phase[ids] = A.integers(0, self.push_steps, n)
         self.push_left[ids] = 0
         self.recovery.reset(ids)
         self.stepping[ids] = False
         self.commands.reset(ids)
-        self.phase[ids] = self.rng.uniform(0.0, 1.0, n)
-        self.shaper.reset(ids, np.full(n, self.h_nom))
+        self.phase[ids] = A.uniform(0.0, 1.0, n)
+        self.shaper.reset(ids, A.full(n, self.h_nom))
         self.segments.reset(ids)
         if self.arm_gen is not None:
             self.arm_gen.reset(ids)
         for arr in (self.actions, self.actions_prev, self.actions_prev2, self.qd_prev, self.air_time):
             arr[ids] = 0.0
         self.contact_prev[ids] = True
-        self.foot_pos_prev[ids] = sim.foot_pos[ids]
+        self.foot_pos_prev[ids] = self._field("xpos")[ids][:, k.foot_ids]
         for v in self.ep_sums.values():
             v[ids] = 0.0
-        self._ep[torch.as_tensor(ids)] = 0
+        self._ep[torch.as_tensor(host_ids) if A.is_numpy else ids] = 0
         self.v_ref[ids] = 0.0
         self.h_ref[ids] = self.h_nom
         if self.anchor_on:
-            b = self.scene.base_qpos_adr
-            Rb = quat_to_mat(sim.qpos[ids, b + 3 : b + 7])
-            self.anchor_xy[ids] = sim.qpos[ids, b : b + 2]
-            self.anchor_yaw[ids] = np.arctan2(Rb[:, 1, 0], Rb[:, 0, 0])
+            qpos = self._field("qpos")
+            Rb = quat_to_mat(qpos[ids, b + 3 : b + 7])
+            self.anchor_xy[ids] = qpos[ids, b : b + 2]
+            self.anchor_yaw[ids] = xp.atan2(Rb[:, 1, 0], Rb[:, 0, 0])
 
-    def _readings(
-        self, ids: np.ndarray | None = None, st: dict[str, np.ndarray] | None = None
-    ) -> dict[str, np.ndarray]:
+    def _readings(self, ids=None, st: dict[str, Any] | None = None) -> dict[str, Any]:
         """Unlagged sensor readings for the envs ``ids`` (all if None), from ``st`` when given, else the sim."""
-        sim, c = self.sim, self.cfg
+        c, xp, k = self.cfg, self.A.xp, self.k
         if st is None:
-            sel = slice(None) if ids is None else ids
-            qpos, qvel = sim.qpos[sel], sim.qvel[sel]
+            qpos, qvel = self._field("qpos"), self._field("qvel")
+            if ids is not None:
+                qpos, qvel = qpos[ids], qvel[ids]
+            sens = self._field("sensordata")
+            contact, _ = self._feet(sens if ids is None else sens[ids])
             b, d = self.scene.base_qpos_adr, self.scene.base_dof_adr
             Rb = quat_to_mat(qpos[:, b + 3 : b + 7])
-            lin = np.matmul(qvel[:, None, d : d + 3], Rb)[:, 0]
-            st = {"ang_vel": qvel[:, d + 3 : d + 6], "gravity": -Rb[:, 2, :], "q": qpos[:, self.scene.qpos_adr],
-                  "qd": qvel[:, self.scene.dof_adr], "lin_vel": lin, "height": qpos[:, b + 2],
-                  "contact": sim.foot_contact[sel]}  # fmt: skip
-        jo = self.obs_joints
+            lin = xp.matmul(qvel[:, None, d : d + 3], Rb)[:, 0]
+            st = {"ang_vel": qvel[:, d + 3 : d + 6], "gravity": -Rb[:, 2, :], "q": qpos[:, k.qpos_adr],
+                  "qd": qvel[:, k.dof_adr], "lin_vel": lin, "height": qpos[:, b + 2], "contact": contact}  # fmt: skip
+        jo = k.obs_joints
         return {
-            "imu": np.concatenate([st["ang_vel"] * c.ang_vel_scale, st["gravity"]], axis=1),
-            "joints": np.concatenate(
-                [st["q"][:, jo] - self.default[jo], st["qd"][:, jo] * c.joint_vel_scale], axis=1
+            "imu": xp.concat([st["ang_vel"] * c.ang_vel_scale, st["gravity"]], axis=1),
+            "joints": xp.concat(
+                [st["q"][:, jo] - k.default_obs, st["qd"][:, jo] * c.joint_vel_scale], axis=1
             ),
             "lin_vel": st["lin_vel"],
             "height": st["height"],
             "contact": st["contact"],
         }
 
-    def _observe(
-        self, reset_ids: np.ndarray, fresh: bool, st: dict[str, np.ndarray] | None = None
-    ) -> TensorDict:
+    def _observe(self, reset_ids, fresh: bool, st: dict[str, Any] | None = None) -> TensorDict:
         """Observations after a step (``st``: the pre-reset state of every env; reset envs are re-read)."""
+        A, xp = self.A, self.A.xp
         if fresh:
             r = self._readings()
-            all_ids = np.arange(self.num_envs)
+            all_ids = A.arange(self.num_envs)
             self.imu_delay.reset(all_ids, r["imu"])
             self.joint_delay.reset(all_ids, r["joints"])
         else:
             r = self._readings(st=st)
-            if reset_ids.size:
+            if len(reset_ids):
+                r = {key: A.copy(v) for key, v in r.items()}
                 fresh_rows = self._readings(reset_ids)
-                for k, v in fresh_rows.items():
-                    r[k][reset_ids] = v
+                for key, v in fresh_rows.items():
+                    r[key][reset_ids] = v
             self.imu_delay.push(r["imu"])
             self.joint_delay.push(r["joints"])
-            if reset_ids.size:
+            if len(reset_ids):
                 self.imu_delay.reset(reset_ids, r["imu"][reset_ids])
                 self.joint_delay.reset(reset_ids, r["joints"][reset_ids])
         parts = [self.commands.observation]
         if self.gait_on:
             parts.append(self.gait_clock())
-        frame = np.concatenate(parts + [self.imu_delay.get(), self.joint_delay.get(), self.actions], axis=1)
-        self.obs_hist[:, 1:] = self.obs_hist[:, :-1]
+        frame = xp.concat(parts + [self.imu_delay.get(), self.joint_delay.get(), self.actions], axis=1)
+        self.obs_hist[:, 1:] = A.copy(self.obs_hist[:, :-1])
         self.obs_hist[:, 0] = frame
-        rid = np.arange(self.num_envs) if fresh else reset_ids
-        if rid.size:
-            self.obs_hist[rid] = frame[rid][:, None, :]
-        p = self.randomizer.params
+        rid = A.arange(self.num_envs) if fresh else reset_ids
+        if len(rid):
+            self.obs_hist[rid] = xp.astype(frame[rid][:, None, :], self.obs_hist.dtype)
         n = self.num_envs
-        priv = np.empty((n, 20), dtype=np.float32)
+        priv = A.zeros((n, 20), dtype=xp.float32)
         priv[:, 0:3] = r["lin_vel"] * 2.0
         priv[:, 3] = r["height"] - self.h_nom
-        priv[:, 4:6] = r["contact"]
+        priv[:, 4:6] = xp.astype(r["contact"], priv.dtype)
         priv[:, 6:9] = self.v_ref
         priv[:, 9] = self.h_ref - self.h_nom
         priv[:, 10:16] = r["imu"]
-        priv[:, 16] = p["friction"] if "friction" in p else 1.0
-        priv[:, 17] = p["torso_payload"] / 10.0 if "torso_payload" in p else 0.0
-        priv[:, 18] = p["kp_scale"].mean(axis=1) if "kp_scale" in p else 1.0
+        priv[:, 16:19] = self.priv_params
         priv[:, 19] = self.action_lag / 8.0
-        return TensorDict(
-            {
-                "policy": torch.from_numpy(self.obs_hist.reshape(n, -1).copy()),
-                "privileged": torch.from_numpy(priv),
-            },
-            batch_size=[n],
-        )
+        policy = xp.reshape(self.obs_hist, (n, -1))
+        if A.is_numpy:
+            policy, priv = torch.from_numpy(policy.copy()), torch.from_numpy(priv)
+        else:
+            policy = policy.clone()
+        return TensorDict({"policy": policy, "privileged": priv}, batch_size=[n], device=self.device)
 
-    def gait_clock(self) -> np.ndarray:
+    def gait_clock(self):
         """(N, 2) sin and cos of the stride phase while a flag is on, zeros while standing."""
+        xp = self.A.xp
         ang = 2 * math.pi * self.phase[:, None]
-        return np.concatenate([np.sin(ang), np.cos(ang)], axis=1) * self.stepping[:, None]
+        return xp.concat([xp.sin(ang), xp.cos(ang)], axis=1) * self.stepping[:, None]
 
     def _log(self, st, flags, v_ref, done, time_out, fell, broken) -> dict[str, Any]:
+        """Per-step statistics; on torch, 0-d tensors on the device (rsl-rl averages them without a sync)."""
+        A, xp = self.A, self.A.xp
+        val = float if A.is_numpy else (lambda x: x)
         log: dict[str, Any] = {}
-        ids = np.flatnonzero(done)
-        if ids.size:
+        ep = self._ep.numpy() if A.is_numpy else self._ep
+        if xp.any(done):
             ep_s = self.cfg.episode_s
-            for k, v in self.ep_sums.items():
-                log[f"Episode_Reward/{k}"] = float(v[ids].mean() / ep_s)
-            log["Episode/fall_rate"] = float(fell[ids].mean())
-            log["Episode/length_s"] = float(self._ep.numpy()[ids].mean() * self.dt)
-        self.nan_resets += int(broken.sum())
-        self.total_falls += int(fell.sum())
-        log["Metrics/alive_s"] = float(self._ep.numpy().mean() * self.dt)
-        log["Metrics/nan_resets"] = float(self.nan_resets)
-        log["Metrics/falls_total"] = float(self.total_falls)
+            for name, v in self.ep_sums.items():
+                log[f"Episode_Reward/{name}"] = val(xp.mean(v[done]) / ep_s)
+            log["Episode/fall_rate"] = val(xp.mean(xp.astype(fell[done], A.float)))
+            log["Episode/length_s"] = val(xp.mean(xp.astype(ep[done], A.float)) * self.dt)
+        self.nan_resets = self.nan_resets + xp.sum(broken)
+        self.total_falls = self.total_falls + xp.sum(fell)
+        log["Metrics/alive_s"] = val(xp.mean(xp.astype(ep, A.float)) * self.dt)
+        log["Metrics/nan_resets"] = val(xp.astype(xp.asarray(self.nan_resets), A.float))
+        log["Metrics/falls_total"] = val(xp.astype(xp.asarray(self.total_falls), A.float))
         # commanded-direction progress: speed along the flag over the reference speed, per axis
-        meas = np.stack([st["lin_vel"][:, 0], st["lin_vel"][:, 1], st["ang_vel"][:, 2]], axis=1)
+        meas = xp.stack([st["lin_vel"][:, 0], st["lin_vel"][:, 1], st["ang_vel"][:, 2]], axis=1)
         for i, ax in enumerate(("x", "y", "yaw")):
-            on = (flags[:, i] != 0) & (np.abs(v_ref[:, i]) > 0.05)
-            if on.any():
-                log[f"Metrics/progress_{ax}"] = float(
-                    np.sum(meas[on, i] * np.sign(v_ref[on, i])) / np.sum(np.abs(v_ref[on, i]))
+            on = (flags[:, i] != 0) & (xp.abs(v_ref[:, i]) > 0.05)
+            if xp.any(on):
+                log[f"Metrics/progress_{ax}"] = val(
+                    xp.sum(meas[on, i] * xp.sign(v_ref[on, i])) / xp.sum(xp.abs(v_ref[on, i]))
                 )
-                log[f"Metrics/track_err_{ax}"] = float(np.mean(np.abs(meas[on, i] - v_ref[on, i])))
-        still = ~np.any(flags != 0, axis=1)
-        if still.any():
-            log["Metrics/still_speed"] = float(np.mean(np.linalg.norm(st["lin_vel"][still, :2], axis=1)))
+                log[f"Metrics/track_err_{ax}"] = val(xp.mean(xp.abs(meas[on, i] - v_ref[on, i])))
+        still = ~xp.any(flags != 0, axis=1)
+        if xp.any(still):
+            log["Metrics/still_speed"] = val(xp.mean(xp.linalg.vector_norm(st["lin_vel"][still, :2], axis=1)))
         if isinstance(self.arm_gen, RandomArmTargets):
             log["Curriculum/arm_range"] = float(self.arm_gen.factor)
         log["Curriculum/dr_level"] = float(self.dr_level)
         log["Curriculum/push_level"] = float(self.push_level)
         if self.recovery.enabled:
-            log["Episode/recovering"] = float(np.mean(self.stepping & ~np.any(flags != 0, axis=1)))
+            log["Episode/recovering"] = val(
+                xp.mean(xp.astype(self.stepping & ~xp.any(flags != 0, axis=1), A.float))
+            )
         return log
 
-    def _update_curriculum(self, falls: int) -> None:
+    def _update_curriculum(self, fell) -> None:
         """Every 2 s of simulated time across all envs: if falls are rare enough that the expected lifetime
         (env-steps per fall) exceeds ``curriculum_episode_frac * episode_s``, widen the arm range and raise the
-        randomisation level."""
+        randomisation level. ``fell`` (N,) bool: the envs that fell this step (summed on their device, read
+        once per check)."""
         c = self.curriculum
-        c["falls"] += falls
+        c["falls"] = c["falls"] + self.A.xp.sum(fell)
         c["env_steps"] += self.num_envs
         if c["env_steps"] < self.num_envs * int(round(2.0 / self.dt)):
             return
-        lifetime_s = c["env_steps"] * self.dt / max(c["falls"], 1)
+        lifetime_s = c["env_steps"] * self.dt / max(int(c["falls"]), 1)
         if lifetime_s >= self.cfg.curriculum_episode_frac * self.cfg.episode_s:
             if isinstance(self.arm_gen, RandomArmTargets):
                 self.arm_gen.factor = min(1.0, self.arm_gen.factor + self.cfg.arms.curriculum_step)

@@ -1,6 +1,6 @@
 """Reward terms of the LMO policy (paper App. A.2, reward table), one small pure function each.
 
-Every function takes a :class:`RewardState` (numpy arrays for N envs) and :class:`RewardParams` and returns
+Every function takes a :class:`RewardState` (numpy arrays or torch tensors for N envs) and :class:`RewardParams` and returns
 an (N,) array; the environment multiplies it by the term's weight and the control period and logs each term.
 Weights live in the config (:mod:`wbvla_cli.lmo.config`), with the table's Stage I and Stage II values.
 
@@ -27,9 +27,14 @@ Choices where the table's sketch is ambiguous (each unit-tested against a hand-c
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+
+from wbvla_cli.arrays import namespace
+
+Array = Any  # numpy array or torch tensor
 
 
 @dataclass
@@ -79,6 +84,11 @@ class RewardState:
     # m (N, 2), heading in rad (N,); None where the environment keeps no anchor
     pos_err: np.ndarray | None = None
     yaw_err: np.ndarray | None = None
+    xp: Any = field(default=None, repr=False)  # the arrays' namespace (numpy or torch), found from them
+
+    def __post_init__(self) -> None:
+        if self.xp is None:
+            self.xp = namespace(self.lin_vel)
 
 
 @dataclass(frozen=True)
@@ -103,194 +113,200 @@ P = RewardParams
 
 
 # ------------------------------------------------------------------ intent execution
-def track_lin_x(s: S, p: P) -> np.ndarray:
-    return np.exp(-p.track_k_lin * (s.lin_vel[:, 0] - s.v_ref[:, 0]) ** 2)
+def track_lin_x(s: S, p: P) -> Array:
+    return s.xp.exp(-p.track_k_lin * (s.lin_vel[:, 0] - s.v_ref[:, 0]) ** 2)
 
 
-def track_lin_y(s: S, p: P) -> np.ndarray:
-    return np.exp(-p.track_k_lin * (s.lin_vel[:, 1] - s.v_ref[:, 1]) ** 2)
+def track_lin_y(s: S, p: P) -> Array:
+    return s.xp.exp(-p.track_k_lin * (s.lin_vel[:, 1] - s.v_ref[:, 1]) ** 2)
 
 
-def track_yaw(s: S, p: P) -> np.ndarray:
-    return np.exp(-p.track_k_yaw * (s.ang_vel[:, 2] - s.v_ref[:, 2]) ** 2)
+def track_yaw(s: S, p: P) -> Array:
+    return s.xp.exp(-p.track_k_yaw * (s.ang_vel[:, 2] - s.v_ref[:, 2]) ** 2)
 
 
-def track_height(s: S, p: P) -> np.ndarray:
-    return np.exp(-p.track_k_height * (s.base_height - s.h_ref) ** 2)
+def track_height(s: S, p: P) -> Array:
+    return s.xp.exp(-p.track_k_height * (s.base_height - s.h_ref) ** 2)
 
 
-def lin_vel_z(s: S, p: P) -> np.ndarray:
+def lin_vel_z(s: S, p: P) -> Array:
     return s.lin_vel[:, 2] ** 2
 
 
-def ang_vel_xy(s: S, p: P) -> np.ndarray:
-    return np.sum(s.ang_vel[:, :2] ** 2, axis=1)
+def ang_vel_xy(s: S, p: P) -> Array:
+    return s.xp.sum(s.ang_vel[:, :2] ** 2, axis=1)
 
 
 # ------------------------------------------------------------------ posture and joints
-def orientation(s: S, p: P) -> np.ndarray:
-    return np.sum(s.gravity[:, :2] ** 2, axis=1)
+def orientation(s: S, p: P) -> Array:
+    return s.xp.sum(s.gravity[:, :2] ** 2, axis=1)
 
 
-def hip_deviation(s: S, p: P) -> np.ndarray:
+def hip_deviation(s: S, p: P) -> Array:
     d = s.q[:, s.hip_idx] - s.q_default[s.hip_idx]
-    return np.sum(d**2, axis=1)
+    return s.xp.sum(d**2, axis=1)
 
 
-def ankle_deviation(s: S, p: P) -> np.ndarray:
+def ankle_deviation(s: S, p: P) -> Array:
     d = s.q[:, s.ankle_idx] - s.q_default[s.ankle_idx]
-    return np.sum(d**2, axis=1)
+    return s.xp.sum(d**2, axis=1)
 
 
-def knee_deviation(s: S, p: P) -> np.ndarray:
-    return np.sum((s.q[:, s.knee_idx] - s.knee_ref) ** 2, axis=1)
+def knee_deviation(s: S, p: P) -> Array:
+    return s.xp.sum((s.q[:, s.knee_idx] - s.knee_ref) ** 2, axis=1)
 
 
-def dof_acc(s: S, p: P) -> np.ndarray:
-    return np.sum(((s.qd - s.qd_prev) / s.dt) ** 2, axis=1)
+def dof_acc(s: S, p: P) -> Array:
+    return s.xp.sum(((s.qd - s.qd_prev) / s.dt) ** 2, axis=1)
 
 
-def dof_pos_limits(s: S, p: P) -> np.ndarray:
+def dof_pos_limits(s: S, p: P) -> Array:
     mid = 0.5 * (s.q_lower + s.q_upper)
     half = 0.5 * (s.q_upper - s.q_lower) * p.soft_limit
     lo, hi = mid - half, mid + half
-    return np.sum(np.maximum(lo - s.q, 0.0) + np.maximum(s.q - hi, 0.0), axis=1)
+    return s.xp.sum(s.xp.maximum(lo - s.q, 0.0) + s.xp.maximum(s.q - hi, 0.0), axis=1)
 
 
-def dof_vel(s: S, p: P) -> np.ndarray:
-    return np.sum(s.qd**2, axis=1)
+def dof_vel(s: S, p: P) -> Array:
+    return s.xp.sum(s.qd**2, axis=1)
 
 
-def dof_vel_limits(s: S, p: P) -> np.ndarray:
-    return np.sum(np.maximum(np.abs(s.qd) - s.qd_limit * p.soft_limit, 0.0), axis=1)
+def dof_vel_limits(s: S, p: P) -> Array:
+    return s.xp.sum(s.xp.maximum(s.xp.abs(s.qd) - s.qd_limit * p.soft_limit, 0.0), axis=1)
 
 
-def torque_limits(s: S, p: P) -> np.ndarray:
-    return np.sum(np.maximum(np.abs(s.tau) - s.tau_limit * p.soft_limit, 0.0), axis=1)
+def torque_limits(s: S, p: P) -> Array:
+    return s.xp.sum(s.xp.maximum(s.xp.abs(s.tau) - s.tau_limit * p.soft_limit, 0.0), axis=1)
 
 
 # ------------------------------------------------------------------ locomotion structure
-def feet_air_time(s: S, p: P) -> np.ndarray:
-    r = np.sum((s.air_time - p.air_time_target_s) * s.first_contact, axis=1)
+def feet_air_time(s: S, p: P) -> Array:
+    r = s.xp.sum((s.air_time - p.air_time_target_s) * s.first_contact, axis=1)
     return r * s.moving
 
 
-def foot_clearance(s: S, p: P) -> np.ndarray:
-    speed = np.linalg.norm(s.foot_vel[:, :, :2], axis=2)
-    return np.sum((p.clearance_m - s.foot_z) ** 2 * speed * ~s.foot_contact, axis=1)
+def foot_clearance(s: S, p: P) -> Array:
+    speed = s.xp.linalg.vector_norm(s.foot_vel[:, :, :2], axis=2)
+    return s.xp.sum((p.clearance_m - s.foot_z) ** 2 * speed * ~s.foot_contact, axis=1)
 
 
-def feet_spacing(s: S, p: P) -> np.ndarray:
-    return np.minimum(np.abs(s.foot_y[:, 0] - s.foot_y[:, 1]) - p.feet_d_min_m, 0.0)
+def feet_spacing(s: S, p: P) -> Array:
+    return s.xp.minimum(s.xp.abs(s.foot_y[:, 0] - s.foot_y[:, 1]) - p.feet_d_min_m, 0.0)
 
 
-def knee_spacing(s: S, p: P) -> np.ndarray:
-    return np.minimum(np.abs(s.knee_y[:, 0] - s.knee_y[:, 1]) - p.knee_d_min_m, 0.0)
+def knee_spacing(s: S, p: P) -> Array:
+    return s.xp.minimum(s.xp.abs(s.knee_y[:, 0] - s.knee_y[:, 1]) - p.knee_d_min_m, 0.0)
 
 
-def feet_ground_parallel(s: S, p: P) -> np.ndarray:
-    return np.sum(np.var(s.foot_corner_z, axis=2), axis=1)
+def feet_ground_parallel(s: S, p: P) -> Array:
+    return s.xp.sum(s.xp.var(s.foot_corner_z, axis=2), axis=1)
 
 
-def feet_parallel(s: S, p: P) -> np.ndarray:
+def feet_parallel(s: S, p: P) -> Array:
     d = s.foot_toe_heel_y[:, 0, :] - s.foot_toe_heel_y[:, 1, :]  # (N, 2): toe and heel lateral gaps
-    return np.var(d, axis=1)
+    return s.xp.var(d, axis=1)
 
 
-def no_fly(s: S, p: P) -> np.ndarray:
-    single = np.sum(s.foot_contact, axis=1) == 1
-    return (single & s.moving).astype(np.float64)
+def no_fly(s: S, p: P) -> Array:
+    single = s.xp.sum(s.foot_contact, axis=1) == 1
+    return s.xp.astype(single & s.moving, s.base_height.dtype)
 
 
-def gait_contact(s: S, p: P) -> np.ndarray:
+def gait_contact(s: S, p: P) -> Array:
     """Feet whose contact matches the gait clock's phase (both feet down while no flag is on): 0, 1 or 2."""
     if s.stance_ref is None:
-        return np.zeros(len(s.base_height))
-    return np.sum(s.foot_contact == s.stance_ref, axis=1).astype(np.float64)
+        return s.xp.zeros_like(s.base_height)
+    return s.xp.astype(
+        s.xp.sum(s.xp.astype(s.foot_contact == s.stance_ref, s.base_height.dtype), axis=1),
+        s.base_height.dtype,
+    )
 
 
-def swing_height(s: S, p: P) -> np.ndarray:
+def swing_height(s: S, p: P) -> Array:
     """Squared miss of the swing height by feet the clock has in swing, while moving."""
     if s.stance_ref is None:
-        return np.zeros(len(s.base_height))
+        return s.xp.zeros_like(s.base_height)
     swing = ~s.stance_ref & s.moving[:, None]
-    return np.sum((s.foot_z - p.swing_height_m) ** 2 * swing, axis=1)
+    return s.xp.sum((s.foot_z - p.swing_height_m) ** 2 * swing, axis=1)
 
 
-def foot_slip(s: S, p: P) -> np.ndarray:
-    speed = np.linalg.norm(s.foot_vel[:, :, :2], axis=2)
-    return np.sum(speed * s.foot_contact, axis=1)
+def foot_slip(s: S, p: P) -> Array:
+    speed = s.xp.linalg.vector_norm(s.foot_vel[:, :, :2], axis=2)
+    return s.xp.sum(speed * s.foot_contact, axis=1)
 
 
-def foot_stumble(s: S, p: P) -> np.ndarray:
-    fxy = np.linalg.norm(s.foot_force[:, :, :2], axis=2)
-    return np.any(fxy > p.stumble_ratio * np.abs(s.foot_force[:, :, 2]), axis=1).astype(np.float64)
+def foot_stumble(s: S, p: P) -> Array:
+    fxy = s.xp.linalg.vector_norm(s.foot_force[:, :, :2], axis=2)
+    hit = s.xp.any(fxy > p.stumble_ratio * s.xp.abs(s.foot_force[:, :, 2]), axis=1)
+    return s.xp.astype(hit, s.base_height.dtype)
 
 
 # ------------------------------------------------------------------ energy and smoothness
-def action_rate(s: S, p: P) -> np.ndarray:
-    return np.sum((s.action - s.action_prev) ** 2, axis=1)
+def action_rate(s: S, p: P) -> Array:
+    return s.xp.sum((s.action - s.action_prev) ** 2, axis=1)
 
 
-def action_smoothness(s: S, p: P) -> np.ndarray:
-    return np.sum((s.action - 2 * s.action_prev + s.action_prev2) ** 2, axis=1)
+def action_smoothness(s: S, p: P) -> Array:
+    return s.xp.sum((s.action - 2 * s.action_prev + s.action_prev2) ** 2, axis=1)
 
 
-def joint_power(s: S, p: P) -> np.ndarray:
+def joint_power(s: S, p: P) -> Array:
     w = s.tau * s.qd
-    return np.sum(np.abs(w), axis=1) + 0.2 * np.sum(w**2, axis=1)
+    return s.xp.sum(s.xp.abs(w), axis=1) + 0.2 * s.xp.sum(w**2, axis=1)
 
 
-def torques(s: S, p: P) -> np.ndarray:
-    return np.sum(s.tau**2 / s.kp, axis=1)
+def torques(s: S, p: P) -> Array:
+    return s.xp.sum(s.tau**2 / s.kp, axis=1)
 
 
-def feet_contact_forces(s: S, p: P) -> np.ndarray:
-    return np.sum(np.maximum(s.foot_force[:, :, 2] - p.contact_force_n, 0.0), axis=1)
+def feet_contact_forces(s: S, p: P) -> Array:
+    return s.xp.sum(s.xp.maximum(s.foot_force[:, :, 2] - p.contact_force_n, 0.0), axis=1)
 
 
-def contact_momentum(s: S, p: P) -> np.ndarray:
-    return -np.sum(np.abs(s.foot_vel[:, :, 2] * s.foot_force[:, :, 2]), axis=1)
+def contact_momentum(s: S, p: P) -> Array:
+    return -s.xp.sum(s.xp.abs(s.foot_vel[:, :, 2] * s.foot_force[:, :, 2]), axis=1)
 
 
-def action_vanish(s: S, p: P) -> np.ndarray:
-    return np.sum(np.maximum(s.q_target - s.q_upper, 0.0) + np.maximum(s.q_lower - s.q_target, 0.0), axis=1)
+def action_vanish(s: S, p: P) -> Array:
+    return s.xp.sum(
+        s.xp.maximum(s.q_target - s.q_upper, 0.0) + s.xp.maximum(s.q_lower - s.q_target, 0.0), axis=1
+    )
 
 
-def roll_action_zero(s: S, p: P) -> np.ndarray:
-    return np.sum(s.action[:, s.roll_idx] ** 2, axis=1)
+def roll_action_zero(s: S, p: P) -> Array:
+    return s.xp.sum(s.action[:, s.roll_idx] ** 2, axis=1)
 
 
 # ------------------------------------------------------------------ stability
-def stand_still(s: S, p: P) -> np.ndarray:
-    return np.sum(s.action**2, axis=1) * ~s.moving
+def stand_still(s: S, p: P) -> Array:
+    return s.xp.sum(s.action**2, axis=1) * ~s.moving
 
 
-def joint_tracking_error(s: S, p: P) -> np.ndarray:
-    return np.sum((s.q - s.q_target) ** 2, axis=1)
+def joint_tracking_error(s: S, p: P) -> Array:
+    return s.xp.sum((s.q - s.q_target) ** 2, axis=1)
 
 
-def direction(s: S, p: P) -> np.ndarray:
+def direction(s: S, p: P) -> Array:
     return s.j_dir
 
 
 # ------------------------------------------------------------------ stop-and-settle (wbvla's additions)
-def track_position(s: S, p: P) -> np.ndarray:
+def track_position(s: S, p: P) -> Array:
     """Position of the base against the integrated reference (the anchor): covering the commanded distance,
     stopping where the reference stops, and returning to the spot after a push at a zero command."""
     if s.pos_err is None:
-        return np.zeros(len(s.base_height))
-    return np.exp(-p.track_k_pos * np.sum(s.pos_err**2, axis=1))
+        return s.xp.zeros_like(s.base_height)
+    return s.xp.exp(-p.track_k_pos * s.xp.sum(s.pos_err**2, axis=1))
 
 
-def track_heading(s: S, p: P) -> np.ndarray:
+def track_heading(s: S, p: P) -> Array:
     """Heading against the integrated yaw reference: turning as far as commanded, holding it otherwise."""
     if s.yaw_err is None:
-        return np.zeros(len(s.base_height))
-    return np.exp(-p.track_k_heading * s.yaw_err**2)
+        return s.xp.zeros_like(s.base_height)
+    return s.xp.exp(-p.track_k_heading * s.yaw_err**2)
 
 
-TERMS: dict[str, Callable[[S, P], np.ndarray]] = {
+TERMS: dict[str, Callable[[S, P], Array]] = {
     f.__name__: f
     for f in (
         track_lin_x, track_lin_y, track_yaw, track_height, lin_vel_z, ang_vel_xy,
@@ -360,10 +376,10 @@ def stage_weights(stage: int) -> dict[str, float]:
     return {k: v[stage - 1] for k, v in PAPER_WEIGHTS.items()}
 
 
-def compute(state: S, params: P, weights: dict[str, float]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def compute(state: S, params: P, weights: dict[str, float]) -> tuple[Array, dict[str, Array]]:
     """Total reward (N,) = dt * sum_k w_k r_k, and each weighted, dt-scaled term (for logging)."""
-    total = np.zeros(len(state.base_height))
-    terms: dict[str, np.ndarray] = {}
+    total = state.xp.zeros_like(state.base_height)
+    terms: dict[str, Array] = {}
     for name, w in weights.items():
         if w == 0.0:
             continue

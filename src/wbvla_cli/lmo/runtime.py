@@ -8,11 +8,14 @@ into PD targets ``default + scale * action`` for the leg joints. It reads state 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from array_api_compat import device as array_device
 
+from wbvla_cli.arrays import Arrays, namespace
 from wbvla_cli.contracts import CRUISE_SPEED
 from wbvla_cli.errors import ConfigError
 
@@ -28,9 +31,10 @@ class RecoveryLatch:
     clock exactly. ``tilt`` and ``rate`` 0: off.
     """
 
-    def __init__(self, n: int, tilt: float, rate: float, hold_steps: int):
+    def __init__(self, n: int, tilt: float, rate: float, hold_steps: int, arrays: Arrays | None = None):
         self.tilt, self.rate, self.hold = float(tilt), float(rate), int(hold_steps)
-        self.left = np.zeros(n, dtype=np.int64)
+        self.A = arrays or Arrays.numpy()
+        self.left = self.A.zeros_int(n)
 
     @property
     def enabled(self) -> bool:
@@ -38,14 +42,15 @@ class RecoveryLatch:
 
     def update(self, gravity: np.ndarray, ang_vel: np.ndarray) -> np.ndarray:
         """(N, 3) projected gravity and body rates (base frame, unscaled) -> (N,) bool: stepping to recover."""
+        A, xp = self.A, self.A.xp
+        hit = A.zeros_bool(len(gravity))
         if not self.enabled:
-            return np.zeros(len(gravity), dtype=bool)
-        hit = np.zeros(len(gravity), dtype=bool)
+            return hit
         if self.tilt > 0:
-            hit |= np.hypot(gravity[:, 0], gravity[:, 1]) > self.tilt
+            hit |= xp.hypot(gravity[:, 0], gravity[:, 1]) > self.tilt
         if self.rate > 0:
-            hit |= np.linalg.norm(ang_vel, axis=1) > self.rate
-        self.left = np.where(hit, self.hold, np.maximum(self.left - 1, 0))
+            hit |= xp.linalg.vector_norm(ang_vel, axis=1) > self.rate
+        self.left = xp.where(hit, self.hold, xp.clip(self.left - 1, min=0))
         return self.left > 0
 
     def reset(self, ids: np.ndarray) -> None:
@@ -96,34 +101,47 @@ class GaitReference:
     def __call__(
         self, phase: np.ndarray, moving: np.ndarray, direction: np.ndarray | None = None
     ) -> np.ndarray:
-        out = np.zeros((len(phase), self.n))
-        d = None if direction is None or not np.any(self.sweep != 0) else np.clip(direction, -1.0, 1.0)
+        """Numpy arrays in, numpy out; tensors in, tensors out (on their device)."""
+        xp = namespace(phase)
+        out = xp.zeros((len(phase), self.n), dtype=phase.dtype, device=array_device(phase))
+        d = (
+            None
+            if direction is None or not np.any(self.sweep != 0)
+            else xp.clip(direction, min=-1.0, max=1.0)
+        )
         for k, offset in enumerate((0.0, 0.5)):
             p = (phase + offset) % 1.0
             u = (p - self.stance) / (1.0 - self.stance)
-            lift = np.where((u >= 0) & moving, self.amp * np.sin(np.pi * np.clip(u, 0, 1)), 0.0)
+            lift = xp.where((u >= 0) & moving, self.amp * xp.sin(math.pi * xp.clip(u, min=0.0, max=1.0)), 0.0)
             hip, knee, ankle, roll, yaw, aroll = self.idx[k]
             out[:, knee] += lift
             out[:, hip] -= 0.5 * lift
             out[:, ankle] -= 0.5 * lift
             if d is not None:
                 # foot position along the direction: +1 ahead (touchdown) ... -1 behind (lift-off)
-                s = np.where(u >= 0, -np.cos(np.pi * np.clip(u, 0, 1)), 1.0 - 2.0 * p / self.stance)
+                s = xp.where(
+                    u >= 0, -xp.cos(math.pi * xp.clip(u, min=0.0, max=1.0)), 1.0 - 2.0 * p / self.stance
+                )
                 s = s * moving
-                pitch = -self.sweep[0] * s * d[:, 0]  # + hip pitch moves the foot backward
+                pitch = -float(self.sweep[0]) * s * d[:, 0]  # + hip pitch moves the foot backward
                 out[:, hip] += pitch
                 out[:, ankle] -= pitch
-                r = self.sweep[1] * s * d[:, 1]  # + hip roll moves the foot to the left
+                r = float(self.sweep[1]) * s * d[:, 1]  # + hip roll moves the foot to the left
                 out[:, roll] += r
                 out[:, aroll] -= r
-                out[:, yaw] += self.sweep[2] * s * d[:, 2]
+                out[:, yaw] += float(self.sweep[2]) * s * d[:, 2]
         return out
 
     def direction(self, command: np.ndarray, mode: str, speed: np.ndarray) -> np.ndarray:
         """The sweep direction of a command u_t (N, >=3): the flags themselves (discrete) or the velocities
         over the sweep's reference speed (velocity), in [-1, 1]."""
-        c = np.asarray(command, dtype=np.float64)[:, :3]
-        return np.clip(c if mode == "discrete" else c / np.asarray(speed, dtype=np.float64), -1.0, 1.0)
+        if not hasattr(command, "shape"):
+            command = np.asarray(command, dtype=np.float64)
+        xp = namespace(command)
+        c = command[:, :3]
+        if mode != "discrete":
+            c = c / xp.asarray(np.asarray(speed, dtype=np.float64), dtype=c.dtype, device=array_device(c))
+        return xp.clip(c, min=-1.0, max=1.0)
 
 
 @dataclass

@@ -61,17 +61,21 @@ class Mirror:
     action_perm: np.ndarray
     action_sign: np.ndarray
 
-    def _torch(self):
+    def _torch(self, device="cpu"):
+        """The permutations and signs as tensors on ``device`` (made once per device)."""
         import torch
 
-        if not hasattr(self, "_t"):
-            self._t = {k: torch.as_tensor(getattr(self, k), dtype=torch.long if k.endswith("perm") else torch.float32)
-                       for k in ("policy_perm", "policy_sign", "privileged_perm", "privileged_sign", "action_perm", "action_sign")}  # fmt: skip
-        return self._t
+        cache = self.__dict__.setdefault("_t", {})
+        key = str(device)
+        if key not in cache:
+            cache[key] = {k: torch.as_tensor(getattr(self, k), dtype=torch.long if k.endswith("perm") else torch.float32,
+                                             device=device)
+                          for k in ("policy_perm", "policy_sign", "privileged_perm", "privileged_sign", "action_perm", "action_sign")}  # fmt: skip
+        return cache[key]
 
 
 def apply(x, perm, sign):
-    return x[:, perm.to(x.device)] * sign.to(x.device)
+    return x[:, perm] * sign
 
 
 def augment(env, obs=None, actions=None):
@@ -79,7 +83,8 @@ def augment(env, obs=None, actions=None):
     import torch
     from tensordict import TensorDict
 
-    t = env.mirror._torch()
+    ref = obs["policy"] if obs is not None else actions
+    t = env.mirror._torch(ref.device)
     out_obs = None
     if obs is not None:
         groups = {}

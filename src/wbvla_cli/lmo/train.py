@@ -293,7 +293,9 @@ def train_stage(
                 save_runner(runner, ck, done)
             advance(1)
 
-        runner, used_sym = make_runner(env, cfg.ppo, sdir / "tensorboard", on_iteration, cfg.device, dist)
+        # on warp, PPO learns where the rollout lives (observations, rewards and actions never leave the device)
+        ppo_device = env.device if env_cfg.backend == "warp" else cfg.device
+        runner, used_sym = make_runner(env, cfg.ppo, sdir / "tensorboard", on_iteration, ppo_device, dist)
         holder["runner"] = runner
         start = 0
         if resumed and ck.is_file():

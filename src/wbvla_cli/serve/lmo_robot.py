@@ -8,7 +8,8 @@ one PD target per actuated joint: the legs from the policy, the arms and gripper
 :class:`Joints`, a real robot's driver or the task suite's MuJoCo world
 (:class:`~wbvla_cli.serve.sim_robot.WorldJoints`, for ``--sim``).
 
-Imports numpy, onnxruntime (through the exported policy) and the robot's spec only: no torch, no MuJoCo.
+Imports numpy (and array-api-compat's numpy namespace), onnxruntime (through the exported policy) and the robot's
+spec only: no torch, no MuJoCo.
 """
 
 from __future__ import annotations

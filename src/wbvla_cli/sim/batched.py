@@ -17,6 +17,7 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
+from wbvla_cli.arrays import namespace
 from wbvla_cli.errors import ConfigError
 from wbvla_cli.sim.delay import DelayLine
 from wbvla_cli.sim.scene import Scene
@@ -25,15 +26,16 @@ IdsLike = Sequence[int] | np.ndarray | None
 
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    """(N, 4) wxyz unit quaternions -> (N, 3, 3) rotation matrices."""
+    """(N, 4) wxyz unit quaternions -> (N, 3, 3) rotation matrices (numpy arrays or tensors)."""
+    xp = np if isinstance(q, np.ndarray) else namespace(q)
     w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack(
+    return xp.stack(
         [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+            xp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+            xp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+            xp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
         ],
-        -2,
+        axis=-2,
     )
 
 
@@ -62,6 +64,10 @@ class SimReads:
     model: mujoco.MjModel
     decimation: int
     _stand: np.ndarray | None
+
+    def raw(self, field: str) -> np.ndarray:
+        """The state array ``field`` (qpos, qvel, xpos, xmat, sensordata, actuator_force) of every env."""
+        return getattr(self, "_" + field)
 
     @property
     def physics_dt(self) -> float:
@@ -204,6 +210,8 @@ class SimReads:
 class BatchedSim(SimReads):
     """N environments of ``scene``; control at ``1 / (timestep * decimation)`` Hz."""
 
+    backend = "mujoco"
+
     def __init__(
         self,
         scene: Scene,
@@ -345,6 +353,24 @@ class BatchedSim(SimReads):
         self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
 
     # ------------------------------------------------------------------ reads
+    def tensor(self, field: str):
+        """A state field of every env as a CPU torch tensor sharing the simulator's memory (as WarpSim's).
+        MuJoCo binds derived fields (xpos, sensordata, ...) read-only; their tensors are for reading."""
+        import warnings
+
+        import torch
+
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+            return torch.from_numpy(self.raw(field))
+
+    @property
+    def failed_t(self):
+        """``failed`` as a CPU torch tensor on the same memory."""
+        import torch
+
+        return torch.from_numpy(self.failed)
+
     @property
     def qpos(self) -> np.ndarray:
         return self._qpos

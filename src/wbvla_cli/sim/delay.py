@@ -1,8 +1,13 @@
-"""Per-environment delay lines for action and observation lag (in control steps)."""
+"""Per-environment delay lines for action and observation lag (in control steps), on numpy or on torch tensors
+(an :class:`~wbvla_cli.arrays.Arrays`)."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+
+from wbvla_cli.arrays import Arrays
 
 
 class DelayLine:
@@ -13,33 +18,35 @@ class DelayLine:
     so a freshly reset env sees no stale values.
     """
 
-    def __init__(self, num_envs: int, dim: int, max_delay: int):
+    def __init__(self, num_envs: int, dim: int, max_delay: int, arrays: Arrays | None = None):
         if max_delay < 0:
             raise ValueError("max_delay must be >= 0")
+        self.A = A = arrays or Arrays.numpy()
         self.max_delay = int(max_delay)
-        self.buf = np.zeros((self.max_delay + 1, num_envs, dim))
+        self.buf = A.zeros((self.max_delay + 1, num_envs, dim))
         self.head = 0
-        self.delays = np.zeros(num_envs, dtype=np.int64)
-        self._env = np.arange(num_envs)
+        self.delays = A.zeros_int(num_envs)
+        self._env = A.arange(num_envs)
 
-    def set_delays(self, delays: np.ndarray, ids: np.ndarray | None = None) -> None:
-        delays = np.asarray(delays, dtype=np.int64)
-        if (delays < 0).any() or (delays > self.max_delay).any():
+    def set_delays(self, delays, ids=None) -> None:
+        d = np.asarray(self.A.to_numpy(delays) if hasattr(delays, "shape") else delays, dtype=np.int64)
+        if (d < 0).any() or (d > self.max_delay).any():
             raise ValueError(f"delays must lie in [0, {self.max_delay}]")
+        d_ = self.A.index(d)
         if ids is None:
-            self.delays[:] = delays
+            self.delays[:] = d_
         else:
-            self.delays[ids] = delays
+            self.delays[self.A.index(ids)] = d_
 
-    def push(self, x: np.ndarray) -> None:
+    def push(self, x: Any) -> None:
         self.head = (self.head + 1) % self.buf.shape[0]
         self.buf[self.head] = x
 
-    def get(self) -> np.ndarray:
+    def get(self) -> Any:
         idx = (self.head - self.delays) % self.buf.shape[0]
         return self.buf[idx, self._env]
 
-    def reset(self, ids: np.ndarray, x: np.ndarray) -> None:
+    def reset(self, ids: Any, x: Any) -> None:
         self.buf[:, ids] = x
 
 
@@ -51,21 +58,22 @@ class FractionalDelay:
     periods around it (the signal is assumed to move linearly within a period).
     """
 
-    def __init__(self, num_envs: int, dim: int, max_lag_substeps: int, decimation: int):
+    def __init__(self, num_envs: int, dim: int, max_lag_substeps: int, decimation: int,
+                 arrays: Arrays | None = None):  # fmt: skip
         self.dec = int(decimation)
-        self.line = DelayLine(num_envs, dim, max_lag_substeps // self.dec + 1)
-        self.lag = np.zeros(num_envs, dtype=np.int64)
+        self.line = DelayLine(num_envs, dim, max_lag_substeps // self.dec + 1, arrays)
+        self.lag = self.line.A.zeros_int(num_envs)
 
     def set_lags(self, lags: np.ndarray, ids: np.ndarray) -> None:
         self.lag[ids] = lags
 
-    def push(self, x: np.ndarray) -> None:
+    def push(self, x: Any) -> None:
         self.line.push(x)
 
-    def reset(self, ids: np.ndarray, x: np.ndarray) -> None:
+    def reset(self, ids: Any, x: Any) -> None:
         self.line.reset(ids, x)
 
-    def get(self) -> np.ndarray:
+    def get(self) -> Any:
         k = self.lag // self.dec
         frac = ((self.lag % self.dec) / self.dec)[:, None]
         buf, head = self.line.buf, self.line.head

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from wbvla_cli.arrays import Arrays
 from wbvla_cli.errors import ConfigError
 from wbvla_cli.sim.batched import IdsLike, SimReads
 from wbvla_cli.sim.delay import DelayLine
@@ -88,9 +89,8 @@ class WarpSim(SimReads):
         self.nj = scene.num_joints
         self.all_ids = np.arange(self.num_envs)
         self.default_targets = scene.robot.default_vector()
+        # the randomisation hooks write the actuation offset on the host; set_const sends it to the device
         self.actuation_offset = np.zeros((self.num_envs, self.nj))
-        self.action_delay = DelayLine(self.num_envs, self.nj, max_action_delay)  # in control steps
-        self.failed = np.zeros(self.num_envs, dtype=bool)
         self._stand: np.ndarray | None = None
         d0 = mujoco.MjData(self.model)
         d0.qpos[:] = self.standing_qpos()
@@ -104,6 +104,14 @@ class WarpSim(SimReads):
             self.dw = mjw.put_data(self.model, d0, nworld=self.num_envs, nconmax=nconmax, njmax=njmax)
         fields = FIELDS + (("history",) if self.model.nhistory else ())
         self.t = {k: wp.to_torch(getattr(self.dw, k)) for k in fields}
+        dev = self.t["qpos"].device
+        self.arrays = Arrays.torch(str(dev), dtype=self.t["ctrl"].dtype)  # for the delay line (no draws)
+        self.action_delay = DelayLine(self.num_envs, self.nj, max_action_delay, self.arrays)  # control steps
+        self._offset_t = torch.zeros((self.num_envs, self.nj), dtype=self.t["ctrl"].dtype, device=dev)
+        self.failed_t = torch.zeros(self.num_envs, dtype=torch.bool, device=dev)  # see ``failed``
+        self._default_t = torch.as_tensor(self.default_targets, dtype=self.t["ctrl"].dtype, device=dev)
+        self._qpos_adr = torch.as_tensor(np.asarray(self.scene.qpos_adr), device=dev)
+        self._dof_adr = torch.as_tensor(np.asarray(self.scene.dof_adr), device=dev)
         self._row0 = {k: self.t[k][0].clone() for k in ("qpos", "qvel", "act", "qacc_warmstart")}
         if self.model.nhistory:
             self._row0["history"] = self.t["history"][0].clone()  # the history of a freshly reset MjData
@@ -123,13 +131,29 @@ class WarpSim(SimReads):
     def _np(self, field: str) -> np.ndarray:
         return getattr(self.dw, field).numpy()  # a view on the CPU device, a copy from a GPU
 
-    def _put(self, field: str, ids: np.ndarray, value) -> None:
+    def _rows(self, env_ids):
+        """World indices (None: all; a numpy array, a list or a tensor) as a long tensor on the device."""
+        if env_ids is None:
+            return self.torch.arange(self.num_envs, device=self.failed_t.device)
+        if isinstance(env_ids, self.torch.Tensor):
+            return env_ids.to(device=self.failed_t.device, dtype=self.torch.long)
+        return self.torch.as_tensor(np.asarray(env_ids, dtype=np.int64), device=self.failed_t.device)
+
+    def _val(self, value, like):
+        """``value`` (numpy, a scalar or a tensor) as a tensor of ``like``'s dtype on its device."""
+        if isinstance(value, np.ndarray):
+            value = np.ascontiguousarray(value)
+        return self.torch.as_tensor(value, dtype=like.dtype, device=like.device)
+
+    def _put(self, field: str, rows, value) -> None:
         t = self.t[field]
-        v = self.torch.as_tensor(np.array(value), dtype=t.dtype).to(t.device)
-        if len(ids) == self.num_envs:
-            t[:] = v
-        else:
-            t[self.torch.as_tensor(ids, device=t.device)] = v
+        t[rows] = self._val(value, t)
+
+    @property
+    def failed(self) -> np.ndarray:
+        """(N,) bool on the host (a copy): worlds whose state went non-finite since the last reset; the device
+        flags are ``failed_t``."""
+        return self.failed_t.cpu().numpy()
 
     # the reads of SimReads
     _qpos = property(lambda self: self._np("qpos"))
@@ -157,34 +181,27 @@ class WarpSim(SimReads):
         self, env_ids: IdsLike = None, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None
     ) -> None:
         """Reset worlds to the standing pose (or ``qpos`` (n, nq)) at rest (or ``qvel``), targets at the pose."""
-        ids = self._ids(env_ids)
-        if ids.size == 0:
+        rows = self._rows(env_ids)
+        n = len(rows)
+        if n == 0:
             return
-        n = ids.size
-        q = np.broadcast_to(self.standing_qpos() if qpos is None else qpos, (n, self.model.nq))
-        self._put("qpos", ids, q)
-        self._put("qvel", ids, np.zeros((n, self.model.nv)) if qvel is None else qvel)
-        self._put("act", ids, np.zeros((n, self.model.na)))
-        self._put("qacc_warmstart", ids, np.zeros((n, self.model.nv)))
-        self._put("xfrc_applied", ids, np.zeros((n, self.model.nbody, 6)))
-        self._put("qfrc_applied", ids, np.zeros((n, self.model.nv)))
-        self._put("time", ids, np.zeros(n))
-        ctrl = (
-            q[:, self.scene.qpos_adr]
-            if qpos is not None
-            else np.broadcast_to(self.default_targets, (n, self.nj))
-        )
-        full = np.zeros((n, self.model.nu))
+        tq = self.t["qpos"]
+        q = self._val(self.standing_qpos() if qpos is None else qpos, tq).expand(n, self.model.nq)
+        self._put("qpos", rows, q)
+        self._put("qvel", rows, 0.0 if qvel is None else qvel)
+        for field in ("act", "qacc_warmstart", "xfrc_applied", "qfrc_applied", "time"):
+            self._put(field, rows, 0.0)
+        ctrl = q[:, self._qpos_adr] if qpos is not None else self._default_t.expand(n, self.nj)
+        full = self.torch.zeros((n, self.model.nu), dtype=tq.dtype, device=tq.device)
         full[:, : self.nj] = ctrl
-        self._put("ctrl", ids, full)
-        self.action_delay.reset(ids, ctrl)
+        self._put("ctrl", rows, full)
+        self.action_delay.reset(rows, ctrl)
         if self.model.nhistory:  # the actuators' command history holds the current targets, not zeros
             h = self.t["history"]
-            rows = self.torch.as_tensor(ids, device=h.device)
             hist = self._row0["history"].repeat(n, 1)
             hist[:, self._hist_cols] = self.t["ctrl"][rows][:, self._hist_act]
             h[rows] = hist
-        self.failed[ids] = False
+        self.failed_t[rows] = False
         self.mjw.forward(self.mw, self.dw)  # derived quantities of every world (the others' are unchanged)
 
     # ------------------------------------------------------------------- step
@@ -192,23 +209,22 @@ class WarpSim(SimReads):
         """Hold PD targets (N, J) for ``decimation`` physics steps (all worlds step: Warp has no subsets)."""
         if env_ids is not None:
             raise ConfigError("the warp backend steps every world together (no env_ids)")
-        targets = np.asarray(joint_targets, dtype=np.float64)
-        if targets.shape != (self.num_envs, self.nj):
-            raise ValueError(f"joint_targets must be ({self.num_envs}, {self.nj}), got {targets.shape}")
+        ctrl = self.t["ctrl"]
+        targets = self._val(joint_targets, ctrl)  # numpy from the host, or a tensor already on the device
+        if tuple(targets.shape) != (self.num_envs, self.nj):
+            raise ValueError(
+                f"joint_targets must be ({self.num_envs}, {self.nj}), got {tuple(targets.shape)}"
+            )
         if self.action_delay.max_delay > 0:
             self.action_delay.push(targets)
             targets = self.action_delay.get()
-        ctrl = self.t["ctrl"]
-        ctrl[:, : self.nj] = self.torch.as_tensor(targets + self.actuation_offset, dtype=ctrl.dtype).to(
-            ctrl.device
-        )
+        ctrl[:, : self.nj] = targets + self._offset_t
         with self.wp.ScopedDevice(self.device):
             for _ in range(self.decimation):
                 self.mjw.step(self.mw, self.dw)
             self._derive()
         q, v = self.t["qpos"], self.t["qvel"]
-        bad = ~(self.torch.isfinite(q).all(dim=1) & self.torch.isfinite(v).all(dim=1))
-        self.failed |= bad.cpu().numpy()
+        self.failed_t |= ~(self.torch.isfinite(q).all(dim=1) & self.torch.isfinite(v).all(dim=1))
 
     def _derive(self) -> None:
         """Position and velocity quantities (and their sensors) at the new state, as the C backend's
@@ -226,44 +242,37 @@ class WarpSim(SimReads):
         return np.concatenate([self._np(k)[ids].astype(np.float64) for k in ("qpos", "qvel", "ctrl")], axis=1)
 
     def set_state(self, states: np.ndarray, env_ids: IdsLike = None) -> None:
-        ids = self._ids(env_ids)
+        rows = self._rows(env_ids)
         nq, nv = self.model.nq, self.model.nv
         s = np.asarray(states, dtype=np.float64)
-        self._put("qpos", ids, s[:, :nq])
-        self._put("qvel", ids, s[:, nq : nq + nv])
-        self._put("ctrl", ids, s[:, nq + nv :])
+        self._put("qpos", rows, s[:, :nq])
+        self._put("qvel", rows, s[:, nq : nq + nv])
+        self._put("ctrl", rows, s[:, nq + nv :])
         self.mjw.forward(self.mw, self.dw)
 
     # ------------------------------------------------------------ disturbance
     def set_body_wrench(self, body_id: int, force: np.ndarray, torque: np.ndarray | None = None,
                         env_ids: IdsLike = None) -> None:  # fmt: skip
-        ids = self._ids(env_ids)
-        w = np.zeros((ids.size, 6))
-        w[:, :3] = force
-        w[:, 3:] = 0.0 if torque is None else torque
+        rows = self._rows(env_ids)
         t = self.t["xfrc_applied"]
-        t[self.torch.as_tensor(ids, device=t.device), int(body_id)] = self.torch.as_tensor(
-            w, dtype=t.dtype
-        ).to(t.device)
+        w = self.torch.zeros((len(rows), 6), dtype=t.dtype, device=t.device)
+        w[:, :3] = self._val(force, t)
+        if torque is not None:
+            w[:, 3:] = self._val(torque, t)
+        t[rows, int(body_id)] = w
 
     def clear_wrenches(self, env_ids: IdsLike = None) -> None:
-        ids = self._ids(env_ids)
-        self._put("xfrc_applied", ids, np.zeros((ids.size, self.model.nbody, 6)))
+        self._put("xfrc_applied", self._rows(env_ids), 0.0)
 
     def set_joint_torque(self, tau: np.ndarray, env_ids: IdsLike = None) -> None:
-        ids = self._ids(env_ids)
         t = self.t["qfrc_applied"]
-        rows = self.torch.as_tensor(ids, device=t.device)[:, None]
-        cols = self.torch.as_tensor(np.asarray(self.scene.dof_adr), device=t.device)[None, :]
-        t[rows, cols] = self.torch.as_tensor(np.asarray(tau), dtype=t.dtype).to(t.device)
+        t[self._rows(env_ids)[:, None], self._dof_adr[None, :]] = self._val(tau, t)
 
     def kick_base(self, dv: np.ndarray, env_ids: IdsLike = None) -> None:
         """Add ``dv`` (n, 3) to the base's world linear velocity; velocity-dependent quantities follow."""
-        ids = self._ids(env_ids)
         d = self.scene.base_dof_adr
         t = self.t["qvel"]
-        rows = self.torch.as_tensor(ids, device=t.device)
-        t[rows, d : d + 3] += self.torch.as_tensor(np.asarray(dv), dtype=t.dtype).to(t.device)
+        t[self._rows(env_ids), d : d + 3] += self._val(dv, t)
         with self.wp.ScopedDevice(self.device):
             self._derive()
 
@@ -271,16 +280,14 @@ class WarpSim(SimReads):
     def set_action_lag(self, lag_steps: np.ndarray, env_ids: IdsLike = None) -> None:
         """Delay every actuator command of the worlds by ``lag_steps`` (n,) physics steps (MuJoCo Warp's
         native actuator delay: the scene must be built with ``SceneSpec.action_history``)."""
-        ids = self._ids(env_ids)
-        lag = np.asarray(lag_steps, dtype=np.int64).reshape(-1)
-        if lag.size and (lag.min() < 0 or lag.max() > self.max_action_lag):
+        rows = self._rows(env_ids)
+        lag = self._val(lag_steps, rows).reshape(-1)
+        if len(lag) and (int(lag.min()) < 0 or int(lag.max()) > self.max_action_lag):
             raise ValueError(f"action lag must lie in [0, {self.max_action_lag}] physics steps")
         if not self.model.nhistory:
             return  # only lag 0 fits a scene without history, and that is what it does
         t = self.tensor_model("actuator_delay")
-        t[self.torch.as_tensor(ids, device=t.device)] = self.torch.as_tensor(
-            lag * self.physics_dt, dtype=t.dtype
-        ).to(t.device)[:, None]
+        t[rows] = (lag.to(t.dtype) * self.physics_dt)[:, None]
 
     # ---------------------------------------------------- randomisation hooks
     def tensor_model(self, field: str):
@@ -304,6 +311,9 @@ class WarpSim(SimReads):
         masses, inverse weights, actuator accelerations) for every world: it is one kernel pass, and a world
         whose fields did not change gets the same constants again."""
         self._ids(env_ids)
+        self._offset_t.copy_(
+            self.torch.as_tensor(self.actuation_offset)
+        )  # the randomiser wrote it on the host
         with self.wp.ScopedDevice(self.device):
             if self.device != "cpu":
                 for field, host in self._host.items():
