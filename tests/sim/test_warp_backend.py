@@ -217,6 +217,25 @@ def test_train_lmo_on_warp_exports_a_policy_the_c_backend_runs(tmp_path):
     assert set(cells) >= {"forward_backward", "left_right", "turning"}
 
 
+def test_train_lmo_on_warp_under_torchrun_with_two_processes(tmp_path):
+    """rsl-rl's multi-GPU path with the warp backend: `torchrun --nproc_per_node 2 -m wbvla_cli train-lmo
+    --backend warp` (gloo and Warp's CPU device here; on GPUs each rank takes cuda:LOCAL_RANK and NCCL): one
+    complete run, rank 0 writes it, the batch is both ranks' worlds."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1", "CUDA_VISIBLE_DEVICES": ""}
+    p = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+                        "29547", "-m", "wbvla_cli", "train-lmo", "--stages", "1", "--iterations", "2", "--num-envs",
+                        "8", "--backend", "warp", "--json", "--quiet", "--runs-root", str(tmp_path), "--name", "ddp"],
+                       env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = json.loads([ln for ln in p.stdout.splitlines() if ln.startswith("{")][0])
+    assert out["processes"] == 2 and out["backend"] == "warp" and out["env_steps"] == 2 * 8 * 24 * 2
+    runs = list((tmp_path / "train-lmo").iterdir())
+    assert len(runs) == 1 and (runs[0] / "COMPLETE").is_file() and (runs[0] / "policy.onnx").is_file()
+
+
 def test_warp_refuses_what_it_cannot_do_in_one_line(sims):
     _, _, w = sims
     with pytest.raises(ConfigError, match="per world, not 'geom_size'"):
