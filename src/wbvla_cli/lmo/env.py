@@ -317,7 +317,8 @@ class LmoEnv(VecEnv):
         )
         if xp.any(broken):  # sanitise before anything reads it; these envs are reset below
             sim.reset(self._out(A.flatnonzero(broken)))
-        st = self._state(targets)
+            qpos, qvel = self._field("qpos"), self._field("qvel")  # a copy when the env's float differs
+        st = self._state(qpos, qvel)
 
         # ---- commands and references
         self.commands.step()
@@ -528,9 +529,9 @@ class LmoEnv(VecEnv):
             )
         return np.array(out)
 
-    def _state(self, targets) -> dict[str, Any]:
+    def _state(self, qpos, qvel) -> dict[str, Any]:
+        """Everything the step reads of every env, from the state ``qpos``, ``qvel`` just read."""
         xp, k, n = self.A.xp, self.k, self.num_envs
-        qpos, qvel = self._field("qpos"), self._field("qvel")
         b, d = self.scene.base_qpos_adr, self.scene.base_dof_adr
         Rb = quat_to_mat(qpos[:, b + 3 : b + 7])  # (N, 3, 3) base -> world
         base = qpos[:, b : b + 3]
@@ -704,7 +705,8 @@ class LmoEnv(VecEnv):
         return xp.concat([xp.sin(ang), xp.cos(ang)], axis=1) * self.stepping[:, None]
 
     def _log(self, st, flags, v_ref, done, time_out, fell, broken) -> dict[str, Any]:
-        """Per-step statistics; on torch, 0-d tensors on the device (rsl-rl averages them without a sync)."""
+        """Per-step statistics; on torch, 0-d tensors on the device, which rsl-rl averages (the conditions
+        that choose which keys to log each read one flag back)."""
         A, xp = self.A, self.A.xp
         val = float if A.is_numpy else (lambda x: x)
         log: dict[str, Any] = {}

@@ -29,7 +29,7 @@ class DelayLine:
         self._env = A.arange(num_envs)
 
     def set_delays(self, delays, ids=None) -> None:
-        d = np.asarray(self.A.to_numpy(delays) if hasattr(delays, "shape") else delays, dtype=np.int64)
+        d = np.asarray(self.A.to_numpy(delays), dtype=np.int64)
         if (d < 0).any() or (d > self.max_delay).any():
             raise ValueError(f"delays must lie in [0, {self.max_delay}]")
         d_ = self.A.index(d)
