@@ -94,3 +94,25 @@ def test_walk_holds_its_line_and_gives_up_a_correction_that_does_not_work():
         w.time = float(t)
         walk.step(op)
     assert op.state.command[:3].tolist() == [1.0, 0.0, 0.0] and "y" not in walk.kept
+
+
+def test_run_on_lets_go_early_and_never_asks_for_the_way_back():
+    """pick-place's sideways walk to the basket: the error less the robot's run-on (lateral speed x seconds),
+    and with a direction nothing but zero once coasting will get there or the goal is already passed."""
+    from wbvla_cli.tasks.pick_place import RunOn
+
+    w = FakeWorld()
+    err = {"e": -0.5}  # the goal 0.5 m to the right
+    walk_right = RunOn(lambda w: err["e"], seconds=0.6, direction=-1.0)
+    assert walk_right(w) == pytest.approx(-0.5)  # standing still: the whole error
+    for t in (0.1, 0.2, 0.3, 0.4):  # moving right at 0.4 m/s
+        w.time, w.base_pos = t, np.array([0.0, -0.4 * t, 0.0])
+        err["e"] = -0.5 + 0.4 * t
+        e = walk_right(w)
+    assert e == pytest.approx(-0.34 + 0.24)  # 0.34 m left, 0.24 m of it coasting
+    w.time, w.base_pos, err["e"] = 0.5, np.array([0.0, -0.2, 0.0]), -0.2
+    assert walk_right(w) == 0.0  # coasting covers the rest: let go
+    err["e"] = 0.15  # past the goal: a one-way walk does not ask to go back
+    assert walk_right(w) == 0.0
+    both_ways = RunOn(lambda w: 0.15, seconds=0.6)
+    assert both_ways(FakeWorld()) == pytest.approx(0.15)

@@ -11,6 +11,8 @@ offset, facing the table, 60 cm), as the appendix does; on even-numbered episode
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -61,7 +63,43 @@ def squat_for(table_h: float) -> float:
 # the bag is let go within this of the basket's centre (m, each axis): the basket's half-width less the bag's
 # leaves 0.11 m; an operator watching a robot that drifts does not chase the centre to 3 cm
 BASKET_TOL = 0.07
-APPROACH_MARGIN = 0.2  # m short of the basket where the first sideways walk stops
+# the pelvis stays this far behind the basket's near side while the bag goes over it (m): the feet reach 0.15 m
+# ahead of the pelvis, and a walking robot that steps into the basket (1 kg, on the floor) pushes it away
+BASKET_CLEAR_X = 0.18
+RUN_ON_S = 0.6  # the sideways walk is released when the robot will coast to the basket: lateral speed x this
+RELEASE_ABOVE = 0.12  # the bag is let go once its bottom is this close above the basket's rim (m)
+
+
+@dataclass
+class CarryUntil(T.Carry):
+    """:class:`~wbvla_cli.tasks.teleop.Carry` that also ends as soon as ``until(world)`` holds."""
+
+    until: Callable[[TaskWorld], bool] = lambda w: False
+
+    def step(self, op: T.ScriptedTeleop) -> bool:
+        return self.until(op.world) or super().step(op)
+
+
+class RunOn:
+    """A signed lateral error (heading frame, m) less the robot's run-on: its lateral speed over the last 0.4 s
+    times ``seconds``. The operator lets go of the stick when the robot will coast to the goal; with a
+    ``direction`` (+1 left, -1 right) it only ever asks for steps that way, zero otherwise (a controller that
+    will not step left with a bag held out in its right hand is not asked to), and what is left the arm
+    reaches."""
+
+    def __init__(
+        self, error: Callable[[TaskWorld], float], seconds: float = RUN_ON_S, direction: float = 0.0
+    ):
+        self.error, self.seconds, self.direction = error, seconds, direction
+        self.hist: list[tuple[float, np.ndarray]] = []
+
+    def __call__(self, w: TaskWorld) -> float:
+        self.hist = [(t, p) for t, p in self.hist if w.time - t <= 0.4] + [(w.time, w.base_pos[:2])]
+        (t0, p0), (t1, p1) = self.hist[0], self.hist[-1]
+        v = (p1 - p0) / (t1 - t0) if t1 - t0 > 0.15 else np.zeros(2)
+        vy = -math.sin(w.base_yaw) * v[0] + math.cos(w.base_yaw) * v[1]
+        e = float(self.error(w)) - self.seconds * vy
+        return 0.0 if self.direction and e * self.direction <= 0.0 else e  # coasting gets there: let go
 
 
 class PickPlace(Task):
@@ -162,15 +200,35 @@ class PickPlace(Task):
             return [T.Walk("y", dy, tol=tol_y, keep={"yaw": face}),
                     T.Walk("x", dx, tol=tol_x, keep={"yaw": face, "y": (dy, tol_y)})]  # fmt: skip
 
-        def short_of(err, margin: float):  # the same error, zero within ``margin`` of the goal
-            return lambda w: float(np.sign(err(w)) * max(abs(err(w)) - margin, 0.0))
+        bx, basket_top = info["basket_half"][0], 2 * info["basket_half"][2]
 
-        def over_basket() -> list:  # the bag over the basket, within what keeps it inside
-            dy = lambda w: rel(w, "basket", 1, "bag")  # noqa: E731
-            # sideways in two walks, the first stopping short: at walking speed a controller runs on past the
-            # release (x2-lmo 0.24 m at 0.4 m/s) and, holding the bag out to the right, may not step back left
-            return [T.Walk("y", short_of(dy, APPROACH_MARGIN), tol=0.03, keep={"yaw": face}),
-                    *approach(dy, lambda w: rel(w, "basket", 0, "bag"), BASKET_TOL, BASKET_TOL)]  # fmt: skip
+        def to_clear(w: TaskWorld) -> float:  # the walk that puts the pelvis BASKET_CLEAR_X behind the basket
+            return rel(w, "basket", 0) - bx - BASKET_CLEAR_X
+
+        def too_close(w: TaskWorld) -> float:  # the same, only when closer than that
+            return min(to_clear(w), 0.0)
+
+        def beside_basket() -> list:
+            """Square to the table, back off until the feet are clear of the basket, then sideways until the bag
+            is over the basket, never stepping into it or back: a walking robot runs on and drifts (x2-lmo,
+            holding the bag out to its right, drifts right and will not step left), so the arm does the rest."""
+            hold = {"yaw": face, "x": (too_close, 0.04)}
+            return [T.Walk("yaw", lambda w: wrap(0.0 - w.base_yaw), tol=0.05),
+                    T.Walk("x", to_clear, tol=0.03, keep={"yaw": face}, steer=False),
+                    T.Walk("y", RunOn(lambda w: rel(w, "basket", 1, "bag"), direction=-1.0), tol=0.03, keep=hold)]  # fmt: skip
+
+        def to_basket(w: TaskWorld) -> list[float]:  # the hand's move that hangs the bag 5 cm over the basket
+            b, bag = w.body_pos("basket"), w.body_pos("bag")
+            return [
+                float(b[0] - bag[0]),
+                float(b[1] - bag[1]),
+                basket_top + info["bag_half"][2] + 0.05 - float(bag[2]),
+            ]
+
+        def over(w: TaskWorld) -> bool:  # the bag inside the basket's outline and low enough to let go
+            b, bag = w.body_pos("basket"), w.body_pos("bag")
+            low = bag[2] - info["bag_half"][2] < basket_top + RELEASE_ABOVE
+            return bool(low and np.all(np.abs((bag - b)[:2]) < BASKET_TOL))
 
         ready = {"left": in_base(0.12, 0.25, h + 0.2), "right": in_base(0.12, -0.25, h + 0.2)}
         return [
@@ -188,18 +246,9 @@ class PickPlace(Task):
             T.Grip({"right": 1.0}),
             T.Carry((0.0, 0.0, 0.12), hands=r),
             T.Stance(lambda w: h),
-            *over_basket(),
+            *beside_basket(),
             T.Stance(lambda w: h - 0.12),
-            T.Carry(
-                lambda w: (
-                    0.0,
-                    0.0,
-                    2 * info["basket_half"][2] + 0.05 - (w.body_pos("bag")[2] - info["bag_half"][2]),
-                ),
-                hands=r,
-                speed=0.15,
-            ),  # fmt: skip
-            *over_basket(),
+            CarryUntil(to_basket, hands=r, speed=0.15, tol=0.03, until=over),  # the arm reaches the rest
             T.Grip({"right": 0.0}, hold=False),
             T.Carry((0.0, 0.0, 0.08), hands=r),
             T.Stance(lambda w: h),
