@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from wbvla_cli.tasks.teleop import Walk
+from wbvla_cli.tasks.teleop import RunOn, Walk
 
 
 class FakeWorld:
@@ -99,8 +99,6 @@ def test_walk_holds_its_line_and_gives_up_a_correction_that_does_not_work():
 def test_run_on_lets_go_early_and_never_asks_for_the_way_back():
     """pick-place's sideways walk to the basket: the error less the robot's run-on (lateral speed x seconds),
     and with a direction nothing but zero once coasting will get there or the goal is already passed."""
-    from wbvla_cli.tasks.pick_place import RunOn
-
     w = FakeWorld()
     err = {"e": -0.5}  # the goal 0.5 m to the right
     walk_right = RunOn(lambda w: err["e"], seconds=0.6, direction=-1.0)

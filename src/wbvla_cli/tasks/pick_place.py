@@ -11,8 +11,6 @@ offset, facing the table, 60 cm), as the appendix does; on even-numbered episode
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,40 +64,7 @@ BASKET_TOL = 0.07
 # the pelvis stays this far behind the basket's near side while the bag goes over it (m): the feet reach 0.15 m
 # ahead of the pelvis, and a walking robot that steps into the basket (1 kg, on the floor) pushes it away
 BASKET_CLEAR_X = 0.18
-RUN_ON_S = 0.6  # the sideways walk is released when the robot will coast to the basket: lateral speed x this
 RELEASE_ABOVE = 0.12  # the bag is let go once its bottom is this close above the basket's rim (m)
-
-
-@dataclass
-class CarryUntil(T.Carry):
-    """:class:`~wbvla_cli.tasks.teleop.Carry` that also ends as soon as ``until(world)`` holds."""
-
-    until: Callable[[TaskWorld], bool] = lambda w: False
-
-    def step(self, op: T.ScriptedTeleop) -> bool:
-        return self.until(op.world) or super().step(op)
-
-
-class RunOn:
-    """A signed lateral error (heading frame, m) less the robot's run-on: its lateral speed over the last 0.4 s
-    times ``seconds``. The operator lets go of the stick when the robot will coast to the goal; with a
-    ``direction`` (+1 left, -1 right) it only ever asks for steps that way, zero otherwise (a controller that
-    will not step left with a bag held out in its right hand is not asked to), and what is left the arm
-    reaches."""
-
-    def __init__(
-        self, error: Callable[[TaskWorld], float], seconds: float = RUN_ON_S, direction: float = 0.0
-    ):
-        self.error, self.seconds, self.direction = error, seconds, direction
-        self.hist: list[tuple[float, np.ndarray]] = []
-
-    def __call__(self, w: TaskWorld) -> float:
-        self.hist = [(t, p) for t, p in self.hist if w.time - t <= 0.4] + [(w.time, w.base_pos[:2])]
-        (t0, p0), (t1, p1) = self.hist[0], self.hist[-1]
-        v = (p1 - p0) / (t1 - t0) if t1 - t0 > 0.15 else np.zeros(2)
-        vy = -math.sin(w.base_yaw) * v[0] + math.cos(w.base_yaw) * v[1]
-        e = float(self.error(w)) - self.seconds * vy
-        return 0.0 if self.direction and e * self.direction <= 0.0 else e  # coasting gets there: let go
 
 
 class PickPlace(Task):
@@ -215,7 +180,7 @@ class PickPlace(Task):
             hold = {"yaw": face, "x": (too_close, 0.04)}
             return [T.Walk("yaw", lambda w: wrap(0.0 - w.base_yaw), tol=0.05),
                     T.Walk("x", to_clear, tol=0.03, keep={"yaw": face}, steer=False),
-                    T.Walk("y", RunOn(lambda w: rel(w, "basket", 1, "bag"), direction=-1.0), tol=0.03, keep=hold)]  # fmt: skip
+                    T.Walk("y", T.RunOn(lambda w: rel(w, "basket", 1, "bag"), direction=-1.0), tol=0.03, keep=hold)]  # fmt: skip
 
         def to_basket(w: TaskWorld) -> list[float]:  # the hand's move that hangs the bag 5 cm over the basket
             b, bag = w.body_pos("basket"), w.body_pos("bag")
@@ -248,7 +213,7 @@ class PickPlace(Task):
             T.Stance(lambda w: h),
             *beside_basket(),
             T.Stance(lambda w: h - 0.12),
-            CarryUntil(to_basket, hands=r, speed=0.15, tol=0.03, until=over),  # the arm reaches the rest
+            T.Carry(to_basket, hands=r, speed=0.15, tol=0.03, until=over),  # the arm reaches the rest
             T.Grip({"right": 0.0}, hold=False),
             T.Carry((0.0, 0.0, 0.08), hands=r),
             T.Stance(lambda w: h),

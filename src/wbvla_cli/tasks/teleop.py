@@ -309,13 +309,15 @@ class Wait(Phase):
 @dataclass
 class Carry(Phase):
     """Move hands by one world offset (together, so a bimanual grasp stays rigid); ``offset`` may be a
-    function of the world evaluated when the phase starts."""
+    function of the world evaluated when the phase starts. With ``until`` the phase also ends as soon as
+    ``until(world)`` holds (e.g. a held object already where it is to be let go)."""
 
     offset: Sequence[float] | Callable[[TaskWorld], Sequence[float]]
     hands: tuple[str, ...] = HANDS
     speed: float = 0.2
     tol: float = 0.02
     timeout: float = 5.0
+    until: Callable[[TaskWorld], bool] | None = None
     _reach: Reach | None = field(default=None, repr=False)
 
     def start(self, op: ScriptedTeleop) -> None:
@@ -330,7 +332,27 @@ class Carry(Phase):
 
     def step(self, op: ScriptedTeleop) -> bool:
         assert self._reach is not None
-        return self._reach.step(op)
+        return (self.until is not None and self.until(op.world)) or self._reach.step(op)
+
+
+class RunOn:
+    """A signed lateral error (heading frame, m) less the robot's run-on: its lateral speed over the last 0.4 s
+    times ``seconds``. The operator lets go of the stick when the robot will coast to the goal; with a
+    ``direction`` (+1 left, -1 right) it only ever asks for steps that way, zero otherwise (pick-place: x2-lmo
+    will not step left with the bag held out in its right hand, so it is not asked to; the arm reaches what is
+    left). A :class:`Walk`'s ``error``."""
+
+    def __init__(self, error: Callable[[TaskWorld], float], seconds: float = 0.6, direction: float = 0.0):
+        self.error, self.seconds, self.direction = error, seconds, direction
+        self.hist: list[tuple[float, np.ndarray]] = []
+
+    def __call__(self, w: TaskWorld) -> float:
+        self.hist = [(t, p) for t, p in self.hist if w.time - t <= 0.4] + [(w.time, w.base_pos[:2])]
+        (t0, p0), (t1, p1) = self.hist[0], self.hist[-1]
+        v = (p1 - p0) / (t1 - t0) if t1 - t0 > 0.15 else np.zeros(2)
+        vy = -math.sin(w.base_yaw) * v[0] + math.cos(w.base_yaw) * v[1]
+        e = float(self.error(w)) - self.seconds * vy
+        return 0.0 if self.direction and e * self.direction <= 0.0 else e  # coasting gets there: let go
 
 
 class ScriptedTeleop:
