@@ -246,6 +246,31 @@ def test_arm_motion_command_writes_a_readable_library(tmp_path):
     assert_one_line_error(p, "does not exist")
 
 
+def test_arm_motion_from_demos_resamples_the_measured_arm_trajectories(demo_store, loco_store, tmp_path):
+    """`arm-motion --from-demos`: one clip per demonstration, the stored 10 Hz `arm_joints` at 30 Hz (every third
+    frame the stored one), readable by train-lmo's reader; a store without task demonstrations is refused."""
+    from wbvla_cli.data.store import ClipStore
+    from wbvla_cli.lmo.arm_motion import read_clip_file
+
+    out = tmp_path / "tasks.h5"
+    p = run_cli(
+        "arm-motion", "--from-demos", str(demo_store), "--per-store", "2", "--out", str(out), "--json"
+    )
+    assert p.returncode == 0, p.stderr
+    lib = read_clip_file(out)
+    assert json.loads(p.stdout)["clips"] == len(lib.clips) == 2 and lib.fps == pytest.approx(30.0)
+    with ClipStore(demo_store) as st:
+        idx = [i for i, c in enumerate(st.clips) if c.domain == "task"][:2]
+        for clip, ci in zip(lib.clips, idx, strict=True):
+            q = np.asarray(st.per_frame(ci, "arm_joints"), np.float64)
+            assert len(clip) == 3 * (len(q) - 1) + 1
+            np.testing.assert_allclose(clip[::3], q, atol=1e-9)
+            assert np.abs(np.diff(q, axis=0)).max() > 0.01  # the arms moved: a real trajectory, not a pose
+    p = run_cli_here("arm-motion", "--from-demos", str(loco_store), "--out", str(tmp_path / "x.h5"))
+    assert_one_line_error(p, "no task demonstrations")
+    assert not (tmp_path / "x.h5").exists()
+
+
 def _two_rank_iteration(rank: int, port: int, out_dir: str) -> None:
     """One PPO iteration on each of two gloo ranks with different environments; each rank saves its actor."""
     import torch.distributed as tdist

@@ -82,9 +82,10 @@ app.command(
     "serve",
     help="Serve the finetuned VLA over ZeroMQ (--role vla), or run the 50 Hz robot side against it (--role robot).",
 )(serve_cmd.serve)
-app.command("arm-motion", help="Write the built-in arm-motion clip library in the aligned_joints.h5 layout.")(
-    lmo_cmd.arm_motion
-)
+app.command(
+    "arm-motion",
+    help="Write the built-in arm-motion clip library, or task demos' arm trajectories, in the aligned_joints.h5 layout.",
+)(lmo_cmd.arm_motion)
 
 
 # the subcommands whose repeatable options take several values after one flag (a shell glob)

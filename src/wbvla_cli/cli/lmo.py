@@ -49,18 +49,32 @@ def arm_motion(
     out: Annotated[Path, typer.Option("--out", help="File to write (aligned_joints.h5 layout).")],
     robot: Annotated[str, typer.Option("--robot", help="Robot whose arm joints the clips drive.")] = "x2",
     seed: Annotated[int, typer.Option("--seed", help="Generator seed.")] = 0,
+    from_demos: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--from-demos", help="Teleop demonstration stores: their measured arm trajectories instead."
+        ),
+    ] = None,
+    per_store: Annotated[
+        int | None,
+        typer.Option("--per-store", help="--from-demos: the first N episodes of each store.", min=1),
+    ] = None,
     json: c.Json = False,
 ) -> None:
-    """Write the built-in arm-motion clip library (reach, lift, carry, push, wave)."""
-    from wbvla_cli.lmo.arm_motion import write_clip_file
+    """Write the built-in arm-motion clip library (reach, lift, carry, push, wave), or the arm trajectories of
+    teleoperated task demonstrations (--from-demos), in the aligned_joints.h5 layout at 30 Hz."""
+    from wbvla_cli.lmo.arm_motion import clips_from_demos, write_clip_file
     from wbvla_cli.lmo.env import default_clip_library
     from wbvla_cli.robots import registry
     from wbvla_cli.robots.model import compile_robot
 
-    spec = registry.get(robot)
-    lib = default_clip_library(spec, compile_robot(spec), seed)
     if out.parent and not out.parent.exists():
         raise ConfigError(f"--out directory does not exist: {out.parent}")
+    spec = registry.get(robot)
+    if from_demos:
+        lib = clips_from_demos(list(from_demos), spec.name, len(spec.arms), per_store=per_store)
+    else:
+        lib = default_clip_library(spec, compile_robot(spec), seed)
     write_clip_file(out, lib)
     info = {
         "path": str(out),
@@ -73,3 +87,6 @@ def arm_motion(
         c.emit_json(info)
     else:
         typer.echo(f"wrote {out}: {len(lib.clips)} clips, {lib.frames} frames at {lib.fps:g} Hz")
+
+
+arm_motion.multi_value_flags = {"--from-demos"}  # type: ignore[attr-defined]  # a shell glob after one flag

@@ -125,7 +125,7 @@ def write_clip_file(path: str | Path, lib: ClipLibrary) -> Path:
     out = Path(path)
     with atomic_path(out) as tmp:
         with h5py.File(tmp, "w") as h:
-            h.create_dataset(DATASET, data=pos.astype(np.float64))
+            h.create_dataset(DATASET, data=pos.astype(np.float64), compression="gzip", shuffle=True)
             h.create_dataset("timestamp", data=np.arange(len(pos)) / lib.fps)
             h.create_dataset("wbvla/clip_starts", data=starts.astype(np.int64))
             h.create_dataset("wbvla/clip_names", data=np.array([n.encode() for n in lib.names]))
@@ -220,6 +220,41 @@ def generate_library(
             clips.append(_keyframes(keys, seg, fps))
             names.append(f"{kind}_{k}")
     return ClipLibrary(clips=clips, names=names, fps=fps)
+
+
+def clips_from_demos(paths: list[str | Path], robot: str, arm_joints: int = ARM_DOF,
+                     fps: float = DEFAULT_FPS, per_store: int | None = None) -> ClipLibrary:  # fmt: skip
+    """The measured arm trajectories of teleoperated task demonstrations (clip stores written by
+    ``collect-ego --synthetic teleop``: one clip per episode, ``arm_joints`` per 10 Hz step), resampled to ``fps``
+    so that they mix with the built-in library or AgiBot files in one directory. Stage II then replays the
+    arm motion of the tasks the controller serves (one arm held out with a load for seconds, both arms low in
+    a squat), as the paper replays AgiBot World's manipulation trajectories. Every episode counts, failed or
+    not: its arm motion is what a controller underneath meets. ``per_store``: the first that many episodes of
+    each store."""
+    from wbvla_cli.data.store import ClipStore
+
+    clips: list[np.ndarray] = []
+    names: list[str] = []
+    for path in paths:
+        with ClipStore(path) as st:
+            idx = [i for i, c in enumerate(st.clips) if c.domain == "task"][:per_store]
+            if not idx:
+                raise ConfigError(f"store {st.path} holds no task demonstrations (domain 'task' clips)")
+            for ci in idx:
+                a, clip = st.segment_attrs(ci), st.clips[ci]
+                if str(a.get("robot", robot)) != robot:
+                    raise ConfigError(f"store {st.path} holds demonstrations of robot '{a.get('robot')}', "
+                                      f"not '{robot}'")  # fmt: skip
+                q = st.per_frame(ci, "arm_joints")
+                if q is None:
+                    raise ConfigError(f"store {st.path}: clip {clip.clip_id} has no 'arm_joints' array")
+                q = np.asarray(q, dtype=np.float64).reshape(len(q), -1)
+                _check_positions(q, f"store {st.path}, clip {clip.clip_id} 'arm_joints'", arm_joints)
+                t_in = np.arange(len(q)) / clip.fps
+                t_out = np.arange(0.0, t_in[-1] + 1e-9, 1.0 / fps)
+                clips.append(np.stack([np.interp(t_out, t_in, q[:, j]) for j in range(q.shape[1])], axis=1))
+                names.append(f"{a.get('task', 'task')}_{clip.clip_id}")
+    return ClipLibrary(clips=clips, names=names, fps=fps, source=", ".join(str(p) for p in paths))
 
 
 class ClipPlayer:
