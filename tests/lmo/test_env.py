@@ -199,6 +199,8 @@ def test_example_config_builds_both_stages():
         "reference_settle",
         "reference_squat",
         "reference_hold",
+        "reference_tasks",
+        "reference_tasks_squat",
     ],
 )
 def test_reference_leg_configs_validate(leg):
