@@ -237,7 +237,7 @@ def clips_from_demos(paths: list[str | Path], robot: str, arm_joints: int = ARM_
     names: list[str] = []
     for path in paths:
         with ClipStore(path) as st:
-            idx = [i for i, c in enumerate(st.clips) if c.domain == "task"][:per_store]
+            idx = st.select(domain="task")[:per_store]
             if not idx:
                 raise ConfigError(f"store {st.path} holds no task demonstrations (domain 'task' clips)")
             for ci in idx:
