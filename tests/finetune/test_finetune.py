@@ -281,3 +281,34 @@ def test_latent_cross_entropy_is_kept_as_an_option(vla_run, demo_store, tmp_path
                 "--runs-root", str(tmp_path / "x"))  # fmt: skip
     assert_one_line_error(p, "--latent-weight needs a pretrained VLA")
     assert not (tmp_path / "x").exists()
+
+
+def test_augmentation_shifts_and_jitters_each_image_on_its_own_draws():
+    from wbvla_cli.finetune.augment import augment
+
+    img = torch.zeros(2, 16, 16, 3, dtype=torch.uint8)
+    img[:, 6:10, 6:10] = 200  # a bright square in the middle
+    out = augment(img, np.random.default_rng(3), shift=3)
+    assert out.shape == img.shape and out.dtype == torch.uint8
+    centres = [np.argwhere(o[..., 0].numpy() == 200).mean(0) for o in out]
+    moved = [np.abs(c - 7.5).max() for c in centres]
+    assert max(moved) > 0 and max(moved) <= 3  # shifted, by at most the pad
+    assert not np.allclose(centres[0], centres[1])  # each image its own shift
+    again = augment(img, np.random.default_rng(3), shift=3)
+    assert torch.equal(out, again)  # the draws are the generator's: a resumed run repeats its batches
+    lit = augment(torch.full((4, 8, 8, 3), 100, dtype=torch.uint8), np.random.default_rng(0), color=0.2)
+    levels = lit.float().mean(dim=(1, 2, 3))
+    assert levels.min() >= 80 and levels.max() <= 120 and levels.std() > 1  # brightness within +-20 %
+    assert torch.equal(augment(img, np.random.default_rng(0)), img)  # off by default
+
+
+def test_augmented_finetune_records_its_options_and_refuses_bad_values(demo_store, tmp_path):
+    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                       "--heads", "2", "--shift", "4", "--color", "0.1")  # fmt: skip
+    cfg = json.loads((Path(run["run_dir"]) / "config.json").read_text())
+    assert cfg["shift"] == 4 and cfg["color"] == 0.1
+    root = tmp_path / "bad"
+    base = ["finetune", "--runs-root", str(root), "--steps", "2", "--vla", "none", "--data", str(demo_store)]
+    assert_one_line_error(run_cli_here(*base, "--shift", "-1"), "--shift")
+    assert_one_line_error(run_cli_here(*base, "--color", "1.5"), "--color")
+    assert not root.exists()

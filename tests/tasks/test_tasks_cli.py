@@ -166,6 +166,26 @@ def test_arm_noise_is_executed_not_recorded():
     assert np.array_equal(n(arm, closed), arm)
 
 
+def test_loco_noise_pushes_one_flag_for_a_hold_and_only_while_walking():
+    """DART on the base: a wrong flag on one axis held for 8 policy steps, drawn anew; never outside a walk."""
+    from wbvla_cli.tasks.demos import LocoNoise
+
+    walking = [True]
+    n = LocoNoise(0.5, np.random.default_rng(1), lambda: walking[0])
+    cmd = np.array([1.0, 0.0, 0.0, 0.7])
+    outs = [n(cmd) for _ in range(80)]
+    for k in range(0, 80, 8):
+        assert all(np.array_equal(outs[k], outs[j]) for j in range(k, k + 8))
+    pushed = [o for o in outs if not np.array_equal(o, cmd)]
+    assert pushed and len(pushed) < len(outs)  # some holds clean, some pushed
+    for o in pushed:
+        d = np.flatnonzero(o != cmd)
+        assert len(d) == 1 and d[0] < 3 and abs(o[d[0]]) == 1.0  # one flag, to -1 or +1; h* untouched
+    walking[0] = False
+    assert all(np.array_equal(n(cmd), cmd) for _ in range(20))  # reaching or grasping: clean
+    assert np.array_equal(cmd, [1.0, 0.0, 0.0, 0.7])  # the operator's command itself is not changed
+
+
 @pytest.mark.slow
 def test_teleop_with_arm_noise_records_the_operators_corrections(tmp_path):
     args = ["collect-ego", "--synthetic", "teleop", "--task", "cart-pushing", "--episodes", "1", "--size", "32",
@@ -180,12 +200,26 @@ def test_teleop_with_arm_noise_records_the_operators_corrections(tmp_path):
             )
             assert float(st.segment_attrs(0)["arm_noise"]) == float(noise)
     assert gap["0.05"] > 2 * gap["0"], gap
+    # wrong flags executed on the walks: the operator steers back, so the recorded commands differ from the
+    # clean run's (more of them, corrections), and the store says how it was collected
+    clean = _json(run_cli(*args, "--runs-root", str(tmp_path / "clean")))
+    noisy = _json(run_cli(*args, "--loco-noise", "0.5", "--runs-root", str(tmp_path / "loco")))
+    with ClipStore(clean["store"]) as a, ClipStore(noisy["store"]) as b:
+        assert float(b.segment_attrs(0)["loco_noise"]) == 0.5 and float(a.segment_attrs(0)["loco_noise"]) == 0
+        ca, cb = a.per_frame(0, "loco_command"), b.per_frame(0, "loco_command")
+        assert len(ca) != len(cb) or not np.array_equal(ca, cb)
     p = run_cli_here(
         "collect-ego", "--synthetic", "loco", "--arm-noise", "0.1", "--runs-root", str(tmp_path / "x")
     )
     assert_one_line_error(p, "--arm-noise")
     p = run_cli_here(*args[:5], "--arm-noise", "2", "--runs-root", str(tmp_path / "x"))
     assert_one_line_error(p, "--arm-noise")
+    p = run_cli_here(*args[:5], "--loco-noise", "1.5", "--runs-root", str(tmp_path / "x"))
+    assert_one_line_error(p, "--loco-noise")
+    p = run_cli_here(
+        "collect-ego", "--synthetic", "loco", "--loco-noise", "0.2", "--runs-root", str(tmp_path / "x")
+    )
+    assert_one_line_error(p, "--loco-noise")
 
 
 def test_bad_input(tmp_path, lmo_run):

@@ -62,6 +62,11 @@ collect_ego = c.stage_command(
         Option(
             "arm_noise", "--arm-noise", "--synthetic teleop: arm-target noise (rad) executed, not recorded."
         ),
+        Option(
+            "loco_noise",
+            "--loco-noise",
+            "--synthetic teleop: chance per 0.8 s of a walk of a wrong flag executed, not recorded.",
+        ),
         Option("agibot", "--agibot", "An AgiBot World root to import.", type=Path),
         Option(None, "--inspect", "Summarise a clip store (a store, or a collect-ego run).", type=Path),
         Option(None, "--out", "With --inspect: where to write the contact sheet PNG.", type=Path),

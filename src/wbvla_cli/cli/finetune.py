@@ -35,6 +35,8 @@ finetune = stage_command(
         Option("decoder_width", "--decoder-width", "Width of the action decoder."),
         Option("grip_weight", "--grip-weight", "Weight of the gripper open/closed cross-entropy."),
         Option("grip_lead", "--grip-lead", "Label each gripper closing this many 10 Hz steps early."),
+        Option("shift", "--shift", "Shift training images by up to this many pixels (0: off)."),
+        Option("color", "--color", "Jitter training images' brightness and contrast by up to this (0: off)."),
         Option("flag_weight", "--flag-weight", "Weight of the locomotion-flag cross-entropy."),
         Option(
             "latent_weight",

@@ -45,6 +45,9 @@ class CollectConfig:
     variant: str = "default"
     executor: str = "kinematic"
     arm_noise: float = 0.0  # teleop: std (rad) of arm-target noise executed but not recorded (DART)
+    loco_noise: float = (
+        0.0  # teleop: chance per 0.8 s of a walk of a wrong flag executed, not recorded (DART)
+    )
     agibot: str | None = None
     fps: float = 0.0  # 0: every source frame (synthetic: the generator's 15 fps)
     size: int = 128
@@ -74,6 +77,8 @@ class CollectConfig:
             raise ConfigError(f"--{'episodes' if self.synthetic == 'teleop' else 'clips'} must be at least 1")
         if not 0.0 <= self.arm_noise <= 0.5:
             raise ConfigError(f"--arm-noise must lie in [0, 0.5] rad (got {self.arm_noise})")
+        if not 0.0 <= self.loco_noise <= 1.0:
+            raise ConfigError(f"--loco-noise must lie in [0, 1] (got {self.loco_noise})")
         if self.fps < 0:
             raise ConfigError("--fps must be >= 0 (0 keeps every frame)")
         if self.size < 0 or (0 < self.size < 16) or self.size > 2048:
@@ -397,10 +402,12 @@ class CollectStage(Stage[CollectConfig]):
                      if x is not None), None)  # fmt: skip
         if episodes is not None and clips is not None:
             raise ConfigError("give --episodes (teleop) or --clips (loco, mani), not both")
-        teleop_only = [g.get(k) for k in ("task", "variant", "executor", "arm_noise")] + [episodes]
+        teleop_only = [g.get(k) for k in ("task", "variant", "executor", "arm_noise", "loco_noise")] + [
+            episodes
+        ]
         if synthetic != "teleop" and any(x is not None for x in teleop_only):
             raise ConfigError(
-                "--task, --episodes, --variant, --executor and --arm-noise go with --synthetic teleop"
+                "--task, --episodes, --variant, --executor, --arm-noise and --loco-noise go with --synthetic teleop"
             )
         g["mode"] = mode
         g["clips"] = (

@@ -24,6 +24,8 @@ class FinetuneConfig:
     flag_weight: float = 1.0  # weight of the locomotion-flag cross-entropy beside the L1 regression
     grip_weight: float = 1.0  # weight of the gripper open/closed cross-entropy
     latent_weight: float = 0.0  # weight of the latent-action cross-entropy kept from pretraining (0: off)
+    shift: int = 0  # training images shifted by up to this many pixels (finetune/augment.py; 0: off)
+    color: float = 0.0  # training images' brightness and contrast jittered by up to this factor (0: off)
     grip_lead: int = (
         0  # label each gripper closing this many 10 Hz steps early (the command leads the contact)
     )
@@ -72,6 +74,10 @@ class FinetuneConfig:
             raise ConfigError("--lora-rank must be >= 0 (0: full finetuning)")
         if not 0 <= self.grip_lead <= 10:
             raise ConfigError(f"--grip-lead must lie in [0, 10] steps (got {self.grip_lead})")
+        if self.shift < 0:
+            raise ConfigError(f"--shift must be >= 0 pixels (got {self.shift})")
+        if not 0 <= self.color < 1:
+            raise ConfigError(f"--color must lie in [0, 1) (got {self.color})")
         if self.latent_weight < 0:
             raise ConfigError("--latent-weight must be >= 0")
         if self.latent_weight > 0 and self.from_scratch:

@@ -23,6 +23,7 @@ from torch import nn
 
 from wbvla_cli.contracts import ARM_DOF, CONTROL_DT, LMO_RATE_HZ, VLA_RATE_HZ
 from wbvla_cli.finetune import model as M
+from wbvla_cli.finetune.augment import augment
 from wbvla_cli.finetune.config import FinetuneConfig
 from wbvla_cli.finetune.data import Demos, normalisation, state_columns
 from wbvla_cli.finetune.latents import IGNORE
@@ -83,6 +84,7 @@ class FinetuneTask:
         share = np.array_split(pick, self.dist.world)[self.dist.rank]
         idx = self.train_idx[share]
         images, text, state, reg_t, grip_t, flags_t = self.enc(idx, self.dist.device)
+        images = augment(images, rng, self.cfg.shift, self.cfg.color)
         keep = self.cfg.latent_weight > 0
         with autocast(self.cfg.amp, self.dist.device):
             out = module(images, text, state if self.cfg.use_state else None, latents=keep)

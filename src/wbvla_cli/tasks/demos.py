@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,6 +47,7 @@ class TeleopConfig:
     robot: str = "x2"
     size: int = 128
     arm_noise: float = 0.0  # rad: std of the arm-target noise executed (not recorded), DART
+    loco_noise: float = 0.0  # chance per 0.8 s of a walk that a wrong flag is executed (not recorded), DART
 
 
 class ArmNoise:
@@ -67,6 +69,35 @@ class ArmNoise:
             self.offset = self.rng.normal(0.0, self.std, arm.shape) if on else np.zeros(arm.shape)
         self.k += 1
         return arm + self.offset
+
+
+class LocoNoise:
+    """Wrong locomotion flags executed while the operator walks the robot (its :class:`~wbvla_cli.tasks.teleop.Walk`
+    phases), never while it reaches or grasps: every ``hold`` policy steps, with chance ``rate``, one axis
+    (forward, lateral or yaw, drawn evenly) is pushed to a random -1 or +1 for the next ``hold`` steps. The
+    labels stay the operator's, who watches the robot and steers back (its kept heading and line), so the
+    demonstrations show the way back from a wrong turn or step: what a policy needs once one of its own flags is
+    wrong (docs/vla.md: the approach walks end turned away). DART, Laskey et al. 2017, on the base."""
+
+    def __init__(self, rate: float, rng: np.random.Generator, walking: Callable[[], bool], hold: int = 8):
+        self.rate, self.rng, self.walking, self.hold = float(rate), rng, walking, int(hold)
+        self.k = 0
+        self.push: tuple[int, float] | None = None  # (axis, flag) of the hold under way
+
+    def __call__(self, cmd: np.ndarray) -> np.ndarray:
+        if not self.walking():
+            self.k, self.push = 0, None
+            return cmd
+        if self.k % self.hold == 0:
+            self.push = None
+            if self.rng.random() < self.rate:
+                self.push = (int(self.rng.integers(0, 3)), float(self.rng.choice((-1.0, 1.0))))
+        self.k += 1
+        if self.push is None:
+            return cmd
+        out = np.array(cmd, dtype=np.float64, copy=True)
+        out[self.push[0]] = self.push[1]
+        return out
 
 
 class TeleopGenerator:
@@ -116,9 +147,15 @@ class TeleopGenerator:
                 if cfg.arm_noise
                 else None
             )
-            result = run_episode(task, world, ScriptedTeleop(task), executors.make(cfg.executor, self.robot),
+            op = ScriptedTeleop(task)
+            loco = (
+                LocoNoise(cfg.loco_noise, np.random.default_rng([self.seed, episode, 2]), op.walking)
+                if cfg.loco_noise
+                else None
+            )
+            result = run_episode(task, world, op, executors.make(cfg.executor, self.robot),
                                  variant=cfg.variant, seed=self.seed, episode=episode, image_size=cfg.size,
-                                 recorder=record, perturb=noise)  # fmt: skip
+                                 recorder=record, perturb=noise, perturb_command=loco)  # fmt: skip
         finally:
             world.close()
         n = len(rows["frames"])
@@ -146,6 +183,7 @@ class TeleopGenerator:
                 "variant": cfg.variant,
                 "executor": cfg.executor,
                 "arm_noise": float(cfg.arm_noise),
+                "loco_noise": float(cfg.loco_noise),
                 "episode": int(episode),
                 "success": bool(result.success),
                 "reason": result.reason,
@@ -189,7 +227,7 @@ def _generator(settings: dict[str, Any], seed: int) -> TeleopGenerator:
 
 def _settings(cfg) -> dict[str, Any]:
     return {"task": cfg.task, "variant": cfg.variant, "executor": cfg.executor, "robot": cfg.robot,
-            "size": cfg.size, "arm_noise": cfg.arm_noise}  # fmt: skip
+            "size": cfg.size, "arm_noise": cfg.arm_noise, "loco_noise": cfg.loco_noise}  # fmt: skip
 
 
 def _check(cfg) -> None:

@@ -144,10 +144,12 @@ def run_episode(
     hold_s: float = 0.3,
     max_drop: float = MAX_DROP,
     perturb: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    perturb_command: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> EpisodeResult:
     """Run one episode to success, failure or the layout's time limit. ``perturb`` (arm targets -> arm
-    targets, gripper closures -> arm targets) changes what is executed after the action is recorded: demonstrations with injected noise, whose
-    labels are the operator's corrections (DART)."""
+    targets, gripper closures -> arm targets) and ``perturb_command`` (locomotion command -> command) change
+    what is executed after the action is recorded: demonstrations with injected noise, whose labels are the
+    operator's corrections (DART)."""
     executor.reset(world)
     privileged = bool(getattr(policy, "privileged", False))
     if privileged:
@@ -186,6 +188,8 @@ def run_episode(
             video(world)
         if perturb is not None:
             arm = np.clip(perturb(arm, grip), world.q_lower[world.arms], world.q_upper[world.arms])
+        if perturb_command is not None:
+            cmd = perturb_command(cmd)
         world.set_upper_body(arm, grip)
         for _ in range(inner):
             executor.step(cmd)

@@ -387,6 +387,10 @@ class ScriptedTeleop:
     def finished(self) -> bool:
         return self.index >= len(self.phases)
 
+    def walking(self) -> bool:
+        """Whether the phase under way walks the robot (a :class:`Walk`), not a reach, grasp or stance."""
+        return not self.finished and isinstance(self.phases[self.index], Walk)
+
     def act(self, obs: PrivilegedObservation) -> WholeBodyAction:
         if not self.finished and self.phases[self.index].step(self):
             self.state.command[:3] = 0.0
