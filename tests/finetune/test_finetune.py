@@ -312,3 +312,30 @@ def test_augmented_finetune_records_its_options_and_refuses_bad_values(demo_stor
     assert_one_line_error(run_cli_here(*base, "--shift", "-1"), "--shift")
     assert_one_line_error(run_cli_here(*base, "--color", "1.5"), "--color")
     assert not root.exists()
+
+
+def test_time_state_puts_the_robots_clock_in_s_t(demo_store, tmp_path):
+    """--time-state: s_t gains the seconds since the instruction (normalised by the demonstrations'), the
+    sidecar says so, and the policy reads the observation's time; without the state it is refused."""
+    from wbvla_cli.contracts import EpisodeStart, Proprioception, RobotObservation
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+
+    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                       "--heads", "2", "--time-state")  # fmt: skip
+    meta = json.loads((Path(run["run_dir"]) / "policy.json").read_text())
+    assert meta["time_state"] is True and meta["state_layout"]["time"] == "s since the instruction"
+    assert meta["normalisation"]["time_std"][0] > 0
+    pol = FinetunedPolicy.load(run["run_dir"])
+    assert pol.actor.decoder.state.in_features == 16  # 14 arm joints, the pelvis height, the clock
+    pol.reset(EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
+                           np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64))  # fmt: skip
+    n = len(pol.robot.actuated_joints)
+    proprio = Proprioception(np.zeros(n), np.zeros(n), np.array([1.0, 0, 0, 0]), 0.7)
+    img = np.full((64, 64, 3), 90, np.uint8)
+    early, late = (pol.predict(RobotObservation(t, img, proprio, "push the cart")) for t in (0.0, 30.0))
+    assert not np.allclose(early[0], late[0])  # the same view and joints, another time: another chunk
+    root = tmp_path / "bad"
+    p = run_cli_here("finetune", "--runs-root", str(root), "--steps", "2", "--vla", "none", "--data",
+                     str(demo_store), "--no-state", "--time-state")  # fmt: skip
+    assert_one_line_error(p, "--time-state")
+    assert not root.exists()

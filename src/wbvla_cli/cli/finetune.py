@@ -30,6 +30,11 @@ finetune = stage_command(
             "--gripper-state/--no-gripper-state",
             "s_t also holds the measured gripper joints.",
         ),
+        Option(
+            "time_state",
+            "--time-state/--no-time-state",
+            "s_t also holds the seconds since the instruction.",
+        ),
         Option("chunk", "--chunk", "Actions predicted per 10 Hz tick (temporal ensembling at execution)."),
         Option("ensemble", "--ensemble", "Temporal-ensembling decay m: weights exp(-m * age)."),
         Option("decoder_width", "--decoder-width", "Width of the action decoder."),

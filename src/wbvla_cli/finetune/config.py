@@ -18,6 +18,7 @@ class FinetuneConfig:
     export: str = "merged"  # merged: LoRA folded into the weights | adapter: base VLA + LoRA weights
     use_state: bool = True  # the decoder reads the robot state s_t (--no-state: the ablation)
     gripper_state: bool = False  # s_t also holds the measured gripper joints (off: the decoder copies them)
+    time_state: bool = False  # s_t also holds the seconds since the instruction (the robot's clock)
     chunk: int = 10  # actions predicted per tick (10 Hz; 1 s), executed with temporal ensembling (docs/vla.md: measured)
     ensemble: float = 0.5  # ACT's exponential weight exp(-m * age) over the predictions for one tick
     decoder_width: int = 128
@@ -74,6 +75,8 @@ class FinetuneConfig:
             raise ConfigError("--lora-rank must be >= 0 (0: full finetuning)")
         if not 0 <= self.grip_lead <= 10:
             raise ConfigError(f"--grip-lead must lie in [0, 10] steps (got {self.grip_lead})")
+        if self.time_state and not self.use_state:
+            raise ConfigError("--time-state adds to s_t: it needs the state (drop --no-state)")
         if self.shift < 0:
             raise ConfigError(f"--shift must be >= 0 pixels (got {self.shift})")
         if not 0 <= self.color < 1:

@@ -50,6 +50,9 @@ class Demos:
     image_size: int
     stores: list[str] = field(default_factory=list)
     fps: list[float] = field(default_factory=list)  # per clip: frames per second of its recording
+    time: list[np.ndarray] = field(
+        default_factory=list
+    )  # per clip (T,): s since the instruction (--time-state)
     failed: int = 0  # demonstrations left out: the operator's own episode failed (a recorded failure)
 
     def index(self, split: str) -> np.ndarray:
@@ -139,6 +142,7 @@ def load(paths: list[str], grip_lead: int = 0) -> Demos:
                 d.task.append(str(a.get("task", "")))
                 d.split.append(st.clips[ci].split)
                 d.fps.append(float(st.clips[ci].fps))
+                d.time.append((np.arange(n) / max(float(st.clips[ci].fps), 1e-6)).astype(np.float32))
         d.stores.append(str(Path(path)))
     if not any(s == "train" for s in d.split):
         raise ConfigError("the demonstration stores have no training clips")
@@ -169,4 +173,6 @@ def normalisation(d: Demos) -> dict[str, list[float]]:
         x = np.concatenate([arrs[i] for i in tr])
         out[f"{key}_mean"] = x.mean(0).tolist()
         out[f"{key}_std"] = np.maximum(x.std(0), 1e-3).tolist()
+    t = np.concatenate([d.time[i] for i in tr])
+    out["time_mean"], out["time_std"] = [float(t.mean())], [float(max(t.std(), 1e-3))]
     return out

@@ -44,6 +44,7 @@ class FinetunedPolicy:
         self.arm_idx = np.array([order.index(j) for j in self.meta["action_layout"]["arm"]])
         self.grip_idx = np.array([order.index(j) for j in self.robot.grippers])
         self.cols = state_columns(bool(self.meta.get("gripper_state", False)))
+        self.time_state = bool(self.meta.get("time_state", False))
         norm = self.meta["normalisation"]
         self.s_mean, self.s_std, self.r_mean, self.r_std = (
             np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std", "reg_mean", "reg_std")
@@ -81,7 +82,11 @@ class FinetunedPolicy:
         state = np.concatenate([q[self.arm_idx], q[self.grip_idx], [obs.proprio.stance_height]]).astype(
             np.float32
         )
-        s = torch.from_numpy(((state - self.s_mean) / self.s_std)[self.cols])[None].to(self.device)
+        s_t = ((state - self.s_mean) / self.s_std)[self.cols]
+        if self.time_state:  # the robot's clock: seconds since the instruction, as in training
+            norm = self.meta["normalisation"]
+            s_t = np.append(s_t, np.float32((obs.time - norm["time_mean"][0]) / norm["time_std"][0]))
+        s = torch.from_numpy(s_t.astype(np.float32))[None].to(self.device)
         frame = np.array(obs.head_rgb, dtype=np.uint8)  # a writable copy (wire arrays are read-only)
         img = torch.from_numpy(frame)[None].to(self.device)
         reg, grip, flags = self.actor(img, self.text, s if self.meta["use_state"] else None)
