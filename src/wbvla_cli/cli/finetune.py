@@ -36,7 +36,11 @@ finetune = stage_command(
             "s_t also holds the seconds since the instruction.",
         ),
         Option("chunk", "--chunk", "Actions predicted per 10 Hz tick (temporal ensembling at execution)."),
-        Option("ensemble", "--ensemble", "Temporal-ensembling decay m: weights exp(-m * age)."),
+        Option(
+            "ensemble",
+            "--ensemble",
+            "Temporal-ensembling decay m: weights exp(-m i), i = 0 the oldest prediction.",
+        ),
         Option("decoder_width", "--decoder-width", "Width of the action decoder."),
         Option("grip_weight", "--grip-weight", "Weight of the gripper open/closed cross-entropy."),
         Option("grip_lead", "--grip-lead", "Label each gripper closing this many 10 Hz steps early."),

@@ -20,7 +20,7 @@ class FinetuneConfig:
     gripper_state: bool = False  # s_t also holds the measured gripper joints (off: the decoder copies them)
     time_state: bool = False  # s_t also holds the seconds since the instruction (the robot's clock)
     chunk: int = 10  # actions predicted per tick (10 Hz; 1 s), executed with temporal ensembling (docs/vla.md: measured)
-    ensemble: float = 0.5  # ACT's exponential weight exp(-m * age) over the predictions for one tick
+    ensemble: float = 0.5  # ACT: weights exp(-m i) over the predictions for one tick, i = 0 the oldest
     decoder_width: int = 128
     flag_weight: float = 1.0  # weight of the locomotion-flag cross-entropy beside the L1 regression
     grip_weight: float = 1.0  # weight of the gripper open/closed cross-entropy
