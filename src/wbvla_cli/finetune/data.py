@@ -32,6 +32,11 @@ def state_columns(gripper_state: bool) -> np.ndarray:
     return np.array([*cols, STATE_DIM - 1])
 
 
+def state_dim(gripper_state: bool, time_state: bool) -> int:
+    """Width of the decoder's s_t: the columns of :func:`state_columns`, and the clock with ``time_state``."""
+    return len(state_columns(gripper_state)) + int(time_state)
+
+
 REG_DIM = ARM_DOF + 1  # regressed: arm targets, h*
 FLAGS = 3  # s_x, s_y, s_psi, each in {-1, 0, 1} (classes 0, 1, 2)
 
@@ -50,9 +55,6 @@ class Demos:
     image_size: int
     stores: list[str] = field(default_factory=list)
     fps: list[float] = field(default_factory=list)  # per clip: frames per second of its recording
-    time: list[np.ndarray] = field(
-        default_factory=list
-    )  # per clip (T,): s since the instruction (--time-state)
     failed: int = 0  # demonstrations left out: the operator's own episode failed (a recorded failure)
 
     def index(self, split: str) -> np.ndarray:
@@ -142,7 +144,6 @@ def load(paths: list[str], grip_lead: int = 0) -> Demos:
                 d.task.append(str(a.get("task", "")))
                 d.split.append(st.clips[ci].split)
                 d.fps.append(float(st.clips[ci].fps))
-                d.time.append((np.arange(n) / max(float(st.clips[ci].fps), 1e-6)).astype(np.float32))
         d.stores.append(str(Path(path)))
     if not any(s == "train" for s in d.split):
         raise ConfigError("the demonstration stores have no training clips")
@@ -173,6 +174,6 @@ def normalisation(d: Demos) -> dict[str, list[float]]:
         x = np.concatenate([arrs[i] for i in tr])
         out[f"{key}_mean"] = x.mean(0).tolist()
         out[f"{key}_std"] = np.maximum(x.std(0), 1e-3).tolist()
-    t = np.concatenate([d.time[i] for i in tr])
+    t = np.concatenate([np.arange(len(d.frames[i])) / d.fps[i] for i in tr])  # s since the instruction
     out["time_mean"], out["time_std"] = [float(t.mean())], [float(max(t.std(), 1e-3))]
     return out

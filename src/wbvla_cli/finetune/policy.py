@@ -46,6 +46,9 @@ class FinetunedPolicy:
         self.cols = state_columns(bool(self.meta.get("gripper_state", False)))
         self.time_state = bool(self.meta.get("time_state", False))
         norm = self.meta["normalisation"]
+        self.t_mean, self.t_std = (
+            (float(norm[k][0]) for k in ("time_mean", "time_std")) if self.time_state else (0.0, 1.0)
+        )
         self.s_mean, self.s_std, self.r_mean, self.r_std = (
             np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std", "reg_mean", "reg_std")
         )
@@ -84,8 +87,7 @@ class FinetunedPolicy:
         )
         s_t = ((state - self.s_mean) / self.s_std)[self.cols]
         if self.time_state:  # the robot's clock: seconds since the instruction, as in training
-            norm = self.meta["normalisation"]
-            s_t = np.append(s_t, np.float32((obs.time - norm["time_mean"][0]) / norm["time_std"][0]))
+            s_t = np.append(s_t, np.float32((obs.time - self.t_mean) / self.t_std))
         s = torch.from_numpy(s_t.astype(np.float32))[None].to(self.device)
         frame = np.array(obs.head_rgb, dtype=np.uint8)  # a writable copy (wire arrays are read-only)
         img = torch.from_numpy(frame)[None].to(self.device)

@@ -25,7 +25,7 @@ from wbvla_cli.contracts import ARM_DOF, CONTROL_DT, LMO_RATE_HZ, VLA_RATE_HZ
 from wbvla_cli.finetune import model as M
 from wbvla_cli.finetune.augment import augment
 from wbvla_cli.finetune.config import FinetuneConfig
-from wbvla_cli.finetune.data import Demos, normalisation, state_columns
+from wbvla_cli.finetune.data import Demos, normalisation, state_columns, state_dim
 from wbvla_cli.finetune.latents import IGNORE
 from wbvla_cli.training.distributed import DistContext
 from wbvla_cli.training.loop import StepOutput, adamw, autocast, fit
@@ -57,7 +57,7 @@ class Encoded:
         state = np.stack([(d.state[c][t] - self.s_mean) / self.s_std for c, t in idx]).astype(np.float32)
         state = state[:, self.cols]
         if self.time_state:  # the seconds since the instruction, normalised, as the last column of s_t
-            t = np.array([(d.time[c][t] - self.t_mean) / self.t_std for c, t in idx], np.float32)
+            t = np.array([(t / d.fps[c] - self.t_mean) / self.t_std for c, t in idx], np.float32)
             state = np.concatenate([state, t[:, None]], 1)
         reg, grip, flags = d.targets(idx, self.chunk)
         reg = (reg - self.r_mean) / self.r_std
@@ -194,7 +194,7 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
     if not cfg.from_scratch and cfg.lora_rank > 0:
         peft_model = M.add_lora(vla, cfg.lora_rank, cfg.lora_alpha, tuple(cfg.lora_targets))
     decoder = M.ActionDecoder(arch.width, cfg.decoder_width, cfg.chunk, cfg.use_state,
-                              state_dim=len(state_columns(cfg.gripper_state)) + int(cfg.time_state))  # fmt: skip
+                              state_dim=state_dim(cfg.gripper_state, cfg.time_state))  # fmt: skip
     actor = M.Actor(vla, decoder).to(dist.device)
     # training mode matters: in eval mode with frozen weights torch's encoder layer takes its fused fast path,
     # which reads linear1/linear2 weights directly and would bypass the LoRA layers
@@ -312,8 +312,7 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[M.Actor, Inst
     arch = VlaArch.from_json(meta["arch"])
     vla = LatentVLA(arch)
     decoder = M.ActionDecoder(arch.width, int(meta["decoder_width"]), int(meta["chunk"]), bool(meta["use_state"]),
-                              state_dim=len(state_columns(bool(meta["gripper_state"])))
-                              + int(bool(meta.get("time_state", False))))  # fmt: skip
+                              state_dim=state_dim(bool(meta["gripper_state"]), bool(meta.get("time_state"))))  # fmt: skip
     state = load_file(str(info.artifact("policy.safetensors")), device=device)
     vla.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("vla.")})
     decoder.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("decoder.")})
