@@ -114,3 +114,57 @@ def test_run_on_lets_go_early_and_never_asks_for_the_way_back():
     assert walk_right(w) == 0.0
     both_ways = RunOn(lambda w: 0.15, seconds=0.6)
     assert both_ways(FakeWorld()) == pytest.approx(0.15)
+
+
+def test_walk_together_counters_every_kept_axis_beside_its_own_flag():
+    """pick-place's walk to the basket with both sticks: each kept axis out of its band gets its own flag at
+    once, the walk's flag stays on, and the walk does not end while a correction is on."""
+    w = FakeWorld()
+    op = _op(w)
+    remaining = {"y": -0.5, "x": 0.0}
+    walk = Walk(
+        "y",
+        lambda w: remaining["y"],
+        keep={"yaw": (lambda w: -w.base_yaw, 0.1), "x": (lambda w: remaining["x"], 0.04)},
+        together=True,
+        settle=0.0,
+    )
+    walk.start(op)
+    walk.step(op)
+    assert op.state.command[:3].tolist() == [0.0, -1.0, 0.0]  # sideways right, nothing to correct
+    w.base_yaw, remaining["x"], w.time = 0.25, -0.1, 0.1  # turned left and too close: back off, turn right
+    walk.step(op)
+    assert op.state.command[:3].tolist() == [-1.0, -1.0, -1.0]
+    w.base_yaw, remaining["x"], remaining["y"], w.time = 0.15, -0.03, 0.0, 0.2  # x back in band; yaw not yet
+    assert not walk.step(op)  # there on y, but still turning: not over
+    assert op.state.command[:3].tolist() == [0.0, 0.0, -1.0]
+    w.base_yaw, w.time = 0.05, 0.3
+    assert walk.step(op) and op.state.command[:3].tolist() == [0.0, 0.0, 0.0]
+
+
+class FakeIK:
+    def __init__(self):
+        self.goals: list[dict] = []
+
+    def step(self, goals):
+        self.goals.append(goals)
+
+
+def test_reach_ends_at_its_until_before_the_hand_is_at_its_goal():
+    """pick-place closes the hand once it is at the handle instead of pushing on to the goal."""
+    from wbvla_cli.tasks.teleop import Reach
+
+    w = FakeWorld()
+    w.hand = np.zeros(3)
+    w.hand_pos = lambda h: w.hand
+    op = _op(w)
+    op.ik = FakeIK()
+    near = {"v": False}
+    reach = Reach({"right": lambda w: np.array([0.3, 0.0, 0.0])}, until=lambda w: near["v"])
+    reach.start(op)
+    for t in (0.0, 0.1, 0.2):
+        w.time = t
+        assert not reach.step(op)
+    near["v"] = True
+    assert reach.step(op)  # over, far from the goal and before its 1.2 s line
+    assert len(op.ik.goals) == 4 and op.ik.goals[-1]["right"][0] < 0.3

@@ -28,6 +28,9 @@ SQUAT_REACH_X = 0.33  # box centre ahead of the pelvis (m) that both hands reach
 # edge: the kinematic executor's legs do not collide, but a walking robot's push the trolley (on low-friction
 # wheels) ahead of it.
 PLACE_MARGIN = 0.04
+# where the pelvis stops short of the trolley's near edge (m): the feet step up to 0.15 m ahead of it, and a
+# walking robot that touches the trolley rolls it away; the arms carry the box the rest of the way
+STAND_OFF = 0.25
 SQUARE_TOL = 0.06  # rad off square to the box before the hands go in (the box itself sits within 0.05)
 
 
@@ -107,9 +110,17 @@ class BoxLoading(Task):
         # the box wholly on the deck, its near side PLACE_MARGIN past the edge
         inset = info["box_half"][0] + PLACE_MARGIN
 
-        def ahead(w: TaskWorld) -> float:  # to the box's place near the trolley's near edge
-            near_edge = w.to_base(w.body_pos("trolley"))[0] - th[1]  # the robot faces the trolley's y side
-            return float(near_edge + inset - w.to_base(w.body_pos("box"))[0])
+        def near_edge(
+            w: TaskWorld,
+        ) -> float:  # the trolley's near edge ahead of the pelvis (it faces the y side)
+            return float(w.to_base(w.body_pos("trolley"))[0] - th[1])
+
+        def ahead(w: TaskWorld) -> float:  # to where the pelvis stands off the trolley's near edge
+            return near_edge(w) - STAND_OFF
+
+        def reach_in(w: TaskWorld):  # the arms take the box the rest of the way over the deck, a little high
+            dx = near_edge(w) + inset - float(w.to_base(w.body_pos("box"))[0])
+            return (dx * math.cos(w.base_yaw), dx * math.sin(w.base_yaw), 0.02)
 
         def beside(w: TaskWorld) -> float:
             return float(w.to_base(w.body_pos("trolley"))[1] - w.to_base(w.body_pos("box"))[1])
@@ -145,6 +156,7 @@ class BoxLoading(Task):
                 tol=0.04,
                 keep={"yaw": (lambda w: wrap(heading - w.base_yaw), 0.1), "y": (beside, 0.05)},
             ),
+            T.Carry(reach_in, speed=0.1, timeout=3.0),
             T.Carry(down, speed=0.1, timeout=3.0),
             T.Grip({k: 0.0 for k in both}, hold=False),
             T.Reach(

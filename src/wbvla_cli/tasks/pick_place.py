@@ -64,7 +64,10 @@ BASKET_TOL = 0.07
 # the pelvis stays this far behind the basket's near side while the bag goes over it (m): the feet reach 0.15 m
 # ahead of the pelvis, and a walking robot that steps into the basket (1 kg, on the floor) pushes it away
 BASKET_CLEAR_X = 0.18
-RELEASE_ABOVE = 0.12  # the bag is let go once its bottom is this close above the basket's rim (m)
+CLOSE_WITHIN = 0.03  # the hand is closed on the handle once this close (m; the grasp takes 0.05)
+# the bag is let go once its bottom is this close above the basket's rim (m): 0.12 held a bag whose hand could not
+# get that low (a squat short of h*) over the basket until the time ran out; a 0.25 m drop still lands inside
+RELEASE_ABOVE = 0.25
 
 
 class PickPlace(Task):
@@ -170,17 +173,20 @@ class PickPlace(Task):
         def to_clear(w: TaskWorld) -> float:  # the walk that puts the pelvis BASKET_CLEAR_X behind the basket
             return rel(w, "basket", 0) - bx - BASKET_CLEAR_X
 
-        def too_close(w: TaskWorld) -> float:  # the same, only when closer than that
-            return min(to_clear(w), 0.0)
+        def in_band(w: TaskWorld) -> float:  # the walk that keeps the pelvis 0-0.1 m behind that line
+            e = to_clear(w)
+            return min(e, 0.0) if e < 0.0 else max(e - 0.1, 0.0)
 
-        def beside_basket() -> list:
-            """Square to the table, back off until the feet are clear of the basket, then sideways until the bag
-            is over the basket, never stepping into it or back: a walking robot runs on and drifts (x2-lmo,
-            holding the bag out to its right, drifts right and will not step left), so the arm does the rest."""
-            hold = {"yaw": face, "x": (too_close, 0.04)}
-            return [T.Walk("yaw", lambda w: wrap(0.0 - w.base_yaw), tol=0.05),
-                    T.Walk("x", to_clear, tol=0.03, keep={"yaw": face}, steer=False),
-                    T.Walk("y", T.RunOn(lambda w: rel(w, "basket", 1, "bag"), direction=-1.0), tol=0.03, keep=hold)]  # fmt: skip
+        def beside_basket() -> T.Walk:
+            """Sideways until the bag is over the basket, never stepping into it, with both sticks at once: the
+            heading squared to the table and the pelvis kept clear of the basket's near side, corrected as the
+            side step goes. x2-lmo holding the bag out to its right sidesteps right at about 0.2 m/s whenever
+            it steps, so turning or backing off first, one flag at a time, ran it 1-2 m past the basket; and it
+            will not step left with the bag held out, so the walk never asks to go back: the arm does the
+            rest."""
+            hold = {"yaw": face, "x": (in_band, 0.04)}
+            bag_over = T.RunOn(lambda w: rel(w, "basket", 1, "bag"), direction=-1.0)
+            return T.Walk("y", bag_over, tol=0.03, keep=hold, together=True, max_correct_s=30.0)
 
         def to_basket(w: TaskWorld) -> list[float]:  # the hand's move that hangs the bag 5 cm over the basket
             b, bag = w.body_pos("basket"), w.body_pos("bag")
@@ -195,6 +201,9 @@ class PickPlace(Task):
             low = bag[2] - info["bag_half"][2] < basket_top + RELEASE_ABOVE
             return bool(low and np.all(np.abs((bag - b)[:2]) < BASKET_TOL))
 
+        def at_handle(w: TaskWorld) -> bool:  # the hand at the bag's handle: the operator closes it now
+            return bool(np.linalg.norm(w.hand_pos("right") - w.grasp_point("bag", "right")) < CLOSE_WITHIN)
+
         ready = {"left": in_base(0.12, 0.25, h + 0.2), "right": in_base(0.12, -0.25, h + 0.2)}
         return [
             T.Reach({k: (lambda w, k=k: ready[k](w)) for k in ("left", "right")}),
@@ -207,13 +216,15 @@ class PickPlace(Task):
                 {"right": lambda w: w.grasp_point("bag", "right") + np.array([0.0, 0.0, 0.02])},
                 speed=0.1,
                 tol=0.02,
+                until=at_handle,  # closed as soon as the hand is there: lingering, it pushed the bag off
             ),
             T.Grip({"right": 1.0}),
             T.Carry((0.0, 0.0, 0.12), hands=r),
             T.Stance(lambda w: h),
-            *beside_basket(),
+            beside_basket(),
             T.Stance(lambda w: h - 0.12),
-            T.Carry(to_basket, hands=r, speed=0.15, tol=0.03, until=over),  # the arm reaches the rest
+            # the arm reaches the rest, slowly: a quicker reach turned the squatting robot under it
+            T.Carry(to_basket, hands=r, speed=0.08, tol=0.03, timeout=8.0, until=over),
             T.Grip({"right": 0.0}, hold=False),
             T.Carry((0.0, 0.0, 0.08), hands=r),
             T.Stance(lambda w: h),

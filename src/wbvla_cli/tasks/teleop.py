@@ -110,13 +110,15 @@ class Phase:
 
 @dataclass
 class Reach(Phase):
-    """Move hand sites to goals along straight lines (speed m/s), then hold until within tol."""
+    """Move hand sites to goals along straight lines (speed m/s), then hold until within tol, or until
+    ``until(world)`` holds (a hand already at its handle is closed there, not pushed on to the goal)."""
 
     goals: Mapping[str, Goal]
     speed: float = 0.25
     tol: float = 0.012
     timeout: float = 6.0
     keep_orientation: bool = False
+    until: Callable[[TaskWorld], bool] | None = None
 
     def start(self, op: ScriptedTeleop) -> None:
         super().start(op)
@@ -134,7 +136,7 @@ class Reach(Phase):
         s = s * s * (3 - 2 * s)
         op.ik.step({h: self.p0[h] + s * (self.p1[h] - self.p0[h]) for h in self.goals})
         done = s >= 1.0 and all(np.linalg.norm(w.hand_pos(h) - self.p1[h]) < self.tol for h in self.goals)
-        return done or self.timed_out(op)
+        return done or self.timed_out(op) or (self.until is not None and self.until(w))
 
 
 @dataclass
@@ -186,6 +188,7 @@ class Walk(Phase):
     line_tol: float = 0.06
     max_correct_s: float = 3.0  # a correction that does not get there in this long is given up for the phase
     steer: bool = True  # heading corrections keep the walk's flag on (see _steer); off: stop, turn, resume
+    together: bool = False  # every kept axis corrected at once, beside the walk's own flag (see _together)
 
     def start(self, op: ScriptedTeleop) -> None:
         super().start(op)
@@ -195,6 +198,7 @@ class Walk(Phase):
         self.correcting: str | None = None
         self.correct_t0 = 0.0
         self.kept = dict(self.keep)
+        self.active: dict[str, float] = {}  # together: the kept axes being corrected, since when
         yaw0, p0 = op.world.base_yaw, op.world.base_pos
         if self.keep_heading and self.axis != "yaw":
             self.kept["yaw"] = (lambda w: math.remainder(yaw0 - w.base_yaw, math.tau), self.heading_tol)
@@ -242,17 +246,45 @@ class Walk(Phase):
                 return True
         return False
 
+    def _together(self, op: ScriptedTeleop) -> bool:
+        """Set a flag on every kept axis that is out of its band (entered at twice its tol, left within it),
+        all at once, as an operator with both sticks counters a drift while the walk goes on: a robot that
+        sidesteps while it turns or backs off under a load one-sided is held by the opposite side flag
+        together with the walk's (x2-lmo with a bag in its right hand). True while any correction is on."""
+        w = op.world
+        op.state.command[:3] = 0.0
+        for ax, (fn, tol) in list(self.kept.items()):
+            e = float(fn(w))
+            since = self.active.get(ax)
+            if since is None and abs(e) > 2 * tol:
+                since = self.active[ax] = w.time
+            if since is None:
+                continue
+            if abs(e) <= tol or w.time - since >= self.max_correct_s:
+                del self.active[ax]
+                if abs(e) > tol:  # not getting there: stop trying for the phase
+                    del self.kept[ax]
+                continue
+            op.state.command[AXES[ax]] = math.copysign(1.0, e)
+        return bool(self.active)
+
     def step(self, op: ScriptedTeleop) -> bool:
         if self.timed_out(op):
             op.state.command[:3] = 0.0
             return True
-        if self._correct(op):
+        if self.together:
+            busy = self._together(op)
+        elif self._correct(op):
             return False
+        else:
+            busy = False
+            op.state.command[:3] = 0.0
         e = float(self.error(op.world))
         flag = 0.0 if abs(e) <= max(self.tol, self.coast) else math.copysign(1.0, e)
-        op.state.command[:3] = 0.0
         op.state.command[self.k] = flag
-        if flag == 0.0 and abs(e) <= self.tol + 1e-9:
+        if busy:
+            self.still_since = None
+        elif flag == 0.0 and abs(e) <= self.tol + 1e-9:
             self.still_since = self.still_since if self.still_since is not None else op.world.time
             if op.world.time - self.still_since >= self.settle:
                 return True
