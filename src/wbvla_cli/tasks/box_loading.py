@@ -110,9 +110,8 @@ class BoxLoading(Task):
         # the box wholly on the deck, its near side PLACE_MARGIN past the edge
         inset = info["box_half"][0] + PLACE_MARGIN
 
-        def near_edge(
-            w: TaskWorld,
-        ) -> float:  # the trolley's near edge ahead of the pelvis (it faces the y side)
+        def near_edge(w: TaskWorld) -> float:
+            """How far the trolley's near edge is ahead of the pelvis (the robot faces its y side)."""
             return float(w.to_base(w.body_pos("trolley"))[0] - th[1])
 
         def ahead(w: TaskWorld) -> float:  # to where the pelvis stands off the trolley's near edge
