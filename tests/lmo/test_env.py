@@ -317,6 +317,38 @@ def test_recovery_latch_triggers_on_tilt_or_rate_and_holds():
     assert not RecoveryLatch(3, 0.0, 0.0, 3).update(g, w).any()
 
 
+def test_capture_step_steers_the_sweep_where_the_base_leans_only_while_recovering():
+    from wbvla_cli.lmo.runtime import GaitReference, RecoveryLatch
+    from wbvla_cli.robots import registry
+
+    latch = RecoveryLatch(3, tilt=0.1, rate=1.0, hold_steps=3, capture=5.0)
+    g = np.array([[0.1, -0.04, -0.99], [0.1, -0.04, -0.99], [0.0, 0.0, -1.0]])  # leaning forward and right
+    flags = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    d = latch.steer(flags, g, np.array([True, False, True]))
+    assert np.allclose(d, [[0.5, -0.2, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # a flag on: the flag's sweep
+    assert np.array_equal(
+        RecoveryLatch(3, 0.1, 1.0, 3).steer(flags, g, np.ones(3, bool)), flags
+    )  # 0: in place
+    # the reference with the steered direction moves the swing foot forward (hip pitch down) mid-swing
+    ref = GaitReference.for_robot(registry.get("x2"), 0.6, 0.6, (0.12, 0.12, 0.075))
+    phase = np.full(3, 0.9)  # late in the left leg's swing
+    out = ref(phase, np.ones(3, bool), d)
+    hip = ref.idx[0][0]
+    assert out[0, hip] < out[2, hip] - 0.01  # leaning forward: the left foot lands ahead of in-place stepping
+
+
+def test_capture_step_needs_recovery_stepping_and_a_sweep():
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.lmo.config import LmoEnvConfig
+
+    base = dict(gait_period_s=0.8, gait_reference_rad=0.6, gait_sweep_rad=(0.12, 0.12, 0.075))
+    LmoEnvConfig(**base, recovery_tilt=0.2, recovery_capture=5.0).validate()
+    for bad in (dict(base, recovery_capture=5.0), dict(base, recovery_tilt=0.2, recovery_capture=-1.0),
+                dict(base, recovery_tilt=0.2, gait_sweep_rad=(0.0, 0.0, 0.0), recovery_capture=5.0)):  # fmt: skip
+        with pytest.raises(ConfigError, match="recovery_capture"):
+            LmoEnvConfig(**bad).validate()
+
+
 def test_recovery_stepping_runs_the_clock_at_a_zero_command_when_pushed_and_the_runtime_agrees(tmp_path):
     """A standing robot pushed hard: with recovery stepping the clock and the lift run although no flag is
     on, and the robot-side runtime (from the exported sidecar) turns them on at the same steps."""
@@ -330,6 +362,11 @@ def test_recovery_stepping_runs_the_clock_at_a_zero_command_when_pushed_and_the_
     dr = {"enabled": False}
     env = make_env(**kw, dr=dr, recovery_tilt=0.08, recovery_rate=0.8, recovery_hold_s=0.4)
     plain = make_env(**kw, dr=dr)
+    captured = make_env(**kw, dr=dr, gait_sweep_rad=(0.12, 0.12, 0.075), recovery_tilt=0.08,
+                        recovery_capture=4.0)  # fmt: skip
+    export_policy(make_runner(captured, PPOConfig(), tmp_path / "tb2", lambda *a: None, "cpu")[0], captured,
+                  tmp_path / "cap", "lmo", 1)  # fmt: skip
+    assert PolicyRunner(ExportedPolicy(tmp_path / "cap"), env.robot, 4).recovery.capture == 4.0
     runner, _ = make_runner(env, PPOConfig(), tmp_path / "tb", lambda *a: None, "cpu")
     export_policy(runner, env, tmp_path / "exp", "lmo", 1)
     rt = PolicyRunner(ExportedPolicy(tmp_path / "exp"), env.robot, 4)

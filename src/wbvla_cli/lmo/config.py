@@ -178,6 +178,10 @@ class LmoEnvConfig:
     recovery_tilt: float = 0.0
     recovery_rate: float = 0.0
     recovery_hold_s: float = 0.8
+    # capture stepping: while recovering at a zero command the reference's sweep steps where the base tilts,
+    # direction (x, y) = recovery_capture * (g_x, g_y) of the projected gravity (a forward lean steps forward),
+    # so a push is caught by a step toward it rather than by stepping in place. 0: in place
+    recovery_capture: float = 0.0
     ang_vel_scale: float = 0.25
     joint_vel_scale: float = 0.05
     qd_limit: float = 20.0
@@ -237,6 +241,15 @@ class LmoEnvConfig:
             "recovery stepping (recovery_tilt, recovery_rate) needs gait_reference_rad > 0",
         )
         require(self.recovery_hold_s >= 0, "recovery_hold_s must be >= 0")
+        require(
+            self.recovery_capture >= 0
+            and (
+                self.recovery_capture == 0
+                or (self.recovery_tilt > 0 or self.recovery_rate > 0)
+                and any(self.gait_sweep_rad)
+            ),
+            "recovery_capture must be >= 0 and needs recovery stepping (recovery_tilt or recovery_rate) and a sweep",
+        )
         for k in self.reward_weights:
             if k not in TERMS:
                 raise ConfigError(f"unknown reward term '{k}'{suggest(k, TERMS)}")

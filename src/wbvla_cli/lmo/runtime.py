@@ -31,8 +31,17 @@ class RecoveryLatch:
     clock exactly. ``tilt`` and ``rate`` 0: off.
     """
 
-    def __init__(self, n: int, tilt: float, rate: float, hold_steps: int, arrays: Arrays | None = None):
+    def __init__(
+        self,
+        n: int,
+        tilt: float,
+        rate: float,
+        hold_steps: int,
+        arrays: Arrays | None = None,
+        capture: float = 0.0,
+    ):
         self.tilt, self.rate, self.hold = float(tilt), float(rate), int(hold_steps)
+        self.capture = float(capture)
         self.A = arrays or Arrays.numpy()
         self.left = self.A.zeros_int(n)
 
@@ -55,6 +64,18 @@ class RecoveryLatch:
 
     def reset(self, ids: np.ndarray) -> None:
         self.left[ids] = 0
+
+    def steer(self, direction, gravity, recovering):
+        """The sweep direction (N, 3) while ``recovering`` (N,) bool (stepping at a zero command): with
+        ``capture`` > 0, ``capture * (g_x, g_y, 0)`` of the projected gravity (N, 3), so that the robot steps
+        where its base leans (a push forward pitches it forward: g_x > 0, a step forward); else unchanged."""
+        if self.capture <= 0:
+            return direction
+        xp = namespace(direction)
+        cap = xp.stack(
+            [self.capture * gravity[:, 0], self.capture * gravity[:, 1], 0.0 * gravity[:, 2]], axis=1
+        )
+        return xp.where(recovering[:, None], xp.astype(cap, direction.dtype), direction)
 
 
 class GaitReference:
@@ -202,8 +223,11 @@ class PolicyRunner:
         self.control_dt = 1.0 / float(meta.get("control_rate_hz", 50.0))
         rec = (clock or {}).get("recovery") or {}
         self.recovery = RecoveryLatch(num_envs, float(rec.get("tilt", 0.0)), float(rec.get("rate", 0.0)),
-                                      int(round(float(rec.get("hold_s", 0.0)) / self.control_dt)))  # fmt: skip
+                                      int(round(float(rec.get("hold_s", 0.0)) / self.control_dt)),
+                                      capture=float(rec.get("capture", 0.0)))  # fmt: skip
         self.stepping = np.zeros(num_envs, dtype=bool)
+        self.recovering = np.zeros(num_envs, dtype=bool)  # stepping with no flag on
+        self.gravity = np.zeros((num_envs, 3))  # the projected gravity the last frame observed
         expect = 4 + (2 if clock else 0) + 6 + 2 * len(self.obs_idx) + len(self.act_idx)
         if expect != self.frame_dim:
             raise ConfigError(
@@ -223,6 +247,7 @@ class PolicyRunner:
         self._fresh[ids] = True
         self.recovery.reset(ids)
         self.stepping[ids] = False
+        self.recovering[ids] = False
 
     def frame(self, state: RobotState, command: np.ndarray) -> np.ndarray:
         """One observation frame (n, F); ``command`` (n, 4) is u_t in the sidecar's command fields."""
@@ -249,6 +274,8 @@ class PolicyRunner:
             still = 0.5 if self.mode == "discrete" else 1e-3
             moving = np.any(np.abs(command[:, :3]) > still, axis=1)
             self.stepping = moving | self.recovery.update(state.gravity, state.ang_vel)
+            self.recovering = self.stepping & ~moving
+            self.gravity = np.asarray(state.gravity, dtype=np.float64)
         f = self.frame(state, command)
         self.hist[:, 1:] = self.hist[:, :-1]
         self.hist[:, 0] = f
@@ -269,5 +296,6 @@ class PolicyRunner:
         targets[:, self.act_idx] = self.default[self.act_idx] + self.scale * a
         if self.gait_ref is not None:
             direction = self.gait_ref.direction(command, self.mode, self.sweep_speed)
+            direction = self.recovery.steer(direction, self.gravity, self.recovering)
             targets[:, self.act_idx] += self.gait_ref(self.phase, self.stepping, direction)
         return targets, ok
