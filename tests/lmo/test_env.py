@@ -324,11 +324,12 @@ def test_capture_step_steers_the_sweep_where_the_base_leans_only_while_recoverin
     latch = RecoveryLatch(3, tilt=0.1, rate=1.0, hold_steps=3, capture=5.0)
     g = np.array([[0.1, -0.04, -0.99], [0.1, -0.04, -0.99], [0.0, 0.0, -1.0]])  # leaning forward and right
     flags = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    d = latch.steer(flags, g, np.array([True, False, True]))
+    assert latch.update(g, np.zeros((3, 3))).tolist() == [True, True, False]  # the third stands upright
+    d = latch.steer(flags)
     assert np.allclose(d, [[0.5, -0.2, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # a flag on: the flag's sweep
-    assert np.array_equal(
-        RecoveryLatch(3, 0.1, 1.0, 3).steer(flags, g, np.ones(3, bool)), flags
-    )  # 0: in place
+    plain = RecoveryLatch(3, 0.1, 1.0, 3)
+    plain.update(g, np.zeros((3, 3)))
+    assert np.array_equal(plain.steer(flags), flags)  # capture 0: in place
     # the reference with the steered direction moves the swing foot forward (hip pitch down) mid-swing
     ref = GaitReference.for_robot(registry.get("x2"), 0.6, 0.6, (0.12, 0.12, 0.075))
     phase = np.full(3, 0.9)  # late in the left leg's swing

@@ -240,8 +240,6 @@ class LmoEnv(VecEnv):
                                       int(round(cfg.recovery_hold_s / self.dt)), A,
                                       capture=cfg.recovery_capture)  # fmt: skip
         self.stepping = A.zeros_bool(self.num_envs)  # a flag is on, or recovering: the clock runs
-        self.recovering = A.zeros_bool(self.num_envs)  # stepping with no flag on (the capture step's case)
-        self.gravity_obs = A.zeros((self.num_envs, 3))  # the projected gravity the policy last observed
         self.frame_dim = 4 + (2 if self.gait_on else 0) + 6 + 2 * n_obs_j + L
         self.gait_ref = (
             GaitReference.for_robot(robot, cfg.gait_reference_rad, cfg.gait_stance, cfg.gait_sweep_rad)
@@ -292,7 +290,7 @@ class LmoEnv(VecEnv):
         if self.gait_ref is not None:  # the stepping reference of the phase and flags the policy observed
             u = self.commands.observation
             direction = self.gait_ref.direction(u, cfg.commands.mode, self.sweep_speed)
-            direction = self.recovery.steer(direction, self.gravity_obs, self.recovering)
+            direction = self.recovery.steer(direction)
             targets[:, self.legs] += self.gait_ref(self.phase, self.stepping, direction)
         if self.arm_gen is not None:
             targets[:, self.arms] = self.arm_gen.step()
@@ -342,11 +340,8 @@ class LmoEnv(VecEnv):
         if self.gait_on:
             self.phase = (self.phase + self.dt / cfg.gait_period_s) % 1.0
             # the clock runs while a flag is on or while the IMU says the robot was disturbed (recovery)
-            still = ~moving
             moving = moving | self.recovery.update(st["gravity"], st["ang_vel"])
             self.stepping = moving
-            self.recovering = moving & still
-            self.gravity_obs = st["gravity"]
             legs_phase = xp.stack([self.phase, (self.phase + 0.5) % 1.0], axis=1)
             self.stance_ref = xp.where(moving[:, None], legs_phase < cfg.gait_stance, True)
 
@@ -613,7 +608,6 @@ class LmoEnv(VecEnv):
         self.push_left[ids] = 0
         self.recovery.reset(ids)
         self.stepping[ids] = False
-        self.recovering[ids] = False
         self.commands.reset(ids)
         self.phase[ids] = A.uniform(0.0, 1.0, n)
         self.shaper.reset(ids, A.full(n, self.h_nom))

@@ -44,6 +44,7 @@ class RecoveryLatch:
         self.capture = float(capture)
         self.A = arrays or Arrays.numpy()
         self.left = self.A.zeros_int(n)
+        self.gravity = self.A.zeros((n, 3))  # the projected gravity of the last update (capture stepping)
 
     @property
     def enabled(self) -> bool:
@@ -60,21 +61,22 @@ class RecoveryLatch:
         if self.rate > 0:
             hit |= xp.linalg.vector_norm(ang_vel, axis=1) > self.rate
         self.left = xp.where(hit, self.hold, xp.clip(self.left - 1, min=0))
+        self.gravity = gravity
         return self.left > 0
 
     def reset(self, ids: np.ndarray) -> None:
         self.left[ids] = 0
 
-    def steer(self, direction, gravity, recovering):
-        """The sweep direction (N, 3) while ``recovering`` (N,) bool (stepping at a zero command): with
-        ``capture`` > 0, ``capture * (g_x, g_y, 0)`` of the projected gravity (N, 3), so that the robot steps
-        where its base leans (a push forward pitches it forward: g_x > 0, a step forward); else unchanged."""
+    def steer(self, direction):
+        """The sweep direction (N, 3) of a command, steered where the latch holds and the command is zero
+        (recovering): with ``capture`` > 0, ``capture * (g_x, g_y, 0)`` of the last update's projected gravity,
+        so that the robot steps where its base leans (a push forward pitches it forward: g_x > 0, a step
+        forward); else unchanged."""
         if self.capture <= 0:
             return direction
-        xp = namespace(direction)
-        cap = xp.stack(
-            [self.capture * gravity[:, 0], self.capture * gravity[:, 1], 0.0 * gravity[:, 2]], axis=1
-        )
+        xp, g = namespace(direction), self.gravity
+        cap = xp.stack([self.capture * g[:, 0], self.capture * g[:, 1], 0.0 * g[:, 2]], axis=1)
+        recovering = (self.left > 0) & xp.all(direction == 0, axis=1)
         return xp.where(recovering[:, None], xp.astype(cap, direction.dtype), direction)
 
 
@@ -226,8 +228,6 @@ class PolicyRunner:
                                       int(round(float(rec.get("hold_s", 0.0)) / self.control_dt)),
                                       capture=float(rec.get("capture", 0.0)))  # fmt: skip
         self.stepping = np.zeros(num_envs, dtype=bool)
-        self.recovering = np.zeros(num_envs, dtype=bool)  # stepping with no flag on
-        self.gravity = np.zeros((num_envs, 3))  # the projected gravity the last frame observed
         expect = 4 + (2 if clock else 0) + 6 + 2 * len(self.obs_idx) + len(self.act_idx)
         if expect != self.frame_dim:
             raise ConfigError(
@@ -247,7 +247,6 @@ class PolicyRunner:
         self._fresh[ids] = True
         self.recovery.reset(ids)
         self.stepping[ids] = False
-        self.recovering[ids] = False
 
     def frame(self, state: RobotState, command: np.ndarray) -> np.ndarray:
         """One observation frame (n, F); ``command`` (n, 4) is u_t in the sidecar's command fields."""
@@ -274,8 +273,6 @@ class PolicyRunner:
             still = 0.5 if self.mode == "discrete" else 1e-3
             moving = np.any(np.abs(command[:, :3]) > still, axis=1)
             self.stepping = moving | self.recovery.update(state.gravity, state.ang_vel)
-            self.recovering = self.stepping & ~moving
-            self.gravity = np.asarray(state.gravity, dtype=np.float64)
         f = self.frame(state, command)
         self.hist[:, 1:] = self.hist[:, :-1]
         self.hist[:, 0] = f
@@ -296,6 +293,6 @@ class PolicyRunner:
         targets[:, self.act_idx] = self.default[self.act_idx] + self.scale * a
         if self.gait_ref is not None:
             direction = self.gait_ref.direction(command, self.mode, self.sweep_speed)
-            direction = self.recovery.steer(direction, self.gravity, self.recovering)
+            direction = self.recovery.steer(direction)
             targets[:, self.act_idx] += self.gait_ref(self.phase, self.stepping, direction)
         return targets, ok
