@@ -317,6 +317,39 @@ def test_recovery_latch_triggers_on_tilt_or_rate_and_holds():
     assert not RecoveryLatch(3, 0.0, 0.0, 3).update(g, w).any()
 
 
+def test_recovery_latch_with_a_baseline_ignores_a_held_lean_and_still_catches_a_push():
+    """From a baseline (the gravity averaged over ``baseline_steps``) the latch does not trip on the lean a
+    posture builds slowly (a squat reaching down) that trips the latch measured from upright, and trips on a
+    quick tilt of the same size from there; a reset starts the baseline from the new posture."""
+    from wbvla_cli.lmo.runtime import RecoveryLatch
+
+    def g_of(tilt):  # a forward lean of |g_xy| = tilt
+        return np.tile([tilt, 0.0, -float(np.sqrt(1 - tilt**2))], (2, 1))
+
+    upright = RecoveryLatch(2, tilt=0.2, rate=0.0, hold_steps=3)
+    based = RecoveryLatch(2, tilt=0.2, rate=0.0, hold_steps=3, baseline_steps=100)
+    w = np.zeros((2, 3))
+    hits_upright = hits_based = 0
+    for k in range(250):  # a lean growing to 0.3 over 5 s at 50 Hz, then held
+        g = g_of(min(0.3, 0.3 * k / 250))
+        hits_upright += int(upright.update(g, w).any())
+        hits_based += int(based.update(g, w).any())
+    for _ in range(300):
+        hits_upright += int(upright.update(g_of(0.3), w).any())
+        hits_based += int(based.update(g_of(0.3), w).any())
+    assert hits_upright > 100 and hits_based == 0
+    assert np.allclose(based.gravity[:, 0], 0.0, atol=0.02)  # the held lean is the baseline now
+    push = np.tile([0.3 - 0.25, 0.0, -float(np.sqrt(1 - 0.05**2))], (2, 1))  # tipped back by 0.25 at once
+    assert based.update(push, w).all()
+    assert based.gravity[0, 0] == pytest.approx(-0.25, abs=0.02)  # capture steps toward the tilt from there
+    based.reset(np.array([1]))
+    out = based.update(g_of(0.3), w)
+    assert out.tolist() == [
+        True,
+        False,
+    ]  # env 1 starts again from the posture it is in; env 0 holds the latch
+
+
 def test_capture_step_steers_the_sweep_where_the_base_leans_only_while_recovering():
     from wbvla_cli.lmo.runtime import GaitReference, RecoveryLatch
     from wbvla_cli.robots import registry
@@ -344,6 +377,8 @@ def test_capture_step_needs_recovery_stepping_and_a_sweep():
 
     base = dict(gait_period_s=0.8, gait_reference_rad=0.6, gait_sweep_rad=(0.12, 0.12, 0.075))
     LmoEnvConfig(**base, recovery_tilt=0.2, recovery_capture=5.0).validate()
+    with pytest.raises(ConfigError, match="recovery_baseline_s"):
+        LmoEnvConfig(**base, recovery_tilt=0.2, recovery_baseline_s=-1.0).validate()
     for bad in (dict(base, recovery_capture=5.0), dict(base, recovery_tilt=0.2, recovery_capture=-1.0),
                 dict(base, recovery_tilt=0.2, gait_sweep_rad=(0.0, 0.0, 0.0), recovery_capture=5.0)):  # fmt: skip
         with pytest.raises(ConfigError, match="recovery_capture"):
@@ -361,7 +396,8 @@ def test_recovery_stepping_runs_the_clock_at_a_zero_command_when_pushed_and_the_
     still = {"p_still": 1.0, "still_s": [30.0, 30.0], "p_squat": 0.0}
     kw = dict(n=4, arms={"mode": "default"}, gait_period_s=0.8, gait_reference_rad=0.6, commands=still)
     dr = {"enabled": False}
-    env = make_env(**kw, dr=dr, recovery_tilt=0.08, recovery_rate=0.8, recovery_hold_s=0.4)
+    env = make_env(**kw, dr=dr, recovery_tilt=0.08, recovery_rate=0.8, recovery_hold_s=0.4,
+                   recovery_baseline_s=1.0)  # fmt: skip
     plain = make_env(**kw, dr=dr)
     captured = make_env(**kw, dr=dr, gait_sweep_rad=(0.12, 0.12, 0.075), recovery_tilt=0.08,
                         recovery_capture=4.0)  # fmt: skip
@@ -371,7 +407,7 @@ def test_recovery_stepping_runs_the_clock_at_a_zero_command_when_pushed_and_the_
     runner, _ = make_runner(env, PPOConfig(), tmp_path / "tb", lambda *a: None, "cpu")
     export_policy(runner, env, tmp_path / "exp", "lmo", 1)
     rt = PolicyRunner(ExportedPolicy(tmp_path / "exp"), env.robot, 4)
-    assert rt.recovery.enabled and rt.recovery.hold == 20
+    assert rt.recovery.enabled and rt.recovery.hold == 20 and rt.recovery.baseline_steps == 50
     clock = slice(4, 6)
     for e in (env, plain):
         e.step(torch.zeros(4, e.num_actions))

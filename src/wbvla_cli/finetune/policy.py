@@ -115,5 +115,5 @@ class FinetunedPolicy:
         preds = self.pending.popleft()  # every prediction for this tick, oldest first
         w = np.exp(-self.m * np.arange(len(preds)))
         w /= w.sum()
-        avg = [sum(wi * p[k] for wi, p in zip(w, preds, strict=True)) for k in range(3)]
+        avg = [np.asarray(sum(wi * p[k] for wi, p in zip(w, preds, strict=True))) for k in range(3)]
         return self._action(*avg), [self._action(*(o[i] for o in out)) for i in range(self.chunk)]

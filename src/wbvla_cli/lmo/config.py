@@ -182,6 +182,10 @@ class LmoEnvConfig:
     # direction (x, y) = recovery_capture * (g_x, g_y) of the projected gravity (a forward lean steps forward),
     # so a push is caught by a step toward it rather than by stepping in place. 0: in place
     recovery_capture: float = 0.0
+    # the tilt is measured from the projected gravity averaged over recovery_baseline_s (exponentially), not
+    # from upright: a push still trips the latch, the lean a posture holds (a squat reaching down) does not.
+    # 0: from upright
+    recovery_baseline_s: float = 0.0
     ang_vel_scale: float = 0.25
     joint_vel_scale: float = 0.05
     qd_limit: float = 20.0
@@ -241,6 +245,7 @@ class LmoEnvConfig:
             "recovery stepping (recovery_tilt, recovery_rate) needs gait_reference_rad > 0",
         )
         require(self.recovery_hold_s >= 0, "recovery_hold_s must be >= 0")
+        require(self.recovery_baseline_s >= 0, "recovery_baseline_s must be >= 0")
         require(
             self.recovery_capture >= 0
             and (

@@ -238,7 +238,8 @@ class LmoEnv(VecEnv):
         self.stance_ref = A.ones_bool((self.num_envs, 2))
         self.recovery = RecoveryLatch(self.num_envs, cfg.recovery_tilt, cfg.recovery_rate,
                                       int(round(cfg.recovery_hold_s / self.dt)), A,
-                                      capture=cfg.recovery_capture)  # fmt: skip
+                                      capture=cfg.recovery_capture,
+                                      baseline_steps=int(round(cfg.recovery_baseline_s / self.dt)))  # fmt: skip
         self.stepping = A.zeros_bool(self.num_envs)  # a flag is on, or recovering: the clock runs
         self.frame_dim = 4 + (2 if self.gait_on else 0) + 6 + 2 * n_obs_j + L
         self.gait_ref = (
@@ -809,7 +810,8 @@ class LmoEnv(VecEnv):
               "reference_rad": self.cfg.gait_reference_rad, "sweep_rad": list(self.cfg.gait_sweep_rad),
               "sweep_speed": list(self.cfg.commands.cruise),
               "recovery": {"tilt": self.cfg.recovery_tilt, "rate": self.cfg.recovery_rate,
-                           "hold_s": self.cfg.recovery_hold_s, "capture": self.cfg.recovery_capture}}]
+                           "hold_s": self.cfg.recovery_hold_s, "capture": self.cfg.recovery_capture,
+                           "baseline_s": self.cfg.recovery_baseline_s}}]
             if self.gait_on else []
         )  # fmt: skip
         return [

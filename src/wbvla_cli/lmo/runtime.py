@@ -29,6 +29,13 @@ class RecoveryLatch:
     faster than ``rate`` rad/s (|w|), and holds it for ``hold_steps`` control steps after the last such
     reading. Computed from what a robot measures (the IMU), so the runtime reproduces the training env's
     clock exactly. ``tilt`` and ``rate`` 0: off.
+
+    With ``baseline_steps`` > 0 the tilt is measured from a baseline, the projected gravity averaged
+    exponentially over that many control steps, instead of from upright: a push tilts the base within a few
+    tenths of a second and is caught as before, but the lean a posture holds (a squat with an arm reaching
+    down, 0.2-0.3 of |g_xy| on x2-lmo) is no disturbance and no longer starts a stepping that walks the robot
+    away. The baseline follows only while the latch is off: a push's lean stays a disturbance until the robot
+    is back in the posture it was pushed from. Capture stepping then steps toward the tilt from that baseline.
     """
 
     def __init__(
@@ -39,12 +46,18 @@ class RecoveryLatch:
         hold_steps: int,
         arrays: Arrays | None = None,
         capture: float = 0.0,
+        baseline_steps: int = 0,
     ):
         self.tilt, self.rate, self.hold = float(tilt), float(rate), int(hold_steps)
         self.capture = float(capture)
+        self.baseline_steps = int(baseline_steps)
         self.A = arrays or Arrays.numpy()
         self.left = self.A.zeros_int(n)
-        self.gravity = self.A.zeros((n, 3))  # the projected gravity of the last update (capture stepping)
+        self.gravity = self.A.zeros(
+            (n, 3)
+        )  # the tilt of the last update, from the baseline (capture stepping)
+        self.base = self.A.zeros((n, 3))  # the baseline gravity (baseline_steps > 0)
+        self.fresh = self.A.ones_bool(n)
 
     @property
     def enabled(self) -> bool:
@@ -56,20 +69,29 @@ class RecoveryLatch:
         hit = A.zeros_bool(len(gravity))
         if not self.enabled:
             return hit
+        tilt = gravity
+        if self.baseline_steps > 0:
+            self.base = xp.where(self.fresh[:, None], gravity, self.base)  # a reset starts from its posture
+            self.fresh = self.fresh & False
+            tilt = gravity - self.base
+            calm = (self.left == 0)[:, None]
+            self.base = xp.where(calm, self.base + (gravity - self.base) / self.baseline_steps, self.base)
         if self.tilt > 0:
-            hit |= xp.hypot(gravity[:, 0], gravity[:, 1]) > self.tilt
+            hit |= xp.hypot(tilt[:, 0], tilt[:, 1]) > self.tilt
         if self.rate > 0:
             hit |= xp.linalg.vector_norm(ang_vel, axis=1) > self.rate
         self.left = xp.where(hit, self.hold, xp.clip(self.left - 1, min=0))
-        self.gravity = gravity
+        self.gravity = tilt
         return self.left > 0
 
     def reset(self, ids: np.ndarray) -> None:
         self.left[ids] = 0
+        self.fresh[ids] = True
 
     def steer(self, direction):
         """The sweep direction (N, 3) of a command, steered where the latch holds and the command is zero
-        (recovering): with ``capture`` > 0, ``capture * (g_x, g_y, 0)`` of the last update's projected gravity,
+        (recovering): with ``capture`` > 0, ``capture * (g_x, g_y, 0)`` of the last update's tilt (the projected
+        gravity, less the baseline where there is one),
         so that the robot steps where its base leans (a push forward pitches it forward: g_x > 0, a step
         forward); else unchanged."""
         if self.capture <= 0:
@@ -226,7 +248,8 @@ class PolicyRunner:
         rec = (clock or {}).get("recovery") or {}
         self.recovery = RecoveryLatch(num_envs, float(rec.get("tilt", 0.0)), float(rec.get("rate", 0.0)),
                                       int(round(float(rec.get("hold_s", 0.0)) / self.control_dt)),
-                                      capture=float(rec.get("capture", 0.0)))  # fmt: skip
+                                      capture=float(rec.get("capture", 0.0)),
+                                      baseline_steps=int(round(float(rec.get("baseline_s", 0.0)) / self.control_dt)))  # fmt: skip
         self.stepping = np.zeros(num_envs, dtype=bool)
         expect = 4 + (2 if clock else 0) + 6 + 2 * len(self.obs_idx) + len(self.act_idx)
         if expect != self.frame_dim:

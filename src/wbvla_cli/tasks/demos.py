@@ -58,7 +58,8 @@ class ArmNoise:
 
     def __init__(self, std: float, rng: np.random.Generator, hold: int = 5):
         self.std, self.rng, self.hold = float(std), rng, int(hold)
-        self.k, self.offset = 0, np.zeros(0)
+        self.k = 0
+        self.offset: np.ndarray = np.zeros(0)
 
     def __call__(self, arm: np.ndarray, grip: np.ndarray) -> np.ndarray:
         if (np.asarray(grip) >= 0.5).any():  # holding or closing on an object: steady hands
