@@ -9,6 +9,10 @@ resolved config), and the run itself without its TensorBoard files into referenc
 
 A run that started from another (``--init``) is recorded with the chain of runs before it (``legs``, oldest
 first, read from their own directories) and the totals over the chain (``total_env_steps``, ``total_cpu_hours``).
+
+The run-time settings the shipped sidecars carry beyond what was trained (``RUN_TIME``: the recovery latch
+measured from a 2 s baseline, docs/model_card_x2.md) are written into the copied policy.json and recorded in
+training.json under ``run_time``.
 """
 
 from __future__ import annotations
@@ -19,6 +23,21 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+# gait_clock.recovery keys set in the shipped sidecar at run time (trained without): docs/model_card_x2.md
+RUN_TIME = {"baseline_s": 2.0}
+
+
+def apply_run_time(sidecar: Path) -> dict:
+    """Write RUN_TIME into the sidecar's recovery latch (if it has one); the record for training.json."""
+    meta = json.loads(sidecar.read_text())
+    clock = next((f for f in meta["observation"]["frame"] if f["name"] == "gait_clock"), None)
+    if clock is None or not clock.get("recovery"):
+        return {}
+    clock["recovery"].update(RUN_TIME)
+    sidecar.write_text(json.dumps(meta, indent=2) + "\n")
+    return {f"gait_clock.recovery.{k}": v for k, v in RUN_TIME.items()} | {
+        "why": "docs/model_card_x2.md, The recovery latch from a baseline"
+    }
 
 
 def record(run: Path) -> dict:
@@ -72,6 +91,9 @@ def main() -> None:
     for f in ("policy.onnx", "policy.pt", "policy.json"):
         shutil.copy2(export / f, dst / f)
     rec = record(run)
+    run_time = apply_run_time(dst / "policy.json")
+    if run_time:
+        rec["run_time"] = run_time
     ref = REPO / "reference" / "train-lmo" / (sys.argv[3] if len(sys.argv) > 3 else name)
     this = {k: v for k, v in rec.items() if k != "config"}
     legs = [

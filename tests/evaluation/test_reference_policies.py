@@ -29,6 +29,11 @@ def test_both_reference_controllers_ship_with_a_training_record():
         total = rec.get("total_env_steps", rec["env_steps"])
         assert total == sum(leg["env_steps"] for leg in legs) > 1_000_000
         assert all(leg["cpu_hours"] > 0 for leg in legs)
+        # what the sidecar runs beyond what was trained is on the record, and is what the sidecar holds
+        for key, value in rec.get("run_time", {}).items():
+            if key.startswith("gait_clock.recovery."):
+                assert clock["recovery"][key.rsplit(".", 1)[1]] == value
+        assert rec["run_time"]["gait_clock.recovery.baseline_s"] == 2.0
         assert sum(f.stat().st_size for f in path.iterdir()) < 5_000_000  # small files
     # both trained with the same budget, leg by leg
     a, b = (json.loads((P.resolve(n)[1] / "training.json").read_text()) for n in ("x2-lmo", "x2-velocity"))
