@@ -21,7 +21,7 @@ from wbvla_cli.robots import get as get_robot
 from wbvla_cli.tasks import executors
 from wbvla_cli.tasks import get as get_task
 from wbvla_cli.tasks.episode import run_episode
-from wbvla_cli.tasks.teleop import Carry, ScriptedTeleop
+from wbvla_cli.tasks.teleop import Carry, ScriptedTeleop, Walk
 from wbvla_cli.tasks.world import TaskWorld
 
 
@@ -35,11 +35,15 @@ def trace(seed: int, episode: int, baseline_steps: int | None) -> tuple[dict[str
     op = ScriptedTeleop(task)
     rows: list[tuple[float, ...]] = []
     step = ex.step
+    last_walk = -1  # the placing is the carries after the script's last walk (the side step to the basket)
 
     def logged(u):
+        nonlocal last_walk
+        if last_walk < 0:  # the script exists once the episode has reset the operator
+            last_walk = max(i for i, ph in enumerate(op.phases) if isinstance(ph, Walk))
         step(u)
         g = world.projected_gravity
-        placing = not op.finished and isinstance(op.phases[op.index], Carry) and op.index > 10
+        placing = not op.finished and isinstance(op.phases[op.index], Carry) and op.index > last_walk
         rows.append((world.time, float(np.hypot(g[0], g[1])), float(latch.left[0] > 0), world.base_yaw,
                      float(world.base_pos[1]), float(placing)))  # fmt: skip
 

@@ -53,9 +53,8 @@ class RecoveryLatch:
         self.baseline_steps = int(baseline_steps)
         self.A = arrays or Arrays.numpy()
         self.left = self.A.zeros_int(n)
-        self.gravity = self.A.zeros(
-            (n, 3)
-        )  # the tilt of the last update, from the baseline (capture stepping)
+        # the tilt of the last update, from the baseline where there is one (capture stepping)
+        self.gravity = self.A.zeros((n, 3))
         self.base = self.A.zeros((n, 3))  # the baseline gravity (baseline_steps > 0)
         self.fresh = self.A.ones_bool(n)
 
@@ -72,7 +71,7 @@ class RecoveryLatch:
         tilt = gravity
         if self.baseline_steps > 0:
             self.base = xp.where(self.fresh[:, None], gravity, self.base)  # a reset starts from its posture
-            self.fresh = self.fresh & False
+            self.fresh[:] = False
             tilt = gravity - self.base
             calm = (self.left == 0)[:, None]
             self.base = xp.where(calm, self.base + (gravity - self.base) / self.baseline_steps, self.base)
