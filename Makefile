@@ -5,6 +5,8 @@ BIN := $(VENV)/bin
 # Exact torch build: on Linux x86-64 PyPI serves CUDA wheels for this pin; a CPU build is taken where present.
 TORCH_PIN ?= torch==2.13.0
 RUNS ?= runs
+# pytest-xdist workers for `make test` (at most this many, one per CPU core); the realtime tests run alone after
+TEST_WORKERS ?= 4
 export MUJOCO_GL ?= egl
 
 .PHONY: help venv install install-dev demo test test-quick lint typecheck bench clean
@@ -54,10 +56,11 @@ demo: install
 	@echo "demo runs written under $(RUNS)/"
 
 test: install-dev
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --maxprocesses $(TEST_WORKERS) --dist loadfile -m "not realtime"
+	$(BIN)/python -m pytest -q -m realtime
 
 test-quick: install-dev
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n auto --maxprocesses $(TEST_WORKERS) --dist loadfile -m "not slow and not realtime"
 
 lint: install-dev
 	$(BIN)/ruff format --check src tests benchmarks examples

@@ -479,6 +479,7 @@ class FakeRobot:
         self.applied.append((time.monotonic(), np.asarray(action.command, np.float64).copy()))
 
 
+@pytest.mark.realtime
 def test_watchdog_stands_the_robot_when_the_server_dies_and_resumes_when_it_returns(policy):
     """The server is killed mid-stream: within 100 ms past the due command (plus one period) the loop commands
     the safe stand; a new server on the same endpoint brings fresh commands back."""
@@ -527,6 +528,7 @@ def test_watchdog_stands_the_robot_when_the_server_dies_and_resumes_when_it_retu
     assert np.median(periods) == pytest.approx(20.0, abs=1.0)
 
 
+@pytest.mark.realtime
 def test_serve_realtime_with_the_robot_side_lmo_loop(lora_run, tmp_path):
     """``serve --sim TASK --realtime --controller x2-lmo``: the VLA server and the 50 Hz robot loop in one
     process, the legs driven by the robot side's ONNX LMO loop."""
