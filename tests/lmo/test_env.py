@@ -350,6 +350,53 @@ def test_recovery_latch_with_a_baseline_ignores_a_held_lean_and_still_catches_a_
     ]  # env 1 starts again from the posture it is in; env 0 holds the latch
 
 
+def test_recovery_latch_by_posture_measures_from_the_baseline_only_in_a_squat():
+    """``posture`` "squat": the same held lean trips the latch where the commanded height is nominal (a push
+    standing is caught from upright) and not where it is a squat."""
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.lmo.runtime import SQUAT_MARGIN_M, RecoveryLatch
+
+    latch = RecoveryLatch(2, tilt=0.2, rate=0.0, hold_steps=3, baseline_steps=100, posture="squat",
+                          nominal_height=0.74)  # fmt: skip
+    h = np.array([0.74, 0.74 - 2 * SQUAT_MARGIN_M])  # standing, squatting
+    w = np.zeros((2, 3))
+    hits = np.zeros(2, dtype=int)
+    for k in range(400):
+        lean = min(0.3, 0.3 * k / 250)
+        hits += latch.update(np.tile([lean, 0.0, -float(np.sqrt(1 - lean**2))], (2, 1)), w, h)
+    assert hits[0] > 100 and hits[1] == 0
+    # the baseline followed while the latch was off: standing until the lean tripped it, squatting throughout
+    assert latch.base[0, 0] < 0.2 and latch.base[1, 0] == pytest.approx(0.3, abs=0.03)
+    with pytest.raises(ValueError, match="commanded heights"):
+        latch.update(np.zeros((2, 3)), w)
+    with pytest.raises(ConfigError, match="posture"):
+        RecoveryLatch(2, 0.2, 0.0, 3, baseline_steps=100, posture="crouch")
+
+
+def test_recovery_latch_with_a_release_tilt_holds_while_the_robot_still_leans():
+    """Hysteresis: a latch tripped at 0.2 stays on while the tilt is above ``release`` (0.1), after the hold has
+    run out; without it the latch lets go ``hold_steps`` after the tilt fell under 0.2; both let go upright."""
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.lmo.runtime import RecoveryLatch
+
+    def g_of(tilt):
+        return np.array([[0.0, tilt, -float(np.sqrt(1 - tilt**2))]])
+
+    plain = RecoveryLatch(1, tilt=0.2, rate=0.0, hold_steps=3)
+    held = RecoveryLatch(1, tilt=0.2, rate=0.0, hold_steps=3, release=0.1)
+    w = np.zeros((1, 3))
+    assert plain.update(g_of(0.25), w).all() and held.update(g_of(0.25), w).all()
+    for _ in range(10):  # leaning 0.15: under the threshold, over the release
+        a, b = plain.update(g_of(0.15), w), held.update(g_of(0.15), w)
+    assert not a.any() and b.all()
+    for _ in range(3):
+        b = held.update(g_of(0.05), w)
+    assert not b.any()  # back under the release: the hold runs out as before
+    assert not RecoveryLatch(1, 0.2, 0.0, 3, release=0.1).update(g_of(0.15), w).any()  # it takes a trip first
+    with pytest.raises(ConfigError, match="release"):
+        RecoveryLatch(1, 0.2, 0.0, 3, release=0.3)
+
+
 def test_capture_step_steers_the_sweep_where_the_base_leans_only_while_recovering():
     from wbvla_cli.lmo.runtime import GaitReference, RecoveryLatch
     from wbvla_cli.robots import registry
@@ -379,6 +426,12 @@ def test_capture_step_needs_recovery_stepping_and_a_sweep():
     LmoEnvConfig(**base, recovery_tilt=0.2, recovery_capture=5.0).validate()
     with pytest.raises(ConfigError, match="recovery_baseline_s"):
         LmoEnvConfig(**base, recovery_tilt=0.2, recovery_baseline_s=-1.0).validate()
+    with pytest.raises(ConfigError, match="recovery_release_tilt"):
+        LmoEnvConfig(**base, recovery_tilt=0.2, recovery_release_tilt=0.25).validate()
+    with pytest.raises(ConfigError, match="recovery_baseline_posture"):
+        LmoEnvConfig(
+            **base, recovery_tilt=0.2, recovery_baseline_s=2.0, recovery_baseline_posture="crouch"
+        ).validate()
     for bad in (dict(base, recovery_capture=5.0), dict(base, recovery_tilt=0.2, recovery_capture=-1.0),
                 dict(base, recovery_tilt=0.2, gait_sweep_rad=(0.0, 0.0, 0.0), recovery_capture=5.0)):  # fmt: skip
         with pytest.raises(ConfigError, match="recovery_capture"):
@@ -397,7 +450,7 @@ def test_recovery_stepping_runs_the_clock_at_a_zero_command_when_pushed_and_the_
     kw = dict(n=4, arms={"mode": "default"}, gait_period_s=0.8, gait_reference_rad=0.6, commands=still)
     dr = {"enabled": False}
     env = make_env(**kw, dr=dr, recovery_tilt=0.08, recovery_rate=0.8, recovery_hold_s=0.4,
-                   recovery_baseline_s=1.0)  # fmt: skip
+                   recovery_baseline_s=1.0, recovery_release_tilt=0.05)  # fmt: skip
     plain = make_env(**kw, dr=dr)
     captured = make_env(**kw, dr=dr, gait_sweep_rad=(0.12, 0.12, 0.075), recovery_tilt=0.08,
                         recovery_capture=4.0)  # fmt: skip
@@ -408,6 +461,7 @@ def test_recovery_stepping_runs_the_clock_at_a_zero_command_when_pushed_and_the_
     export_policy(runner, env, tmp_path / "exp", "lmo", 1)
     rt = PolicyRunner(ExportedPolicy(tmp_path / "exp"), env.robot, 4)
     assert rt.recovery.enabled and rt.recovery.hold == 20 and rt.recovery.baseline_steps == 50
+    assert rt.recovery.release == 0.05
     clock = slice(4, 6)
     for e in (env, plain):
         e.step(torch.zeros(4, e.num_actions))

@@ -14,6 +14,7 @@ from wbvla_cli.config import require, suggest
 from wbvla_cli.errors import ConfigError
 from wbvla_cli.lmo.commands import CommandConfig, ShapingConfig
 from wbvla_cli.lmo.rewards import GAIT_WEIGHTS, PAPER_WEIGHTS, TERMS, RewardParams
+from wbvla_cli.lmo.runtime import BASELINE_POSTURES
 
 BACKENDS = ("mujoco", "warp")  # the batched simulators (sim/warp_backend.py make_sim)
 
@@ -186,6 +187,12 @@ class LmoEnvConfig:
     # from upright: a push still trips the latch, the lean a posture holds (a squat reaching down) does not.
     # 0: from upright
     recovery_baseline_s: float = 0.0
+    # where the baseline applies: "any" posture, or only while "squat"ting (the commanded h* more than
+    # SQUAT_MARGIN_M below nominal; standing, the tilt is from upright, so pushes keep the upright latch)
+    recovery_baseline_posture: str = "any"
+    # hysteresis: once tripped, the latch stays on while the tilt is above recovery_release_tilt (below
+    # recovery_tilt), so a recovery is not cut off while the robot still leans. 0: recovery_tilt
+    recovery_release_tilt: float = 0.0
     ang_vel_scale: float = 0.25
     joint_vel_scale: float = 0.05
     qd_limit: float = 20.0
@@ -246,6 +253,10 @@ class LmoEnvConfig:
         )
         require(self.recovery_hold_s >= 0, "recovery_hold_s must be >= 0")
         require(self.recovery_baseline_s >= 0, "recovery_baseline_s must be >= 0")
+        require(0 <= self.recovery_release_tilt <= self.recovery_tilt,
+                "recovery_release_tilt must be between 0 and recovery_tilt")  # fmt: skip
+        require(self.recovery_baseline_posture in BASELINE_POSTURES,
+                f"recovery_baseline_posture must be one of {', '.join(BASELINE_POSTURES)}")  # fmt: skip
         require(
             self.recovery_capture >= 0
             and (

@@ -239,7 +239,9 @@ class LmoEnv(VecEnv):
         self.recovery = RecoveryLatch(self.num_envs, cfg.recovery_tilt, cfg.recovery_rate,
                                       int(round(cfg.recovery_hold_s / self.dt)), A,
                                       capture=cfg.recovery_capture,
-                                      baseline_steps=int(round(cfg.recovery_baseline_s / self.dt)))  # fmt: skip
+                                      baseline_steps=int(round(cfg.recovery_baseline_s / self.dt)),
+                                      posture=cfg.recovery_baseline_posture, nominal_height=self.h_nom,
+                                      release=cfg.recovery_release_tilt)  # fmt: skip
         self.stepping = A.zeros_bool(self.num_envs)  # a flag is on, or recovering: the clock runs
         self.frame_dim = 4 + (2 if self.gait_on else 0) + 6 + 2 * n_obs_j + L
         self.gait_ref = (
@@ -341,7 +343,7 @@ class LmoEnv(VecEnv):
         if self.gait_on:
             self.phase = (self.phase + self.dt / cfg.gait_period_s) % 1.0
             # the clock runs while a flag is on or while the IMU says the robot was disturbed (recovery)
-            moving = moving | self.recovery.update(st["gravity"], st["ang_vel"])
+            moving = moving | self.recovery.update(st["gravity"], st["ang_vel"], self.commands.h_star)
             self.stepping = moving
             legs_phase = xp.stack([self.phase, (self.phase + 0.5) % 1.0], axis=1)
             self.stance_ref = xp.where(moving[:, None], legs_phase < cfg.gait_stance, True)
@@ -811,7 +813,9 @@ class LmoEnv(VecEnv):
               "sweep_speed": list(self.cfg.commands.cruise),
               "recovery": {"tilt": self.cfg.recovery_tilt, "rate": self.cfg.recovery_rate,
                            "hold_s": self.cfg.recovery_hold_s, "capture": self.cfg.recovery_capture,
-                           "baseline_s": self.cfg.recovery_baseline_s}}]
+                           "baseline_s": self.cfg.recovery_baseline_s,
+                           "baseline_posture": self.cfg.recovery_baseline_posture,
+                           "release_tilt": self.cfg.recovery_release_tilt}}]
             if self.gait_on else []
         )  # fmt: skip
         return [

@@ -19,6 +19,10 @@ from wbvla_cli.arrays import Arrays, namespace
 from wbvla_cli.contracts import CRUISE_SPEED
 from wbvla_cli.errors import ConfigError
 
+# where the recovery latch measures its tilt from the baseline: in "any" posture, or only in a "squat"
+BASELINE_POSTURES = ("any", "squat")
+SQUAT_MARGIN_M = 0.02  # a commanded height this far below nominal is a squat
+
 
 class RecoveryLatch:
     """Recovery stepping: whether the gait clock and the stepping reference run although no flag is on.
@@ -36,6 +40,13 @@ class RecoveryLatch:
     down, 0.2-0.3 of |g_xy| on x2-lmo) is no disturbance and no longer starts a stepping that walks the robot
     away. The baseline follows only while the latch is off: a push's lean stays a disturbance until the robot
     is back in the posture it was pushed from. Capture stepping then steps toward the tilt from that baseline.
+    With ``posture`` "squat" the baseline applies only where the commanded height h* is more than
+    ``SQUAT_MARGIN_M`` below ``nominal_height``: standing, the tilt is from upright (a push standing is
+    caught as without a baseline); the baseline follows in every posture.
+
+    ``release`` > 0 (below ``tilt``) is hysteresis: a tripped latch is held while the tilt stays above
+    ``release``, so that the hold does not run out while the robot still leans from a push (a recovery
+    released at 0.19 of a 0.2 threshold is cut off half way). 0: ``tilt``.
     """
 
     def __init__(
@@ -47,7 +58,16 @@ class RecoveryLatch:
         arrays: Arrays | None = None,
         capture: float = 0.0,
         baseline_steps: int = 0,
+        posture: str = "any",
+        nominal_height: float = 0.0,
+        release: float = 0.0,
     ):
+        if not 0 <= release <= max(tilt, 0.0):
+            raise ConfigError(f"recovery release tilt {release}: between 0 and the tilt {tilt}")
+        self.release = float(release)
+        if posture not in BASELINE_POSTURES:
+            raise ConfigError(f"recovery baseline posture {posture!r}: one of {', '.join(BASELINE_POSTURES)}")
+        self.posture, self.nominal_height = posture, float(nominal_height)
         self.tilt, self.rate, self.hold = float(tilt), float(rate), int(hold_steps)
         self.capture = float(capture)
         self.baseline_steps = int(baseline_steps)
@@ -62,8 +82,9 @@ class RecoveryLatch:
     def enabled(self) -> bool:
         return self.tilt > 0 or self.rate > 0
 
-    def update(self, gravity: np.ndarray, ang_vel: np.ndarray) -> np.ndarray:
-        """(N, 3) projected gravity and body rates (base frame, unscaled) -> (N,) bool: stepping to recover."""
+    def update(self, gravity: np.ndarray, ang_vel: np.ndarray, h_star=None) -> np.ndarray:
+        """(N, 3) projected gravity and body rates (base frame, unscaled) -> (N,) bool: stepping to recover.
+        ``h_star``: (N,) commanded heights (m), needed with ``posture`` "squat"."""
         A, xp = self.A, self.A.xp
         hit = A.zeros_bool(len(gravity))
         if not self.enabled:
@@ -73,10 +94,18 @@ class RecoveryLatch:
             self.base = xp.where(self.fresh[:, None], gravity, self.base)  # a reset starts from its posture
             self.fresh[:] = False
             tilt = gravity - self.base
+            if self.posture == "squat":
+                if h_star is None:
+                    raise ValueError("a recovery baseline by posture needs the commanded heights")
+                squat = h_star < self.nominal_height - SQUAT_MARGIN_M
+                tilt = xp.where(squat[:, None], tilt, gravity)
             calm = (self.left == 0)[:, None]
             self.base = xp.where(calm, self.base + (gravity - self.base) / self.baseline_steps, self.base)
         if self.tilt > 0:
-            hit |= xp.hypot(tilt[:, 0], tilt[:, 1]) > self.tilt
+            level = self.tilt
+            if self.release > 0:
+                level = xp.where(self.left > 0, self.release, self.tilt)
+            hit |= xp.hypot(tilt[:, 0], tilt[:, 1]) > level
         if self.rate > 0:
             hit |= xp.linalg.vector_norm(ang_vel, axis=1) > self.rate
         self.left = xp.where(hit, self.hold, xp.clip(self.left - 1, min=0))
@@ -248,7 +277,10 @@ class PolicyRunner:
         self.recovery = RecoveryLatch(num_envs, float(rec.get("tilt", 0.0)), float(rec.get("rate", 0.0)),
                                       int(round(float(rec.get("hold_s", 0.0)) / self.control_dt)),
                                       capture=float(rec.get("capture", 0.0)),
-                                      baseline_steps=int(round(float(rec.get("baseline_s", 0.0)) / self.control_dt)))  # fmt: skip
+                                      baseline_steps=int(round(float(rec.get("baseline_s", 0.0)) / self.control_dt)),
+                                      posture=str(rec.get("baseline_posture", "any")),
+                                      nominal_height=float(meta["command_space"]["nominal_height_m"]),
+                                      release=float(rec.get("release_tilt", 0.0)))  # fmt: skip
         self.stepping = np.zeros(num_envs, dtype=bool)
         expect = 4 + (2 if clock else 0) + 6 + 2 * len(self.obs_idx) + len(self.act_idx)
         if expect != self.frame_dim:
@@ -294,7 +326,7 @@ class PolicyRunner:
             self.phase = (self.phase + self.control_dt / self.gait_period) % 1.0
             still = 0.5 if self.mode == "discrete" else 1e-3
             moving = np.any(np.abs(command[:, :3]) > still, axis=1)
-            self.stepping = moving | self.recovery.update(state.gravity, state.ang_vel)
+            self.stepping = moving | self.recovery.update(state.gravity, state.ang_vel, command[:, 3])
         f = self.frame(state, command)
         self.hist[:, 1:] = self.hist[:, :-1]
         self.hist[:, 0] = f
