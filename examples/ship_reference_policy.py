@@ -11,7 +11,7 @@ A run that started from another (``--init``) is recorded with the chain of runs 
 first, read from their own directories) and the totals over the chain (``total_env_steps``, ``total_cpu_hours``).
 
 The run-time settings the shipped sidecars carry beyond what was trained (``RUN_TIME``: the recovery latch
-measured from a 2 s baseline, docs/model_card_x2.md) are written into the copied policy.json and recorded in
+measured from a 2 s baseline and held while the tilt is above 0.1, docs/model_card_x2.md) are written into the copied policy.json and recorded in
 training.json under ``run_time``.
 """
 
@@ -24,7 +24,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 # gait_clock.recovery keys set in the shipped sidecar at run time (trained without): docs/model_card_x2.md
-RUN_TIME = {"baseline_s": 2.0}
+RUN_TIME = {"baseline_s": 2.0, "release_tilt": 0.1}
 
 
 def apply_run_time(sidecar: Path) -> dict:

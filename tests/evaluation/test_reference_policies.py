@@ -34,6 +34,7 @@ def test_both_reference_controllers_ship_with_a_training_record():
             if key.startswith("gait_clock.recovery."):
                 assert clock["recovery"][key.rsplit(".", 1)[1]] == value
         assert rec["run_time"]["gait_clock.recovery.baseline_s"] == 2.0
+        assert rec["run_time"]["gait_clock.recovery.release_tilt"] == 0.1
         assert sum(f.stat().st_size for f in path.iterdir()) < 5_000_000  # small files
     # both trained with the same budget, leg by leg
     a, b = (json.loads((P.resolve(n)[1] / "training.json").read_text()) for n in ("x2-lmo", "x2-velocity"))
