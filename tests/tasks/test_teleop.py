@@ -168,3 +168,30 @@ def test_reach_ends_at_its_until_before_the_hand_is_at_its_goal():
     near["v"] = True
     assert reach.step(op)  # over, far from the goal and before its 1.2 s line
     assert len(op.ik.goals) == 4 and op.ik.goals[-1]["right"][0] < 0.3
+
+
+def test_reach_ends_when_the_hands_stop_coming_closer_not_at_its_time_out():
+    """A hand that stops 3 cm short after its line (a robot squatting short of h*): the reach is over once it
+    has come no closer for stall_s, long before the 6 s time-out; a hand still closing in keeps it going,
+    and stall_s 0 waits for the time-out."""
+    from wbvla_cli.tasks.teleop import STALL_S, Reach
+
+    def run(stall_s, closing):
+        w = FakeWorld()
+        w.hand_pos = lambda h: np.array(
+            [0.27 + (0.01 * min(w.time, 4.0) / 4.0 if closing else 0.0), 0.0, 0.0]
+        )
+        op = _op(w)
+        op.ik = FakeIK()
+        reach = Reach({"right": lambda w: np.array([0.3, 0.0, 0.0])}, stall_s=stall_s)
+        reach.start(op)  # 3 cm to go at 0.25 m/s: the shortest line, 0.2 s
+        for k in range(100):
+            w.time = 0.1 * k
+            if reach.step(op):
+                return w.time
+        return None
+
+    ended = run(STALL_S, closing=False)
+    assert ended is not None and STALL_S < ended <= 0.2 + STALL_S + 0.05
+    assert run(STALL_S, closing=True) > 4.0  # 2.5 mm a second: still coming closer until it stops at 4 s
+    assert run(0.0, closing=False) == pytest.approx(6.1)  # waits out the time-out

@@ -139,11 +139,14 @@ class BoxLoading(Task):
             # operator squares the robot to the box before the squat (a no-op for a square robot)
             T.Walk("yaw", lambda w: wrap(w.body_yaw("box") - w.base_yaw), tol=SQUARE_TOL, timeout=6.0),
             T.Stance(lambda w: h - 0.13),
+            # a squeeze of both hands needs both at the box's faces: these reaches wait (stall_s 0) while the
+            # hands creep the last centimetres in a squat the robot holds short of h*
             T.Reach(
-                {k: (lambda w, k=k: outward(w, "box", k, 0.10) + np.array([0.0, 0.0, 0.14])) for k in both}
+                {k: (lambda w, k=k: outward(w, "box", k, 0.10) + np.array([0.0, 0.0, 0.14])) for k in both},
+                stall_s=0.0,
             ),
-            T.Reach({k: (lambda w, k=k: outward(w, "box", k, 0.09)) for k in both}),
-            T.Reach({k: (lambda w, k=k: w.grasp_point("box", k)) for k in both}, speed=0.12),
+            T.Reach({k: (lambda w, k=k: outward(w, "box", k, 0.09)) for k in both}, stall_s=0.0),
+            T.Reach({k: (lambda w, k=k: w.grasp_point("box", k)) for k in both}, speed=0.12, stall_s=0.0),
             T.Grip({k: 1.0 for k in both}),
             T.Carry((0.0, 0.0, 0.06)),
             T.Stance(lambda w: h),

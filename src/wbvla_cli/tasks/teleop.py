@@ -26,6 +26,10 @@ import numpy as np
 from wbvla_cli.contracts import MAX_SQUAT_DROP, VLA_RATE_HZ, PrivilegedObservation, WholeBodyAction
 from wbvla_cli.tasks.world import HANDS, TaskWorld
 
+# a reach whose hands have come no closer than this (m) in STALL_S seconds has stopped (Reach.stall_s)
+STALL_GAIN_M = 0.002
+STALL_S = 1.0
+
 Vec = np.ndarray
 Goal = Callable[..., Vec]  # world -> a world point
 
@@ -111,7 +115,11 @@ class Phase:
 @dataclass
 class Reach(Phase):
     """Move hand sites to goals along straight lines (speed m/s), then hold until within tol, or until
-    ``until(world)`` holds (a hand already at its handle is closed there, not pushed on to the goal)."""
+    ``until(world)`` holds (a hand already at its handle is closed there, not pushed on to the goal).
+
+    An operator watching does not wait out the time-out on a reach that has stopped: once the straight lines
+    are run, the phase also ends when the hands have come no closer (by ``STALL_GAIN_M``) for ``stall_s``
+    seconds (a controller that squats short of h* leaves the hands short of a low goal). 0: wait."""
 
     goals: Mapping[str, Goal]
     speed: float = 0.25
@@ -119,6 +127,7 @@ class Reach(Phase):
     timeout: float = 6.0
     keep_orientation: bool = False
     until: Callable[[TaskWorld], bool] | None = None
+    stall_s: float = STALL_S
 
     def start(self, op: ScriptedTeleop) -> None:
         super().start(op)
@@ -129,14 +138,19 @@ class Reach(Phase):
         self.p1 = {h: np.asarray(g(w), dtype=np.float64) for h, g in self.goals.items()}
         dist = max(float(np.linalg.norm(self.p1[h] - self.p0[h])) for h in self.goals)
         self.duration = max(dist / self.speed, 0.2)
+        self.best, self.best_t = math.inf, self.t0
 
     def step(self, op: ScriptedTeleop) -> bool:
         w = op.world
         s = min((w.time - self.t0 + 0.1) / self.duration, 1.0)
         s = s * s * (3 - 2 * s)
         op.ik.step({h: self.p0[h] + s * (self.p1[h] - self.p0[h]) for h in self.goals})
-        done = s >= 1.0 and all(np.linalg.norm(w.hand_pos(h) - self.p1[h]) < self.tol for h in self.goals)
-        return done or self.timed_out(op) or (self.until is not None and self.until(w))
+        err = max(float(np.linalg.norm(w.hand_pos(h) - self.p1[h])) for h in self.goals)
+        done = s >= 1.0 and err < self.tol
+        if s < 1.0 or err < self.best - STALL_GAIN_M:
+            self.best, self.best_t = min(err, self.best), w.time
+        stalled = self.stall_s > 0 and s >= 1.0 and w.time - self.best_t > self.stall_s
+        return done or stalled or self.timed_out(op) or (self.until is not None and self.until(w))
 
 
 @dataclass
