@@ -4,7 +4,8 @@ docs/model_card_x2.md, "The recovery latch from a baseline").
     python examples/latch_baseline_figure.py --out docs/figures/latch_baseline_pickplace.png [--seed 1 --episode 0]
 
 Runs the scripted operator over ``--executor lmo:x2-lmo`` twice on the same episode, the shipped weights with the
-latch from upright (baseline 0, as trained) and from the shipped sidecar's 2 s baseline, and draws per control
+latch from upright (no baseline and no release, as trained) and with the shipped sidecar's latch (a 2 s
+baseline, released at a 0.1 tilt), and draws per control
 step the base's tilt |g_xy|, when the latch holds (the robot steps at a zero command), the base's heading and
 its lateral position, with the operator's phases shaded where the arm reaches the bag down to the basket.
 """
@@ -25,12 +26,12 @@ from wbvla_cli.tasks.teleop import Carry, ScriptedTeleop, Walk
 from wbvla_cli.tasks.world import TaskWorld
 
 
-def trace(seed: int, episode: int, baseline_steps: int | None) -> tuple[dict[str, np.ndarray], bool]:
+def trace(seed: int, episode: int, as_trained: bool) -> tuple[dict[str, np.ndarray], bool]:
     robot, task = get_robot("x2"), get_task("pick-place")
     ex = executors.make("lmo:x2-lmo", robot)
     latch = ex.ctl.runner.recovery
-    if baseline_steps is not None:
-        latch.baseline_steps = baseline_steps
+    if as_trained:  # the latch the weights were trained with: tilt from upright, no hysteresis
+        latch.baseline_steps, latch.release = 0, 0.0
     world = TaskWorld(robot, task.layout(np.random.default_rng([seed, episode]), "default", episode))
     op = ScriptedTeleop(task)
     rows: list[tuple[float, ...]] = []
@@ -60,8 +61,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--episode", type=int, default=0)
     args = ap.parse_args()
-    runs = {"latch from upright (as trained)": trace(args.seed, args.episode, 0),
-            "latch from a 2 s baseline (shipped)": trace(args.seed, args.episode, None)}  # fmt: skip
+    runs = {"latch from upright (as trained)": trace(args.seed, args.episode, True),
+            "latch from a 2 s baseline, released at 0.1 (shipped)": trace(args.seed, args.episode, False)}  # fmt: skip
     plt = _plt()
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
     for (label, (d, ok)), c in zip(runs.items(), ("tab:red", "tab:blue"), strict=True):

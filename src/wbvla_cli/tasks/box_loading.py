@@ -31,9 +31,9 @@ PLACE_MARGIN = 0.04
 # where the pelvis stops short of the trolley's near edge (m): the feet step up to 0.15 m ahead of it, and a
 # walking robot that touches the trolley rolls it away; the arms carry the box the rest of the way
 STAND_OFF = 0.25
-# where the last reach aims: this far outside the grasp points, sideways, where the box's faces stop the hands
-# (x2-lmo traced: 4 cm out); aimed at the points themselves, the reach never converged and ran its 6 s
-# time-out, which box-loading's 45 s then missed at the trolley (docs/tasks.md)
+# where the last reach aims: this far outside the grasp points, sideways, short of where the box's faces stop
+# the hands (x2-lmo traced: 4 cm out). The reach still runs its time-out, but with less of the side error it
+# cannot close in its solve the hands end lower and nearer the points (docs/tasks.md)
 GRASP_STOP_M = 0.025
 SQUARE_TOL = 0.06  # rad off square to the box before the hands go in (the box itself sits within 0.05)
 
