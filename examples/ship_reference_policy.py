@@ -11,7 +11,8 @@ A run that started from another (``--init``) is recorded with the chain of runs 
 first, read from their own directories) and the totals over the chain (``total_env_steps``, ``total_cpu_hours``).
 
 The run-time settings the shipped sidecars carry beyond what was trained (``RUN_TIME``: the recovery latch
-measured from a 2 s baseline and held while the tilt is above 0.1, docs/model_card_x2.md) are written into the copied policy.json and recorded in
+measured from a 2 s baseline and held while the tilt is above 0.1; ``STATION_KEEPING``: a zero command walks
+back to where it went to zero; docs/model_card_x2.md) are written into the copied policy.json and recorded in
 training.json under ``run_time``.
 """
 
@@ -25,6 +26,16 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 # gait_clock.recovery keys set in the shipped sidecar at run time (trained without): docs/model_card_x2.md
 RUN_TIME = {"baseline_s": 2.0, "release_tilt": 0.1}
+# command_space.station_keeping (lmo/runtime.py StationKeeper): docs/model_card_x2.md, Station keeping
+STATION_KEEPING = {
+    "start_m": 0.2,
+    "stop_m": 0.05,
+    "start_rad": 0.0,
+    "stop_rad": 0.05,
+    "anchor": "drop",
+    "settle_s": 1.0,
+    "give_up_s": 3.0,
+}
 
 
 def apply_run_time(sidecar: Path) -> dict:
@@ -34,9 +45,11 @@ def apply_run_time(sidecar: Path) -> dict:
     if clock is None or not clock.get("recovery"):
         return {}
     clock["recovery"].update(RUN_TIME)
+    meta["command_space"]["station_keeping"] = dict(STATION_KEEPING)
     sidecar.write_text(json.dumps(meta, indent=2) + "\n")
     return {f"gait_clock.recovery.{k}": v for k, v in RUN_TIME.items()} | {
-        "why": "docs/model_card_x2.md, The recovery latch from a baseline"
+        "command_space.station_keeping": dict(STATION_KEEPING),
+        "why": "docs/model_card_x2.md, The recovery latch from a baseline; Station keeping",
     }
 
 

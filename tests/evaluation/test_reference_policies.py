@@ -11,6 +11,8 @@ from tests.conftest import run_cli
 from wbvla_cli import reference_controllers as policies
 from wbvla_cli.lmo import controllers as P
 from wbvla_cli.lmo.export import ExportedPolicy
+from wbvla_cli.lmo.runtime import PolicyRunner
+from wbvla_cli.robots import registry
 
 
 def test_both_reference_controllers_ship_with_a_training_record():
@@ -35,6 +37,10 @@ def test_both_reference_controllers_ship_with_a_training_record():
                 assert clock["recovery"][key.rsplit(".", 1)[1]] == value
         assert rec["run_time"]["gait_clock.recovery.baseline_s"] == 2.0
         assert rec["run_time"]["gait_clock.recovery.release_tilt"] == 0.1
+        keeper = pol.meta["command_space"]["station_keeping"]
+        assert rec["run_time"]["command_space.station_keeping"] == keeper
+        assert keeper["start_m"] == 0.2 and keeper["start_rad"] == 0.0  # the position kept, not the heading
+        assert PolicyRunner(pol, registry.get("x2"), 1).station is not None
         assert sum(f.stat().st_size for f in path.iterdir()) < 5_000_000  # small files
     # both trained with the same budget, leg by leg
     a, b = (json.loads((P.resolve(n)[1] / "training.json").read_text()) for n in ("x2-lmo", "x2-velocity"))

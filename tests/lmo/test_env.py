@@ -397,6 +397,121 @@ def test_recovery_latch_with_a_release_tilt_holds_while_the_robot_still_leans():
         RecoveryLatch(1, 0.2, 0.0, 3, release=0.3)
 
 
+def test_station_keeping_walks_a_zero_command_back_to_its_anchor_with_hysteresis():
+    """The keeper turns a zero command into flags toward where the command went to zero, per axis in the base
+    frame, from ``start`` until back within ``stop``; any other command passes unchanged and re-anchors when it
+    drops; a velocity controller gets its cruise speeds."""
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.lmo.runtime import StationKeeper
+
+    sk = StationKeeper(2, start=(0.2, 0.2), stop=(0.05, 0.05), mode="discrete", cruise=(0.3, 0.3, 0.3))
+    zero = np.array([[0.0, 0.0, 0.0, 0.7]] * 2)
+    assert np.array_equal(sk.update(zero, np.zeros((2, 3))), zero)  # anchored where it starts
+    # env 0 pushed 0.25 m back; env 1 pushed 0.25 m along world -x and turned to face world +y (90 deg left):
+    # its anchor lies to its right and it must turn right
+    pushed = np.array([[-0.25, 0.0, 0.0], [-0.25, 0.0, np.pi / 2]])
+    assert np.allclose(sk.update(zero, pushed), [[1, 0, 0, 0.7], [0, -1, -1, 0.7]])
+    near = np.array([[-0.1, 0.0, 0.0], [0.0, 0.1, 0.1]])  # inside start, outside stop: still walking back
+    assert np.allclose(sk.update(zero, near), [[1, 0, 0, 0.7], [0, -1, -1, 0.7]])
+    home = np.array([[-0.03, 0.01, 0.0], [-0.02, 0.0, 0.02]])
+    assert np.array_equal(sk.update(zero, home), zero)
+    assert np.array_equal(sk.update(zero, near), zero)  # stopped: 0.1 m is not enough to start again
+    walk = np.array([[-1.0, 0.0, 0.0, 0.7]] * 2)  # a command is obeyed as given, however far from the anchor
+    assert np.array_equal(sk.update(walk, pushed + [[-0.5, 0, 0]]), walk)
+    assert np.array_equal(
+        sk.update(zero, pushed + [[-0.5, 0, 0]]), zero
+    )  # dropped: the new spot is the anchor
+    vel = StationKeeper(1, (0.2, 0.2), (0.05, 0.05), mode="velocity", cruise=(0.3, 0.25, 0.4))
+    vel.update(zero[:1], np.zeros((1, 3)))
+    assert np.allclose(vel.update(zero[:1], np.array([[0.3, 0.0, -0.3]])), [[-0.3, 0.0, 0.4, 0.7]])
+    with pytest.raises(ConfigError, match="station keeping: stop"):
+        StationKeeper(1, (0.2, 0.2), (0.2, 0.05), "discrete", (0.3, 0.3, 0.3))
+
+
+def test_station_keeping_settles_gives_up_and_anchors_where_the_robot_was_calm():
+    """``settle_steps``: the coast after a command drops is not a displacement (the anchor follows it);
+    ``give_up_steps``: a walk back that has not arrived by then ends where the robot is; anchor "calm": the
+    anchor follows a standing robot unless the recovery latch is on, so only what a push did is undone."""
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.lmo.runtime import StationKeeper
+
+    def at(x):
+        return np.array([[x, 0.0, 0.0]])
+
+    walk, zero = np.array([[1.0, 0.0, 0.0, 0.7]]), np.array([[0.0, 0.0, 0.0, 0.7]])
+    plain = StationKeeper(1, (0.2, 0.2), (0.05, 0.05), "discrete", (0.3, 0.3, 0.3))
+    settled = StationKeeper(1, (0.2, 0.2), (0.05, 0.05), "discrete", (0.3, 0.3, 0.3), settle_steps=3,
+                            give_up_steps=2)  # fmt: skip
+    out = {id(k): [] for k in (plain, settled)}
+    for cmd, x in [(walk, 0.0), (zero, 0.0), (zero, 0.1), (zero, 0.2), (zero, 0.3), (zero, 0.5), (zero, 0.5),
+                   (zero, 0.5)]:  # fmt: skip
+        for k in (plain, settled):
+            out[id(k)].append(k.update(cmd, at(x))[0, 0])
+    assert out[id(plain)][2:] == [0.0, 0.0, -1.0, -1.0, -1.0, -1.0]  # the coast itself walked back
+    assert np.isclose(settled.anchor[0, 0], 0.5)  # anchored at 0.2 after the settling, then given up
+    assert out[id(settled)][2:] == [0.0, 0.0, 0.0, -1.0, -1.0, 0.0]
+    calm = StationKeeper(1, (0.2, 0.2), (0.05, 0.05), "discrete", (0.3, 0.3, 0.3), anchor="calm")
+    no, yes = np.array([False]), np.array([True])
+    assert calm.update(zero, at(0.0), no)[0, 0] == 0.0
+    assert calm.update(zero, at(0.3), no)[0, 0] == 0.0  # a slow drift while undisturbed is followed
+    assert calm.update(zero, at(0.6), yes)[0, 0] == -1.0  # pushed 0.3 m while the latch is on: back
+    assert calm.update(zero, at(0.45), no)[0, 0] == -1.0  # the latch released: still on the way back
+    assert calm.update(zero, at(0.32), no)[0, 0] == 0.0
+    with pytest.raises(ConfigError, match="anchor 'spot'"):
+        StationKeeper(1, (0.2, 0.2), (0.05, 0.05), "discrete", (0.3, 0.3, 0.3), anchor="spot")
+
+
+def test_station_keeping_comes_from_the_sidecar_and_needs_odometry(tmp_path):
+    """A sidecar's ``command_space.station_keeping`` makes the runtime observe the keeper's command where the
+    state carries odometry; without odometry (a driver without an estimator) the command is the one given."""
+    import json
+    import shutil
+
+    from wbvla_cli import reference_controllers
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.lmo.export import ExportedPolicy
+    from wbvla_cli.lmo.runtime import PolicyRunner, RobotState
+
+    src = reference_controllers.path("x2-lmo")
+    for name in ("sk", "plain"):
+        shutil.copytree(src, tmp_path / name)
+    side = tmp_path / "sk" / "policy.json"
+    meta = json.loads(side.read_text())
+    meta["command_space"].pop("station_keeping", None)
+    (tmp_path / "plain" / "policy.json").write_text(json.dumps(meta))
+    meta["command_space"]["station_keeping"] = {
+        "start_m": 0.2,
+        "stop_m": 0.05,
+        "start_rad": 0.2,
+        "stop_rad": 0.05,
+    }
+    side.write_text(json.dumps(meta))
+    robot = registry.get("x2")
+    plain = PolicyRunner(ExportedPolicy(tmp_path / "plain"), robot, 1)
+    kept = PolicyRunner(ExportedPolicy(tmp_path / "sk"), robot, 1)
+    assert plain.station is None and kept.station is not None
+    J = len(robot.actuated_joints)
+    q = robot.default_vector()[None]
+
+    def state(x, odometry=True):
+        return RobotState(np.zeros((1, 3)), np.array([[0.0, 0.0, -1.0]]), q, np.zeros((1, J)),
+                          np.array([[x, 0.0, 0.0]]) if odometry else None)  # fmt: skip
+
+    cmd = np.array([[0.0, 0.0, 0.0, 0.74]])
+    targets = np.tile(robot.default_vector(), (1, 1))
+    for runner in (plain, kept):
+        runner.act(state(0.0), cmd, targets.copy())
+        runner.act(state(-0.3), cmd, targets.copy())
+    assert np.allclose(kept.hist[0, 0, :4], [1.0, 0.0, 0.0, 0.74])  # walking back to the spot
+    assert np.allclose(plain.hist[0, 0, :4], cmd[0])
+    kept.act(state(-0.3, odometry=False), cmd, targets.copy())
+    assert np.allclose(kept.hist[0, 0, :4], cmd[0])
+    meta["command_space"]["station_keeping"] = {"start_m": 0.2}
+    side.write_text(json.dumps(meta))
+    with pytest.raises(ConfigError, match="station_keeping needs start_m, stop_m"):
+        PolicyRunner(ExportedPolicy(tmp_path / "sk"), robot, 1)
+
+
 def test_capture_step_steers_the_sweep_where_the_base_leans_only_while_recovering():
     from wbvla_cli.lmo.runtime import GaitReference, RecoveryLatch
     from wbvla_cli.robots import registry

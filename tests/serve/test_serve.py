@@ -363,6 +363,7 @@ lr = LmoRobot(joints, robot, "x2-lmo", 64)
 start = lr.start()
 obs = lr.observe(with_image=True)
 assert obs.head_rgb.shape == (64, 64, 3) and start.stance_height == 0.7
+assert lr.notice == "station keeping off: the robot's driver gives no odometry"  # the sidecar keeps station
 for _ in range(10):
     lr.apply(WholeBodyAction(start.arm_default, np.array([1.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.9])))
 t = np.array(joints.written)

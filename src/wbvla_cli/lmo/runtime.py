@@ -130,6 +130,107 @@ class RecoveryLatch:
         return xp.where(recovering[:, None], xp.astype(cap, direction.dtype), direction)
 
 
+# where station keeping's anchor is: where the command dropped to zero, or wherever the robot was last calm
+ANCHORS = ("drop", "calm")
+
+
+class StationKeeper:
+    """Station keeping: while the command is zero, walk back to where the robot was when it went to zero.
+
+    A push throws a standing robot of this size 0.3-0.5 m however it recovers (docs/model_card_x2.md): the
+    recovery step that catches it moves the feet, and the policy, which observes no position, has no way back.
+    The keeper reads the base's odometry (x, y, yaw in a fixed frame, as a robot's state estimator gives) and,
+    while the command is zero, turns each axis's error in the base frame into the controller's own command: a
+    flag toward the anchor (discrete), or the cruise speed toward it (velocity), once the error exceeds
+    ``start`` and until it is back within ``stop`` (hysteresis, per axis: x and y in m, yaw in rad). The anchor
+    is the pose at the first update and wherever the command drops to zero; any command other than zero
+    passes through unchanged and is obeyed as given. A run-time setting (sidecar ``command_space.
+    station_keeping``), not trained: the policy sees the commands it was trained on."""
+
+    def __init__(self, n: int, start: tuple[float, float], stop: tuple[float, float], mode: str, cruise,
+                 anchor: str = "drop", settle_steps: int = 0, give_up_steps: int = 0):  # fmt: skip
+        self.settle, self.give_up = int(settle_steps), int(give_up_steps)
+        if anchor not in ANCHORS:
+            raise ConfigError(f"station keeping anchor {anchor!r}: one of {', '.join(ANCHORS)}")
+        self.follow = anchor
+        (sm, sr), (pm, pr) = (float(x) for x in start), (float(x) for x in stop)
+        if not (0 < pm < sm and (sr == 0 or 0 < pr < sr)):
+            raise ConfigError(
+                f"station keeping: stop ({pm:g} m, {pr:g} rad) must be above 0 and below start ({sm:g} m, {sr:g} rad)"
+            )
+        self.start, self.stop = np.array([sm, sm, sr]), np.array([pm, pm, pr])
+        self.axes = np.array([True, True, sr > 0])  # start_rad 0: the heading is not kept
+        self.mode, self.cruise = mode, np.asarray(cruise, dtype=np.float64).reshape(3)
+        self.anchor = np.zeros((n, 3))
+        self.on = np.zeros((n, 3), dtype=bool)
+        self.was_zero = np.zeros(n, dtype=bool)
+        self.fresh = np.ones(n, dtype=bool)
+        self.since_drop = np.zeros(n, dtype=np.int64)  # control steps since the command dropped to zero
+        self.keeping = np.zeros(n, dtype=np.int64)  # control steps the keeper has been walking back
+
+    def reset(self, ids: np.ndarray) -> None:
+        self.on[ids] = False
+        self.fresh[ids] = True
+        self.since_drop[ids] = 0
+        self.keeping[ids] = 0
+
+    def error(self, odometry: np.ndarray) -> np.ndarray:
+        """(N, 3) the anchor's offset in the base frame: x ahead, y left (m), yaw (rad, wrapped)."""
+        d = self.anchor[:, :2] - odometry[:, :2]
+        c, s = np.cos(odometry[:, 2]), np.sin(odometry[:, 2])
+        dyaw = (self.anchor[:, 2] - odometry[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], dyaw], axis=1)
+
+    def update(
+        self, command: np.ndarray, odometry: np.ndarray, disturbed: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(N, 4) command in the policy's units and (N, 3) odometry -> the command to execute (a copy).
+        ``disturbed`` (N,) bool: the recovery latch is on (anchor "calm")."""
+        still = 0.5 if self.mode == "discrete" else 1e-3
+        zero = np.all(np.abs(command[:, :3]) <= still, axis=1)
+        self.since_drop = np.where(zero & self.was_zero, self.since_drop + 1, 0)
+        reanchor = self.fresh | (zero & ~self.was_zero) | (self.since_drop < self.settle)
+        if self.give_up > 0:  # walking back for this long without getting there: the spot is given up
+            reanchor |= self.keeping >= self.give_up
+        if (
+            self.follow == "calm"
+        ):  # a command is obeyed wherever it takes the robot; standing, only undisturbed
+            calm = ~self.on.any(axis=1)
+            if disturbed is not None:
+                calm &= ~np.asarray(disturbed, dtype=bool)
+            reanchor |= ~zero | calm
+        self.anchor[reanchor] = odometry[reanchor]
+        self.fresh[:] = False
+        self.was_zero = zero
+        err = self.error(odometry)
+        self.on = np.where(self.on, np.abs(err) > self.stop, np.abs(err) > self.start) & zero[:, None]
+        self.on &= ~reanchor[:, None] & self.axes
+        self.keeping = np.where(self.on.any(axis=1), self.keeping + 1, 0)
+        step = np.sign(err) if self.mode == "discrete" else np.sign(err) * self.cruise
+        out = np.array(command, dtype=np.float64, copy=True)
+        out[:, :3] = np.where(self.on, step, out[:, :3])
+        return out
+
+
+def station_keeper(meta: dict, n: int) -> StationKeeper | None:
+    """The sidecar's station keeping (``command_space.station_keeping``: start_m, stop_m, start_rad,
+    stop_rad), or None where it has none."""
+    space = meta["command_space"]
+    sk = space.get("station_keeping")
+    if not sk:
+        return None
+    try:
+        start, stop = (sk["start_m"], sk["start_rad"]), (sk["stop_m"], sk["stop_rad"])
+    except (KeyError, TypeError):
+        raise ConfigError(
+            "station keeping: the sidecar's command_space.station_keeping needs start_m, stop_m, start_rad, stop_rad"
+        ) from None
+    rate = float(meta.get("control_rate_hz", 50.0))
+    return StationKeeper(n, start, stop, space["mode"], space.get("cruise", CRUISE_SPEED), str(sk.get("anchor", "drop")),
+                         int(round(float(sk.get("settle_s", 0.0)) * rate)),
+                         int(round(float(sk.get("give_up_s", 0.0)) * rate)))  # fmt: skip
+
+
 class GaitReference:
     """The stepping reference of the gait clock, added to the leg PD targets while moving. (N,) phases -> (N, L).
 
@@ -220,16 +321,19 @@ class GaitReference:
 @dataclass
 class RobotState:
     """Proprioception for n robots: base angular velocity and projected gravity in the base frame (n, 3),
-    joint positions and velocities in the robot's actuated-joint order (n, J)."""
+    joint positions and velocities in the robot's actuated-joint order (n, J); optionally the base's odometry
+    (n, 3): x, y (m) and yaw (rad) in a fixed frame, a state estimator's, which station keeping needs."""
 
     ang_vel: np.ndarray
     gravity: np.ndarray
     joint_pos: np.ndarray
     joint_vel: np.ndarray
+    odometry: np.ndarray | None = None
 
     @classmethod
     def from_sim(cls, sim) -> RobotState:
-        return cls(sim.base_ang_vel, sim.projected_gravity, sim.joint_pos, sim.joint_vel)
+        odo = np.concatenate([sim.base_pos[:, :2], sim.base_yaw[:, None]], axis=1)
+        return cls(sim.base_ang_vel, sim.projected_gravity, sim.joint_pos, sim.joint_vel, odo)
 
 
 class PolicyRunner:
@@ -281,6 +385,7 @@ class PolicyRunner:
                                       posture=str(rec.get("baseline_posture", "any")),
                                       nominal_height=float(meta["command_space"]["nominal_height_m"]),
                                       release=float(rec.get("release_tilt", 0.0)))  # fmt: skip
+        self.station = station_keeper(meta, num_envs)
         self.stepping = np.zeros(num_envs, dtype=bool)
         expect = 4 + (2 if clock else 0) + 6 + 2 * len(self.obs_idx) + len(self.act_idx)
         if expect != self.frame_dim:
@@ -300,6 +405,8 @@ class PolicyRunner:
         self.phase[ids] = 0.0
         self._fresh[ids] = True
         self.recovery.reset(ids)
+        if self.station is not None:
+            self.station.reset(ids)
         self.stepping[ids] = False
 
     def frame(self, state: RobotState, command: np.ndarray) -> np.ndarray:
@@ -338,7 +445,11 @@ class PolicyRunner:
     def act(
         self, state: RobotState, command: np.ndarray, targets: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Write leg targets into ``targets`` (n, J); returns (targets, finite (n,) bool per env)."""
+        """Write leg targets into ``targets`` (n, J); returns (targets, finite (n,) bool per env). With station
+        keeping in the sidecar and odometry in ``state``, a zero command walks back to its anchor."""
+        if self.station is not None and state.odometry is not None:
+            odometry = np.asarray(state.odometry, dtype=np.float64)
+            command = self.station.update(command, odometry, np.asarray(self.recovery.left) > 0)
         obs = self.observe(state, command)
         a = np.asarray(self.policy.act(obs), dtype=np.float64)
         ok: np.ndarray = np.asarray(np.isfinite(a).all(axis=1))

@@ -41,6 +41,9 @@ class JointReading:
     base_ang_vel: np.ndarray  # (3,) body rates in the pelvis frame, rad/s (the IMU's gyro)
     projected_gravity: np.ndarray  # (3,) the gravity direction in the pelvis frame (the IMU's attitude)
     stance_height: float  # pelvis height above the floor, m
+    # (3,) x, y (m) and yaw (rad) of the pelvis in a fixed frame, from the robot's state estimator; None
+    # where the driver has none (a sidecar's station keeping is then off: LmoRobot.start says so)
+    odometry: np.ndarray | None = None
 
 
 class Joints(Protocol):
@@ -86,9 +89,13 @@ class LmoRobot:
         self.grip_open = np.asarray(joints.upper, np.float64)[self.grippers]
         self.grip_closed = np.asarray(joints.lower, np.float64)[self.grippers]
         self.targets = robot.default_vector()
+        self.notice: str | None = None
 
     def start(self) -> EpisodeStart:
         self.ctl.reset()
+        self.notice = None  # said by the robot loop at the start
+        if self.ctl.runner.station is not None and self.joints.read().odometry is None:
+            self.notice = "station keeping off: the robot's driver gives no odometry"
         self.targets = self.robot.default_vector()
         self.targets[self.grippers] = self.grip_open
         self.joints.head_image(self.image_size)  # the first frame sets up the camera, before the loop
@@ -129,8 +136,9 @@ class LmoRobot:
         t[self.arms] = np.clip(np.asarray(action.arm, np.float64), lo[self.arms], hi[self.arms])
         closure = np.clip(np.asarray(action.gripper, np.float64), 0.0, 1.0)
         t[self.grippers] = self.grip_open + closure * (self.grip_closed - self.grip_open)
+        odometry = None if r.odometry is None else np.asarray(r.odometry, np.float64)[None]
         state = RobotState(
-            r.base_ang_vel[None], r.projected_gravity[None], r.joint_pos[None], r.joint_vel[None]
+            r.base_ang_vel[None], r.projected_gravity[None], r.joint_pos[None], r.joint_vel[None], odometry
         )
         legs, _ = self.ctl.runner.act(state, self.command(action), t[None].copy())
         t[self.legs] = legs[0, self.legs]

@@ -167,6 +167,8 @@ class RobotLoop:
         from wbvla_cli.serve.client import ServerError
 
         start = self.robot.start()
+        if note := getattr(self.robot, "notice", None):
+            self.stats.say(note, self.log)
         reset = wire.start_message(start)
         try:
             self.client.request(reset)
