@@ -32,7 +32,8 @@ STATION_KEEPING = {
     "stop_m": 0.05,
     "start_rad": 0.0,
     "stop_rad": 0.05,
-    "anchor": "drop",
+    "anchor": "lag",
+    "follow_s": 2.0,
     "settle_s": 1.0,
     "give_up_s": 3.0,
 }

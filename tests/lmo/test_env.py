@@ -428,10 +428,11 @@ def test_station_keeping_walks_a_zero_command_back_to_its_anchor_with_hysteresis
         StationKeeper(1, (0.2, 0.2), (0.2, 0.05), "discrete", (0.3, 0.3, 0.3))
 
 
-def test_station_keeping_settles_gives_up_and_anchors_where_the_robot_was_calm():
+def test_station_keeping_settles_gives_up_and_anchors_where_the_robot_was_calm_or_lags():
     """``settle_steps``: the coast after a command drops is not a displacement (the anchor follows it);
     ``give_up_steps``: a walk back that has not arrived by then ends where the robot is; anchor "calm": the
-    anchor follows a standing robot unless the recovery latch is on, so only what a push did is undone."""
+    anchor follows a standing robot unless the recovery latch is on, so only what a push did is undone; anchor
+    "lag": it follows a standing robot ``follow_steps`` behind, so a slow drift is let be and a push is not."""
     from wbvla_cli.errors import ConfigError
     from wbvla_cli.lmo.runtime import StationKeeper
 
@@ -457,6 +458,13 @@ def test_station_keeping_settles_gives_up_and_anchors_where_the_robot_was_calm()
     assert calm.update(zero, at(0.6), yes)[0, 0] == -1.0  # pushed 0.3 m while the latch is on: back
     assert calm.update(zero, at(0.45), no)[0, 0] == -1.0  # the latch released: still on the way back
     assert calm.update(zero, at(0.32), no)[0, 0] == 0.0
+    lag = StationKeeper(
+        1, (0.2, 0.2), (0.05, 0.05), "discrete", (0.3, 0.3, 0.3), anchor="lag", follow_steps=10
+    )
+    drift = [lag.update(zero, at(0.01 * k))[0, 0] for k in range(100)]  # a drift of 1 cm a step
+    assert drift == [0.0] * 100 and 0.08 < 0.99 - lag.anchor[0, 0] < 0.12  # followed, 10 steps behind
+    assert lag.update(zero, at(1.4))[0, 0] == -1.0  # a push outruns it: walked back
+    assert lag.update(zero, at(1.3))[0, 0] == -1.0 and np.isclose(lag.anchor[0, 0], 0.9, atol=0.05)
     with pytest.raises(ConfigError, match="anchor 'spot'"):
         StationKeeper(1, (0.2, 0.2), (0.05, 0.05), "discrete", (0.3, 0.3, 0.3), anchor="spot")
 

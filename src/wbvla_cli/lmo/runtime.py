@@ -130,8 +130,9 @@ class RecoveryLatch:
         return xp.where(recovering[:, None], xp.astype(cap, direction.dtype), direction)
 
 
-# where station keeping's anchor is: where the command dropped to zero, or wherever the robot was last calm
-ANCHORS = ("drop", "calm")
+# where station keeping's anchor is: where the command dropped to zero, where the robot was last calm, or a
+# lagging follower of the standing robot
+ANCHORS = ("drop", "calm", "lag")
 
 
 class StationKeeper:
@@ -142,14 +143,23 @@ class StationKeeper:
     The keeper reads the base's odometry (x, y, yaw in a fixed frame, as a robot's state estimator gives) and,
     while the command is zero, turns each axis's error in the base frame into the controller's own command: a
     flag toward the anchor (discrete), or the cruise speed toward it (velocity), once the error exceeds
-    ``start`` and until it is back within ``stop`` (hysteresis, per axis: x and y in m, yaw in rad). The anchor
-    is the pose at the first update and wherever the command drops to zero; any command other than zero
-    passes through unchanged and is obeyed as given. A run-time setting (sidecar ``command_space.
+    ``start`` and until it is back within ``stop`` (hysteresis, per axis: x and y in m, yaw in rad; ``start``
+    0 rad: the heading is not kept). The anchor is the pose at the first update and wherever the command drops
+    to zero (``anchor`` "drop"), followed for ``settle_steps`` after the drop (the coast of a stop); "calm":
+    wherever the robot stood with the recovery latch off; "lag": it follows a standing robot exponentially over
+    ``follow_steps``, so that a slow drift of the robot's own is let be and a push, faster, is undone. A walk
+    back still on after ``give_up_steps`` ends where the robot is. Any command other than zero passes through
+    unchanged and is obeyed as given. A run-time setting (sidecar ``command_space.
     station_keeping``), not trained: the policy sees the commands it was trained on."""
 
     def __init__(self, n: int, start: tuple[float, float], stop: tuple[float, float], mode: str, cruise,
-                 anchor: str = "drop", settle_steps: int = 0, give_up_steps: int = 0):  # fmt: skip
-        self.settle, self.give_up = int(settle_steps), int(give_up_steps)
+                 anchor: str = "drop", settle_steps: int = 0, give_up_steps: int = 0,
+                 follow_steps: int = 0):  # fmt: skip
+        self.settle, self.give_up, self.follow_steps = (
+            int(settle_steps),
+            int(give_up_steps),
+            int(follow_steps),
+        )
         if anchor not in ANCHORS:
             raise ConfigError(f"station keeping anchor {anchor!r}: one of {', '.join(ANCHORS)}")
         self.follow = anchor
@@ -200,6 +210,11 @@ class StationKeeper:
                 calm &= ~np.asarray(disturbed, dtype=bool)
             reanchor |= ~zero | calm
         self.anchor[reanchor] = odometry[reanchor]
+        if self.follow == "lag" and self.follow_steps > 0:  # a slow drift is followed, a push outruns it
+            lag = zero & ~reanchor & ~self.on.any(axis=1)
+            d = odometry - self.anchor
+            d[:, 2] = (d[:, 2] + np.pi) % (2 * np.pi) - np.pi
+            self.anchor[lag] += d[lag] / self.follow_steps
         self.fresh[:] = False
         self.was_zero = zero
         err = self.error(odometry)
@@ -228,7 +243,8 @@ def station_keeper(meta: dict, n: int) -> StationKeeper | None:
     rate = float(meta.get("control_rate_hz", 50.0))
     return StationKeeper(n, start, stop, space["mode"], space.get("cruise", CRUISE_SPEED), str(sk.get("anchor", "drop")),
                          int(round(float(sk.get("settle_s", 0.0)) * rate)),
-                         int(round(float(sk.get("give_up_s", 0.0)) * rate)))  # fmt: skip
+                         int(round(float(sk.get("give_up_s", 0.0)) * rate)),
+                         int(round(float(sk.get("follow_s", 0.0)) * rate)))  # fmt: skip
 
 
 class GaitReference:
