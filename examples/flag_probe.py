@@ -41,41 +41,34 @@ def probe(out: str, mode: str) -> None:
         sys.exit(f"mode {mode!r}: argmax or sampleK (K >= 1)")
     log: list[dict[str, list]] = []
     rng = np.random.default_rng(0)
-    reset, decode = P.FinetunedPolicy.reset, P.FinetunedPolicy._action
+    reset, decode, act_chunk = P.FinetunedPolicy.reset, P.FinetunedPolicy._action, P.FinetunedPolicy.act_chunk
 
     def logged_reset(self, start):
         reset(self, start)
         log.append({"instr": [start.instruction], "p": [], "g": [], "f": []})
         self._held, self._left = np.zeros(3), np.zeros(3, dtype=int)
 
+    def logged_act_chunk(self, obs):
+        self._tick = True  # act_chunk decodes the tick's ensembled action first, then the raw chunk
+        return act_chunk(self, obs)
+
     def logged_decode(self, r, pg, pr):
         action = decode(self, r, pg, pr)
-        if hold:  # the tick's ensembled action (the raw chunk entries are decoded as shipped)
-            for ax in range(3):
-                if self._left[ax] > 0:
-                    self._left[ax] -= 1
-                else:
-                    c = float(rng.choice(3, p=pr[ax] / pr[ax].sum()) - 1)
-                    if c != self._held[ax]:
-                        self._held[ax], self._left[ax] = c, hold - 1
-                action.command[ax] = self._held[ax]
-        return action
-
-    def act_chunk(self, obs):
-        out = self.predict(obs)
-        while len(self.pending) < self.chunk:
-            self.pending.append([])
-        for i in range(self.chunk):
-            self.pending[i].append(tuple(o[i] for o in out))
-        preds = self.pending.popleft()
-        w = np.exp(-self.m * np.arange(len(preds)))
-        w /= w.sum()
-        avg = [np.asarray(sum(wi * p[k] for wi, p in zip(w, preds, strict=True))) for k in range(3)]
-        action = logged_decode(self, *avg)
-        log[-1]["p"].append(avg[2])
-        log[-1]["g"].append(avg[1])
+        if not self._tick:
+            return action
+        self._tick = False
+        for ax in range(3 if hold else 0):
+            if self._left[ax] > 0:
+                self._left[ax] -= 1
+            else:
+                c = float(rng.choice(3, p=pr[ax] / pr[ax].sum()) - 1)
+                if c != self._held[ax]:
+                    self._held[ax], self._left[ax] = c, hold - 1
+            action.command[ax] = self._held[ax]
+        log[-1]["p"].append(pr)
+        log[-1]["g"].append(pg)
         log[-1]["f"].append(action.command[:3].copy())
-        return action, [decode(self, *(o[i] for o in out)) for i in range(self.chunk)]
+        return action
 
     def dump() -> None:
         arrays = {"instr": np.array([e["instr"][0] for e in log])}
@@ -86,7 +79,8 @@ def probe(out: str, mode: str) -> None:
 
     atexit.register(dump)
     P.FinetunedPolicy.reset = logged_reset  # type: ignore[method-assign]
-    P.FinetunedPolicy.act_chunk = act_chunk  # type: ignore[method-assign]
+    P.FinetunedPolicy.act_chunk = logged_act_chunk  # type: ignore[method-assign]
+    P.FinetunedPolicy._action = logged_decode  # type: ignore[method-assign]
 
 
 if __name__ == "__main__":

@@ -18,10 +18,19 @@ from array_api_compat import device as array_device
 from wbvla_cli.arrays import Arrays, namespace
 from wbvla_cli.contracts import CRUISE_SPEED
 from wbvla_cli.errors import ConfigError
+from wbvla_cli.lmo.commands import wrap_angle
 
 # where the recovery latch measures its tilt from the baseline: in "any" posture, or only in a "squat"
 BASELINE_POSTURES = ("any", "squat")
 SQUAT_MARGIN_M = 0.02  # a commanded height this far below nominal is a squat
+
+
+def moving(command, mode: str):
+    """(N,) bool: a command u_t (N, >=3, the policy's units) asks for motion: a flag on (discrete) or a
+    velocity above 1e-3."""
+    still = 0.5 if mode == "discrete" else 1e-3
+    xp = namespace(command)
+    return xp.any(xp.abs(command[:, :3]) > still, axis=1)
 
 
 class RecoveryLatch:
@@ -155,11 +164,8 @@ class StationKeeper:
     def __init__(self, n: int, start: tuple[float, float], stop: tuple[float, float], mode: str, cruise,
                  anchor: str = "drop", settle_steps: int = 0, give_up_steps: int = 0,
                  follow_steps: int = 0):  # fmt: skip
-        self.settle, self.give_up, self.follow_steps = (
-            int(settle_steps),
-            int(give_up_steps),
-            int(follow_steps),
-        )
+        self.settle, self.give_up = int(settle_steps), int(give_up_steps)
+        self.follow_steps = int(follow_steps)
         if anchor not in ANCHORS:
             raise ConfigError(f"station keeping anchor {anchor!r}: one of {', '.join(ANCHORS)}")
         self.follow = anchor
@@ -188,7 +194,7 @@ class StationKeeper:
         """(N, 3) the anchor's offset in the base frame: x ahead, y left (m), yaw (rad, wrapped)."""
         d = self.anchor[:, :2] - odometry[:, :2]
         c, s = np.cos(odometry[:, 2]), np.sin(odometry[:, 2])
-        dyaw = (self.anchor[:, 2] - odometry[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        dyaw = wrap_angle(self.anchor[:, 2] - odometry[:, 2])
         return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], dyaw], axis=1)
 
     def update(
@@ -196,15 +202,13 @@ class StationKeeper:
     ) -> np.ndarray:
         """(N, 4) command in the policy's units and (N, 3) odometry -> the command to execute (a copy).
         ``disturbed`` (N,) bool: the recovery latch is on (anchor "calm")."""
-        still = 0.5 if self.mode == "discrete" else 1e-3
-        zero = np.all(np.abs(command[:, :3]) <= still, axis=1)
+        zero = ~moving(command, self.mode)
         self.since_drop = np.where(zero & self.was_zero, self.since_drop + 1, 0)
         reanchor = self.fresh | (zero & ~self.was_zero) | (self.since_drop < self.settle)
         if self.give_up > 0:  # walking back for this long without getting there: the spot is given up
             reanchor |= self.keeping >= self.give_up
-        if (
-            self.follow == "calm"
-        ):  # a command is obeyed wherever it takes the robot; standing, only undisturbed
+        # "calm": a command is obeyed wherever it takes the robot; standing, the anchor follows if undisturbed
+        if self.follow == "calm":
             calm = ~self.on.any(axis=1)
             if disturbed is not None:
                 calm &= ~np.asarray(disturbed, dtype=bool)
@@ -213,7 +217,7 @@ class StationKeeper:
         if self.follow == "lag" and self.follow_steps > 0:  # a slow drift is followed, a push outruns it
             lag = zero & ~reanchor & ~self.on.any(axis=1)
             d = odometry - self.anchor
-            d[:, 2] = (d[:, 2] + np.pi) % (2 * np.pi) - np.pi
+            d[:, 2] = wrap_angle(d[:, 2])
             self.anchor[lag] += d[lag] / self.follow_steps
         self.fresh[:] = False
         self.was_zero = zero
@@ -447,9 +451,9 @@ class PolicyRunner:
     def observe(self, state: RobotState, command: np.ndarray) -> np.ndarray:
         if self.gait_period > 0:
             self.phase = (self.phase + self.control_dt / self.gait_period) % 1.0
-            still = 0.5 if self.mode == "discrete" else 1e-3
-            moving = np.any(np.abs(command[:, :3]) > still, axis=1)
-            self.stepping = moving | self.recovery.update(state.gravity, state.ang_vel, command[:, 3])
+            self.stepping = moving(command, self.mode) | self.recovery.update(
+                state.gravity, state.ang_vel, command[:, 3]
+            )
         f = self.frame(state, command)
         self.hist[:, 1:] = self.hist[:, :-1]
         self.hist[:, 0] = f

@@ -82,7 +82,7 @@ class WorldJoints:
 
         w = self.world
         return JointReading(w.time, w.joint_pos, w.joint_vel, w.base_quat, w.base_ang_vel, w.projected_gravity,
-                            float(w.base_pos[2]), np.array([w.base_pos[0], w.base_pos[1], w.base_yaw]))  # fmt: skip
+                            float(w.base_pos[2]), w.odometry)  # fmt: skip
 
     def head_image(self, size: int) -> np.ndarray:
         return self.world.head_frame(size)

@@ -154,9 +154,12 @@ class LmoExecutor:
             cmd = np.array([[u[0], u[1], u[2], h_star]])
         else:
             cmd = np.array([[*(np.asarray(u[:3]) * self.ctl.cruise), h_star]])
-        odometry = np.array([[w.base_pos[0], w.base_pos[1], w.base_yaw]])
         state = RobotState(
-            w.base_ang_vel[None], w.projected_gravity[None], w.joint_pos[None], w.joint_vel[None], odometry
+            w.base_ang_vel[None],
+            w.projected_gravity[None],
+            w.joint_pos[None],
+            w.joint_vel[None],
+            w.odometry[None],
         )
         targets = w.targets[None].copy()
         targets, ok = self.ctl.runner.act(state, cmd, targets)

@@ -190,6 +190,12 @@ class TaskWorld:
         return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
     @property
+    def odometry(self) -> np.ndarray:
+        """(3,) x, y (m) and yaw (rad) of the base in the world: what a robot's state estimator reports."""
+        p = self.base_pos
+        return np.array([p[0], p[1], self.base_yaw])
+
+    @property
     def base_rot(self) -> np.ndarray:
         return self.data.xmat[self.scene.pelvis_id].reshape(3, 3).copy()
 
