@@ -70,3 +70,36 @@ def test_reference_controller_as_the_task_executor(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     line = json.loads((Path(json.loads(p.stdout)["run_dir"]) / "episodes.jsonl").read_text().splitlines()[0])
     assert line["executor"] == "lmo:x2-lmo"
+
+
+@pytest.mark.slow
+def test_a_course_keeping_variant_of_the_shipped_controller_walks_straighter(tmp_path):
+    """examples/sidecar_variant.py writes the same weights with course keeping and the run-time sweep (docs/
+    model_card_x2.md, Course keeping); the accuracy protocol scores it closer to the command than the shipped
+    sidecar. A bad setting is a one-line error and leaves no directory."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[2] / "examples" / "sidecar_variant.py"
+    var = tmp_path / "x2-lmo-course"
+    p = subprocess.run([sys.executable, str(script), "x2-lmo", str(var), "--preset", "course"], capture_output=True,
+                       text=True)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    meta = json.loads((var / "policy.json").read_text())
+    clock = next(f for f in meta["observation"]["frame"] if f["name"] == "gait_clock")
+    assert clock["sweep_rad_trained"] == [0.12, 0.12, 0.075] and clock["sweep_rad"] == [0.084, 0.084, 0.075]
+    assert json.loads((var / "training.json").read_text())["variant"]["of"] == "x2-lmo"
+    assert PolicyRunner(ExportedPolicy(var), registry.get("x2"), 1).course.engage == 50
+    bad = subprocess.run([sys.executable, str(script), "x2-lmo", str(tmp_path / "bad"), "--course-keeping",
+                          '{"start_m": 0.1}'], capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0
+    assert "course_keeping needs" in bad.stderr
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "bad.tmp").exists()
+    p = run_cli("eval-sim", "--metric", "accuracy", "--policy", "x2-lmo", "--policy", str(var), "--trials", "2",
+                "--json", "--runs-root", str(tmp_path / "runs"))  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    shipped, course = json.loads(p.stdout)["policies"].values()
+    # 10 trials, seed 0: 0.41 -> 0.18 m forward/backward, 0.59 -> 0.42 m lateral, 0.21 -> 0.07 rad forward yaw
+    assert course["forward_backward"]["pos_err_mean"] < shipped["forward_backward"]["pos_err_mean"] - 0.1
+    assert course["left_right"]["pos_err_mean"] < shipped["left_right"]["pos_err_mean"]
+    assert course["forward_backward"]["yaw_err_mean"] < shipped["forward_backward"]["yaw_err_mean"]

@@ -469,6 +469,61 @@ def test_station_keeping_settles_gives_up_and_anchors_where_the_robot_was_calm_o
         StationKeeper(1, (0.2, 0.2), (0.05, 0.05), "discrete", (0.3, 0.3, 0.3), anchor="spot")
 
 
+def test_course_keeping_holds_the_heading_the_line_and_the_spot_the_command_leaves_at_zero():
+    """While a command moves the robot, the keeper anchors where the command changed and steers the axes the
+    command leaves at zero back with the controller's own flags (hysteresis per axis, in the base frame): the
+    heading of a straight walk and its line, the spot of a turn alone (``spot``), nothing of an arc; the
+    commanded axes pass unchanged and a zero command is not touched; ``engage_steps``: only a command held
+    that long is steered."""
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.lmo.runtime import CourseKeeper
+
+    def cmd(x, y, psi):
+        return np.array([[x, y, psi, 0.7]])
+
+    def odo(x, y, yaw):
+        return np.array([[x, y, yaw]])
+
+    ck = CourseKeeper(1, start=(0.1, 0.1), stop=(0.03, 0.03), mode="discrete", cruise=(0.3, 0.3, 0.3))
+    fwd = cmd(1, 0, 0)
+    assert np.array_equal(ck.update(fwd, odo(2.0, 1.0, np.pi / 2)), fwd)  # anchored facing world +y at (2, 1)
+    # 0.5 m along the walk, 0.15 m to its right (world +x) and turned 0.15 rad right: steer left, turn left
+    assert np.allclose(ck.update(fwd, odo(2.15, 1.5, np.pi / 2 - 0.15)), [[1, 1, 1, 0.7]])
+    assert np.allclose(ck.update(fwd, odo(2.05, 1.6, np.pi / 2 - 0.05)), [[1, 1, 1, 0.7]])  # inside start
+    assert np.allclose(ck.update(fwd, odo(2.02, 1.7, np.pi / 2 - 0.01)), fwd)  # within stop: released
+    assert np.allclose(ck.update(fwd, odo(2.07, 1.8, np.pi / 2 - 0.07)), fwd)  # not enough to start again
+    back = cmd(-1, 0, 0)  # a new command re-anchors: the same pose is no error
+    assert np.array_equal(ck.update(back, odo(2.07, 1.8, np.pi / 2 - 0.07)), back)
+    assert np.allclose(ck.update(back, odo(1.9, 1.6, np.pi / 2)), [[-1, -1, 0, 0.7]])  # 0.17 m left: right
+    turn = cmd(0, 0, -1)
+    ck.update(turn, odo(0.0, 0.0, 0.0))
+    # facing world -y, 0.2 m along world +x (its left) from the spot: step right, keep turning
+    assert np.allclose(ck.update(turn, odo(0.2, 0.0, -np.pi / 2)), [[0, -1, -1, 0.7]])
+    nospot = CourseKeeper(1, (0.1, 0.1), (0.03, 0.03), "discrete", (0.3, 0.3, 0.3), spot=False)
+    nospot.update(turn, odo(0.0, 0.0, 0.0))
+    assert np.array_equal(nospot.update(turn, odo(0.2, 0.0, -np.pi / 2)), turn)
+    arc = cmd(1, 0, 1)
+    ck.update(arc, odo(0.0, 0.0, 0.0))
+    assert np.array_equal(ck.update(arc, odo(0.5, 0.5, 1.0)), arc)
+    zero = cmd(0, 0, 0)
+    assert np.array_equal(ck.update(zero, odo(0.0, 0.0, 0.0)), zero)
+    assert np.array_equal(ck.update(zero, odo(1.0, 1.0, 1.0)), zero)
+    line = CourseKeeper(1, (0.1, 0.0), (0.03, 0.03), "velocity", (0.3, 0.25, 0.4))  # heading not kept
+    walk = np.array([[0.0, 0.2, 0.0, 0.7]])
+    line.update(walk, odo(0.0, 0.0, 0.0))
+    assert np.allclose(line.update(walk, odo(0.2, 0.5, 0.3)), [[-0.3, 0.2, 0.0, 0.7]])
+    late = CourseKeeper(1, (0.0, 0.1), (0.03, 0.03), "discrete", (0.3, 0.3, 0.3), engage_steps=3)
+    steps = [late.update(fwd, odo(0.1 * k, 0.0, -0.2))[0, 2] for k in range(5)]
+    assert steps == [0.0, 0.0, 0.0, 0.0, 0.0]  # anchored turned: no error
+    late.update(cmd(0, 1, 0), odo(0.0, 0.0, 0.0))  # a side step anchors anew
+    steps = [late.update(cmd(0, 1, 0), odo(0.0, 0.1 * k, -0.2))[0, 2] for k in range(1, 5)]
+    assert steps == [0.0, 0.0, 1.0, 1.0]  # steered once the command has been held 3 steps
+    with pytest.raises(ConfigError, match="course keeping: stop"):
+        CourseKeeper(1, (0.1, 0.1), (0.1, 0.03), "discrete", (0.3, 0.3, 0.3))
+    with pytest.raises(ConfigError, match="one start above 0"):
+        CourseKeeper(1, (0.0, 0.0), (0.03, 0.03), "discrete", (0.3, 0.3, 0.3))
+
+
 def test_station_keeping_comes_from_the_sidecar_and_needs_odometry(tmp_path):
     """A sidecar's ``command_space.station_keeping`` makes the runtime observe the keeper's command where the
     state carries odometry; without odometry (a driver without an estimator) the command is the one given."""

@@ -364,6 +364,17 @@ start = lr.start()
 obs = lr.observe(with_image=True)
 assert obs.head_rgb.shape == (64, 64, 3) and start.stance_height == 0.7
 assert lr.notice == "station keeping off: the robot's driver gives no odometry"  # the sidecar keeps station
+import json, pathlib, shutil, tempfile
+from wbvla_cli import reference_controllers
+ck = pathlib.Path(tempfile.mkdtemp()) / "x2-lmo-course"  # a sidecar that also keeps its course
+shutil.copytree(reference_controllers.path("x2-lmo"), ck)
+meta = json.loads((ck / "policy.json").read_text())
+meta["command_space"]["course_keeping"] = {"start_m": 0.0, "stop_m": 0.03, "start_rad": 0.1, "stop_rad": 0.03}
+(ck / "policy.json").write_text(json.dumps(meta))
+both = LmoRobot(joints, robot, str(ck), 64)
+both.start()
+assert both.notice == "station and course keeping off: the robot's driver gives no odometry", both.notice
+joints.written.clear()
 for _ in range(10):
     lr.apply(WholeBodyAction(start.arm_default, np.array([1.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.9])))
 t = np.array(joints.written)

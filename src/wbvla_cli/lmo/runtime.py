@@ -231,24 +231,123 @@ class StationKeeper:
         return out
 
 
+def _keeper_block(meta: dict, key: str) -> tuple[dict, tuple, tuple] | None:
+    """A keeper's sidecar block ``command_space.<key>`` with its (start_m, start_rad) and (stop_m, stop_rad),
+    or None where the sidecar has none."""
+    block = meta["command_space"].get(key)
+    if not block:
+        return None
+    try:
+        return block, (block["start_m"], block["start_rad"]), (block["stop_m"], block["stop_rad"])
+    except (KeyError, TypeError):
+        raise ConfigError(
+            f"{key.replace('_', ' ')}: the sidecar's command_space.{key} needs start_m, stop_m, start_rad, stop_rad"
+        ) from None
+
+
 def station_keeper(meta: dict, n: int) -> StationKeeper | None:
     """The sidecar's station keeping (``command_space.station_keeping``: start_m, stop_m, start_rad,
     stop_rad), or None where it has none."""
-    space = meta["command_space"]
-    sk = space.get("station_keeping")
-    if not sk:
+    if (got := _keeper_block(meta, "station_keeping")) is None:
         return None
-    try:
-        start, stop = (sk["start_m"], sk["start_rad"]), (sk["stop_m"], sk["stop_rad"])
-    except (KeyError, TypeError):
-        raise ConfigError(
-            "station keeping: the sidecar's command_space.station_keeping needs start_m, stop_m, start_rad, stop_rad"
-        ) from None
+    sk, start, stop = got
+    space = meta["command_space"]
     rate = float(meta.get("control_rate_hz", 50.0))
     return StationKeeper(n, start, stop, space["mode"], space.get("cruise", CRUISE_SPEED), str(sk.get("anchor", "drop")),
                          int(round(float(sk.get("settle_s", 0.0)) * rate)),
                          int(round(float(sk.get("give_up_s", 0.0)) * rate)),
                          int(round(float(sk.get("follow_s", 0.0)) * rate)))  # fmt: skip
+
+
+class CourseKeeper:
+    """Course keeping: while the command moves the robot, hold the axes it leaves at zero.
+
+    A walk told to go straight drifts: x2-lmo's forward walk turns 0.17 rad over 1.5 m and ends 0.4 m to the
+    side, its turn on the spot wanders 0.3 m (docs/model_card_x2.md, Course keeping). The keeper reads the
+    base's odometry, as the station keeper does, and anchors the pose wherever the command changes (which axes
+    it moves, and which way). Once the command has been held ``engage_steps``, each axis it leaves at zero is
+    held at the anchor with the controller's own command: the heading (no turn commanded), the line of the
+    walk (one translation axis commanded and no turn: the offset across it) and the spot (a turn alone: both
+    translation axes, with ``spot``); an arc (a walk and a turn) keeps neither translation axis. An axis whose
+    error exceeds ``start`` gets a flag toward the anchor (discrete), or ``gain`` times its error up to the
+    cruise speed (velocity), until it is back within ``stop`` (hysteresis; x and y in m, yaw in rad;
+    ``start`` 0: that kind of axis is not kept). The commanded axes pass through unchanged: the keeper
+    steers, it does not set the pace. A zero command passes through (the station keeper's). A run-time
+    setting (sidecar ``command_space.course_keeping``), not trained: the combined flags it sends are among
+    those trained (a fifth of Stage II's moving segments)."""
+
+    def __init__(self, n: int, start: tuple[float, float], stop: tuple[float, float], mode: str, cruise,
+                 spot: bool = True, gain: float = 2.0, engage_steps: int = 0):  # fmt: skip
+        self.spot, self.gain, self.engage = bool(spot), float(gain), int(engage_steps)
+        (sm, sr), (pm, pr) = (float(x) for x in start), (float(x) for x in stop)
+        if not ((sm == 0 or 0 < pm < sm) and (sr == 0 or 0 < pr < sr)) or sm == sr == 0:
+            raise ConfigError(
+                f"course keeping: stop ({pm:g} m, {pr:g} rad) must be above 0 and below start ({sm:g} m, "
+                f"{sr:g} rad), and one start above 0"
+            )
+        self.start, self.stop = np.array([sm, sm, sr]), np.array([pm, pm, pr])
+        self.kept = np.array([sm > 0, sm > 0, sr > 0])
+        self.mode, self.cruise = mode, np.asarray(cruise, dtype=np.float64).reshape(3)
+        self.anchor = np.zeros((n, 3))
+        self.key = np.zeros((n, 3))
+        self.on = np.zeros((n, 3), dtype=bool)
+        self.fresh = np.ones(n, dtype=bool)
+        self.age = np.zeros(n, dtype=np.int64)  # control steps since the anchor was set
+
+    def reset(self, ids: np.ndarray) -> None:
+        self.on[ids] = False
+        self.fresh[ids] = True
+        self.age[ids] = 0
+
+    def error(self, odometry: np.ndarray, key: np.ndarray) -> np.ndarray:
+        """(N, 3) what is to be undone, in the base frame (x ahead, y left in m, yaw in rad): the heading where
+        no turn is commanded, and where no turn is, the anchor frame's offset on each translation axis left at
+        zero."""
+        ca, sa = np.cos(self.anchor[:, 2]), np.sin(self.anchor[:, 2])
+        d = odometry[:, :2] - self.anchor[:, :2]
+        off = np.stack([ca * d[:, 0] + sa * d[:, 1], -sa * d[:, 0] + ca * d[:, 1]], axis=1)  # anchor frame
+        walking = np.any(key[:, :2] != 0, axis=1, keepdims=True)
+        turn = key[:, 2:3] != 0
+        # the line of a straight walk; the spot of a turn alone (``spot``); an arc (walk and turn) holds neither
+        held = (key[:, :2] == 0) & np.where(walking, ~turn, turn & self.spot)
+        back = np.where(held, -off, 0.0)
+        wx, wy = ca * back[:, 0] - sa * back[:, 1], sa * back[:, 0] + ca * back[:, 1]  # to the fixed frame
+        c, s = np.cos(odometry[:, 2]), np.sin(odometry[:, 2])
+        dyaw = np.where(key[:, 2] == 0, wrap_angle(self.anchor[:, 2] - odometry[:, 2]), 0.0)
+        return np.stack([c * wx + s * wy, -s * wx + c * wy, dyaw], axis=1)
+
+    def update(self, command: np.ndarray, odometry: np.ndarray) -> np.ndarray:
+        """(N, 4) command in the policy's units and (N, 3) odometry -> the command to execute (a copy)."""
+        still = 0.5 if self.mode == "discrete" else 1e-3
+        c3 = np.asarray(command, dtype=np.float64)[:, :3]
+        key = np.where(np.abs(c3) > still, np.sign(c3), 0.0)
+        go = np.any(key != 0, axis=1)
+        reanchor = self.fresh | np.any(key != self.key, axis=1) | ~go
+        self.anchor[reanchor] = odometry[reanchor]
+        self.key, self.fresh[:] = key, False
+        self.age = np.where(reanchor, 0, self.age + 1)
+        err = self.error(odometry, key)
+        free = (key == 0) & self.kept & (go & (self.age >= max(self.engage, 1)))[:, None]
+        self.on = np.where(self.on, np.abs(err) > self.stop, np.abs(err) > self.start) & free
+        if self.mode == "discrete":
+            step = np.sign(err)
+        else:  # a velocity controller is steered in proportion, up to its cruise speed
+            step = np.clip(self.gain * err, -self.cruise, self.cruise)
+        out = np.array(command, dtype=np.float64, copy=True)
+        out[:, :3] = np.where(self.on, step, out[:, :3])
+        return out
+
+
+def course_keeper(meta: dict, n: int) -> CourseKeeper | None:
+    """The sidecar's course keeping (``command_space.course_keeping``: start_m, stop_m, start_rad, stop_rad;
+    spot, gain, engage_s), or None where it has none."""
+    if (got := _keeper_block(meta, "course_keeping")) is None:
+        return None
+    ck, start, stop = got
+    space = meta["command_space"]
+    rate = float(meta.get("control_rate_hz", 50.0))
+    return CourseKeeper(n, start, stop, space["mode"], space.get("cruise", CRUISE_SPEED), bool(ck.get("spot", True)),
+                        float(ck.get("gain", 2.0)), int(round(float(ck.get("engage_s", 0.0)) * rate)))  # fmt: skip
 
 
 class GaitReference:
@@ -406,6 +505,7 @@ class PolicyRunner:
                                       nominal_height=float(meta["command_space"]["nominal_height_m"]),
                                       release=float(rec.get("release_tilt", 0.0)))  # fmt: skip
         self.station = station_keeper(meta, num_envs)
+        self.course = course_keeper(meta, num_envs)
         self.stepping = np.zeros(num_envs, dtype=bool)
         expect = 4 + (2 if clock else 0) + 6 + 2 * len(self.obs_idx) + len(self.act_idx)
         if expect != self.frame_dim:
@@ -425,8 +525,9 @@ class PolicyRunner:
         self.phase[ids] = 0.0
         self._fresh[ids] = True
         self.recovery.reset(ids)
-        if self.station is not None:
-            self.station.reset(ids)
+        for keeper in (self.station, self.course):
+            if keeper is not None:
+                keeper.reset(ids)
         self.stepping[ids] = False
 
     def frame(self, state: RobotState, command: np.ndarray) -> np.ndarray:
@@ -467,9 +568,14 @@ class PolicyRunner:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Write leg targets into ``targets`` (n, J); returns (targets, finite (n,) bool per env). With station
         keeping in the sidecar and odometry in ``state``, a zero command walks back to its anchor."""
-        if self.station is not None and state.odometry is not None:
+        if state.odometry is not None and (self.station is not None or self.course is not None):
             odometry = np.asarray(state.odometry, dtype=np.float64)
-            command = self.station.update(command, odometry, np.asarray(self.recovery.left) > 0)
+            given = command
+            if self.course is not None:  # a moving command steered; a zero one passes through
+                command = self.course.update(given, odometry)
+            if self.station is not None:  # a zero command walked back; a moving one passes through
+                command = np.where(moving(given, self.mode)[:, None], command,
+                                   self.station.update(given, odometry, np.asarray(self.recovery.left) > 0))  # fmt: skip
         obs = self.observe(state, command)
         a = np.asarray(self.policy.act(obs), dtype=np.float64)
         ok: np.ndarray = np.asarray(np.isfinite(a).all(axis=1))

@@ -94,8 +94,10 @@ class LmoRobot:
     def start(self) -> EpisodeStart:
         self.ctl.reset()
         self.notice = None  # said by the robot loop at the start
-        if self.ctl.runner.station is not None and self.joints.read().odometry is None:
-            self.notice = "station keeping off: the robot's driver gives no odometry"
+        runner = self.ctl.runner
+        kept = [w for w, k in (("station", runner.station), ("course", runner.course)) if k is not None]
+        if kept and self.joints.read().odometry is None:
+            self.notice = f"{' and '.join(kept)} keeping off: the robot's driver gives no odometry"
         self.targets = self.robot.default_vector()
         self.targets[self.grippers] = self.grip_open
         self.joints.head_image(self.image_size)  # the first frame sets up the camera, before the loop
