@@ -103,3 +103,13 @@ def test_a_course_keeping_variant_of_the_shipped_controller_walks_straighter(tmp
     assert course["forward_backward"]["pos_err_mean"] < shipped["forward_backward"]["pos_err_mean"] - 0.1
     assert course["left_right"]["pos_err_mean"] < shipped["left_right"]["pos_err_mean"]
     assert course["forward_backward"]["yaw_err_mean"] < shipped["forward_backward"]["yaw_err_mean"]
+    # the docs figure, relabelled
+    figure = Path(__file__).resolve().parents[2] / "examples" / "accuracy_figure.py"
+    run = json.loads(p.stdout)["run_dir"]
+    fig = subprocess.run([sys.executable, str(figure), run, str(tmp_path / "t.png"), "--label", "lmo=x2-lmo, course"],
+                         capture_output=True, text=True)  # fmt: skip
+    assert fig.returncode == 0, fig.stderr
+    assert (tmp_path / "t.png").read_bytes()[:4] == b"\x89PNG"
+    fig = subprocess.run([sys.executable, str(figure), str(tmp_path), str(tmp_path / "u.png")], capture_output=True,
+                         text=True)  # fmt: skip
+    assert fig.returncode != 0 and "no traces.npz" in fig.stderr and not (tmp_path / "u.png").exists()
