@@ -26,9 +26,14 @@ def main() -> None:
     npz = args.run / "traces.npz"
     if not npz.is_file():
         sys.exit(f"error: {args.run}: no traces.npz (an eval-sim --metric accuracy run directory)")
-    labels = dict(x.split("=", 1) for x in args.label if "=" in x)
+    if bad := [x for x in args.label if "=" not in x]:
+        sys.exit(f"error: --label {bad[0]!r}: NAME=LABEL")
+    labels = dict(x.split("=", 1) for x in args.label)
     traces: dict[str, dict] = {}
     with np.load(npz) as d:
+        names = {key.split("__", 1)[0] for key in d.files}
+        if unknown := sorted(set(labels) - names):
+            sys.exit(f"error: --label {unknown[0]}: the run has {', '.join(sorted(names))}")
         for key in d.files:
             name, field = key.split("__", 1)
             traces.setdefault(labels.get(name, name), {})[field] = d[key]

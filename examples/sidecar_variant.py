@@ -77,6 +77,8 @@ def main() -> None:
     if (sk := json_arg(args.station_keeping, "--station-keeping")) is not None:
         change["station_keeping"] = sk
     if args.sweep_scale:
+        if min(args.sweep_scale) < 0:
+            fail(f"--sweep-scale {' '.join(f'{x:g}' for x in args.sweep_scale)}: factors of 0 or more")
         change["sweep_scale"] = list(args.sweep_scale)
     if not change:
         fail("nothing to change: give --preset, --course-keeping, --station-keeping or --sweep-scale")
@@ -112,9 +114,9 @@ def main() -> None:
 
         pol = ExportedPolicy(tmp)
         PolicyRunner(pol, registry.get(meta["robot"]), 1)
-    except ConfigError as e:
+    except (ConfigError, ValueError, TypeError) as e:  # a missing key, a limit out of order, a non-number
         shutil.rmtree(tmp)
-        fail(str(e))
+        fail(str(e) if isinstance(e, ConfigError) else f"{args.src}: a setting is not a number ({e})")
     tmp.rename(args.dst)
     print(json.dumps({"variant": str(args.dst), **change}))
 

@@ -95,6 +95,11 @@ def test_a_course_keeping_variant_of_the_shipped_controller_walks_straighter(tmp
     assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0
     assert "course_keeping needs" in bad.stderr
     assert not (tmp_path / "bad").exists() and not (tmp_path / "bad.tmp").exists()
+    nan = subprocess.run([sys.executable, str(script), "x2-lmo", str(tmp_path / "bad"), "--course-keeping",
+                          '{"start_m": "a", "stop_m": 0.03, "start_rad": 0.1, "stop_rad": 0.03}'], capture_output=True,
+                         text=True)  # fmt: skip
+    assert nan.returncode == 2 and "not a number" in nan.stderr and "Traceback" not in nan.stderr
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "bad.tmp").exists()
     p = run_cli("eval-sim", "--metric", "accuracy", "--policy", "x2-lmo", "--policy", str(var), "--trials", "2",
                 "--json", "--runs-root", str(tmp_path / "runs"))  # fmt: skip
     assert p.returncode == 0, p.stderr[-2000:]

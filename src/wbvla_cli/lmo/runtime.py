@@ -25,12 +25,16 @@ BASELINE_POSTURES = ("any", "squat")
 SQUAT_MARGIN_M = 0.02  # a commanded height this far below nominal is a squat
 
 
+def _still(mode: str) -> float:
+    """The largest |u| of an axis that asks for no motion: a flag below 0.5 (discrete), a velocity up to 1e-3."""
+    return 0.5 if mode == "discrete" else 1e-3
+
+
 def moving(command, mode: str):
     """(N,) bool: a command u_t (N, >=3, the policy's units) asks for motion: a flag on (discrete) or a
     velocity above 1e-3."""
-    still = 0.5 if mode == "discrete" else 1e-3
     xp = namespace(command)
-    return xp.any(xp.abs(command[:, :3]) > still, axis=1)
+    return xp.any(xp.abs(command[:, :3]) > _still(mode), axis=1)
 
 
 class RecoveryLatch:
@@ -318,9 +322,8 @@ class CourseKeeper:
 
     def update(self, command: np.ndarray, odometry: np.ndarray) -> np.ndarray:
         """(N, 4) command in the policy's units and (N, 3) odometry -> the command to execute (a copy)."""
-        still = 0.5 if self.mode == "discrete" else 1e-3
         c3 = np.asarray(command, dtype=np.float64)[:, :3]
-        key = np.where(np.abs(c3) > still, np.sign(c3), 0.0)
+        key = np.where(np.abs(c3) > _still(self.mode), np.sign(c3), 0.0)  # which axes move, and which way
         go = np.any(key != 0, axis=1)
         reanchor = self.fresh | np.any(key != self.key, axis=1) | ~go
         self.anchor[reanchor] = odometry[reanchor]
@@ -566,8 +569,9 @@ class PolicyRunner:
     def act(
         self, state: RobotState, command: np.ndarray, targets: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Write leg targets into ``targets`` (n, J); returns (targets, finite (n,) bool per env). With station
-        keeping in the sidecar and odometry in ``state``, a zero command walks back to its anchor."""
+        """Write leg targets into ``targets`` (n, J); returns (targets, finite (n,) bool per env). With odometry
+        in ``state``, the sidecar's station keeping walks a zero command back to its anchor and its course
+        keeping steers a moving one."""
         if state.odometry is not None and (self.station is not None or self.course is not None):
             odometry = np.asarray(state.odometry, dtype=np.float64)
             given = command
