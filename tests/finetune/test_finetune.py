@@ -339,3 +339,45 @@ def test_time_state_puts_the_robots_clock_in_s_t(demo_store, tmp_path):
                      str(demo_store), "--no-state", "--time-state")  # fmt: skip
     assert_one_line_error(p, "--time-state")
     assert not root.exists()
+
+
+@pytest.mark.slow
+def test_dagger_records_the_operator_while_the_learner_drives(demo_store, lora_run, tmp_path):
+    """collect-ego --dagger: every step labelled by the operator, executed by the learner in its blocks; with
+    the operator's share at 1 the store is the plain demonstrations', at 0 the learner drives throughout; the
+    DAgger episodes are kept by finetune whatever their outcome."""
+    from wbvla_cli.data.store import ClipStore
+
+    learner = lora_run["run_dir"]
+    args = ["collect-ego", "--synthetic", "teleop", "--task", "cart-pushing", "--episodes", "1", "--size", "64",
+            "--workers", "1", "--seed", "5", "--dagger", learner, "--json", "--quiet"]  # fmt: skip
+    all_op = json.loads(run_cli(*args, "--dagger-beta", "1", "--runs-root", str(tmp_path / "b1")).stdout)
+    all_le = json.loads(run_cli(*args, "--dagger-beta", "0", "--runs-root", str(tmp_path / "b0")).stdout)
+    with ClipStore(demo_store) as plain, ClipStore(all_op["store"]) as op, ClipStore(all_le["store"]) as le:
+        i = [int(plain.segment_attrs(k)["episode"]) for k in range(len(plain.clips))].index(0)
+        for key in ("loco_command", "arm_targets", "gripper"):  # the operator drove: the plain demonstration
+            assert np.array_equal(op.per_frame(0, key), plain.per_frame(i, key)), key
+        assert not op.per_frame(0, "driver").any() and le.per_frame(0, "driver").all()
+        a = le.segment_attrs(0)
+        assert a["dagger"] == learner and float(a["dagger_beta"]) == 0 and float(a["learner_share"]) == 1
+        # the joints follow what was executed (the learner's targets), the labels are the operator's: they lie
+        # further from the next measured joints than when the operator's own targets were executed
+        gap = {
+            n: float(np.abs(s.per_frame(0, "arm_joints")[1:] - s.per_frame(0, "arm_targets")[:-1]).mean())
+            for n, s in (("op", op), ("le", le))
+        }
+        assert gap["le"] > 2 * gap["op"], gap
+        plain_ok = sum(bool(plain.segment_attrs(k)["success"]) for k in range(len(plain.clips)))
+    ft = finetune_run(tmp_path / "ft", "--vla", "none", "--data", str(demo_store), all_le["store"])
+    man = json.loads((Path(ft["run_dir"]) / "manifest.json").read_text())
+    assert '"dagger_episodes": 1' in json.dumps(man) and f'"demos": {plain_ok + 1}' in json.dumps(man)
+    bad = ["collect-ego", "--synthetic", "teleop", "--task", "cart-pushing", "--episodes", "1", "--workers", "1",
+           "--runs-root", str(tmp_path / "x")]  # fmt: skip
+    p = run_cli_here(*bad, "--size", "64", "--dagger", str(Path(demo_store).parent))
+    assert_one_line_error(p, "--dagger", "collect-ego")  # a run of another stage
+    p = run_cli_here(*bad, "--size", "64", "--dagger", learner, "--dagger-beta", "1.5")
+    assert_one_line_error(p, "--dagger-beta")
+    assert_one_line_error(run_cli_here(*bad, "--size", "32", "--dagger", learner), "--dagger", "64px")
+    assert_one_line_error(run_cli_here("collect-ego", "--synthetic", "loco", "--dagger", learner, "--runs-root",
+                                       str(tmp_path / "x")), "--dagger")  # fmt: skip
+    assert not (tmp_path / "x").exists() or not any((tmp_path / "x").rglob("manifest.json"))

@@ -67,6 +67,19 @@ collect_ego = c.stage_command(
             "--loco-noise",
             "--synthetic teleop: chance per 0.8 s of a walk of a wrong flag executed, not recorded.",
         ),
+        Option(
+            "dagger",
+            "--dagger",
+            "--synthetic teleop: a finetune run that drives while the operator labels (DAgger).",
+        ),
+        Option(
+            "dagger_beta",
+            "--dagger-beta",
+            "--synthetic teleop --dagger: the operator's share of the driving.",
+        ),
+        Option(
+            "dagger_block_s", "--dagger-block", "--synthetic teleop --dagger: seconds per driver's block."
+        ),
         Option("agibot", "--agibot", "An AgiBot World root to import.", type=Path),
         Option(None, "--inspect", "Summarise a clip store (a store, or a collect-ego run).", type=Path),
         Option(None, "--out", "With --inspect: where to write the contact sheet PNG.", type=Path),

@@ -48,6 +48,9 @@ class CollectConfig:
     loco_noise: float = (
         0.0  # teleop: chance per 0.8 s of a walk of a wrong flag executed, not recorded (DART)
     )
+    dagger: str | None = None  # teleop: a finetune run that drives while the operator labels (DAgger)
+    dagger_beta: float = 0.5  # teleop with dagger: the share of blocks the operator drives
+    dagger_block_s: float = 2.0  # teleop with dagger: one driver's block, s
     agibot: str | None = None
     fps: float = 0.0  # 0: every source frame (synthetic: the generator's 15 fps)
     size: int = 128
@@ -79,6 +82,10 @@ class CollectConfig:
             raise ConfigError(f"--arm-noise must lie in [0, 0.5] rad (got {self.arm_noise})")
         if not 0.0 <= self.loco_noise <= 1.0:
             raise ConfigError(f"--loco-noise must lie in [0, 1] (got {self.loco_noise})")
+        if not 0.0 <= self.dagger_beta <= 1.0:
+            raise ConfigError(f"--dagger-beta must lie in [0, 1] (got {self.dagger_beta})")
+        if not 0.0 < self.dagger_block_s <= 60.0:
+            raise ConfigError(f"--dagger-block must lie in (0, 60] s (got {self.dagger_block_s})")
         if self.fps < 0:
             raise ConfigError("--fps must be >= 0 (0 keeps every frame)")
         if self.size < 0 or (0 < self.size < 16) or self.size > 2048:
@@ -402,12 +409,24 @@ class CollectStage(Stage[CollectConfig]):
                      if x is not None), None)  # fmt: skip
         if episodes is not None and clips is not None:
             raise ConfigError("give --episodes (teleop) or --clips (loco, mani), not both")
-        teleop_only = [g.get(k) for k in ("task", "variant", "executor", "arm_noise", "loco_noise")] + [
+        teleop_only = [
+            g.get(k)
+            for k in (
+                "task",
+                "variant",
+                "executor",
+                "arm_noise",
+                "loco_noise",
+                "dagger",
+                "dagger_beta",
+                "dagger_block_s",
+            )
+        ] + [  # fmt: skip
             episodes
         ]
         if synthetic != "teleop" and any(x is not None for x in teleop_only):
             raise ConfigError(
-                "--task, --episodes, --variant, --executor, --arm-noise and --loco-noise go with --synthetic teleop"
+                "--task, --episodes, --variant, --executor, --arm-noise, --loco-noise and --dagger* go with --synthetic teleop"
             )
         g["mode"] = mode
         g["clips"] = (

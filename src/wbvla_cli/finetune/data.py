@@ -56,6 +56,7 @@ class Demos:
     stores: list[str] = field(default_factory=list)
     fps: list[float] = field(default_factory=list)  # per clip: frames per second of its recording
     failed: int = 0  # demonstrations left out: the operator's own episode failed (a recorded failure)
+    dagger: int = 0  # DAgger episodes kept (a learner drove, the operator labelled), whatever their outcome
 
     def index(self, split: str) -> np.ndarray:
         """(N, 2) (clip, t) of every step of the clips of ``split``."""
@@ -106,7 +107,9 @@ def load(paths: list[str], grip_lead: int = 0) -> Demos:
             d.image_size = st.height
             for ci in clips:
                 a = st.segment_attrs(ci)
-                if not bool(a.get("success", True)):  # a failed demonstration teaches the failure
+                if a.get("dagger"):  # DAgger: the operator's labels hold whoever drove and however it ended
+                    d.dagger += 1
+                elif not bool(a.get("success", True)):  # a failed demonstration teaches the failure
                     d.failed += 1
                     continue
                 robot = str(a.get("robot", ""))

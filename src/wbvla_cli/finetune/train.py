@@ -238,7 +238,8 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
     write_artifacts(run, cfg, actor, peft_model, arch, meta, norm, demos, val, fitted.steps)
     return {"steps": fitted.steps, "val": val, "seconds": fitted.seconds, "parameters": total,
             "trainable_parameters": trainable, "train_steps": int(len(train_idx)), "val_steps": int(len(val_idx)),
-            "demos": len(demos.frames), "failed_demos_left_out": demos.failed, "tasks": sorted(set(demos.task))}  # fmt: skip
+            "demos": len(demos.frames), "failed_demos_left_out": demos.failed,
+            "dagger_episodes": demos.dagger, "tasks": sorted(set(demos.task))}  # fmt: skip
 
 
 def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: VlaArch, meta, norm,

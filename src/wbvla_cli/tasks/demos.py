@@ -15,10 +15,12 @@ gripper            (T, 2)      gripper closure commands, 0 open .. 1 closed
 loco_command       (T, 4)      s_x, s_y, s_psi in {-1, 0, 1} and h* (m)
 subgoal_flags      (T, 2)      uint8: subgoal 1 / 2 achieved before this step
 arm_joints         (T, 14)     measured arm joint positions (what the LAM and AgiBot tooling read)
+driver             (T,)        uint8, ``--dagger`` only: 1 where the learner's action was executed
 =================  ==========  ====================================================================
 
 and per episode (segment attributes): task, variant, seed, episode, success, per-subgoal results, the failure
-reason, the executor, the instruction.
+reason, the executor, the instruction; with ``--dagger RUN`` also the learner run, the operator's share
+(``dagger_beta``), the block length and the share of steps the learner drove (:mod:`wbvla_cli.tasks.dagger`).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import numpy as np
 from wbvla_cli.data import generators
 from wbvla_cli.data import primitives as P
 from wbvla_cli.data.store import SegmentData
+from wbvla_cli.errors import ConfigError
 
 GENERATOR = "teleop"
 GENERATOR_VERSION = 1
@@ -48,6 +51,9 @@ class TeleopConfig:
     size: int = 128
     arm_noise: float = 0.0  # rad: std of the arm-target noise executed (not recorded), DART
     loco_noise: float = 0.0  # chance per 0.8 s of a walk that a wrong flag is executed (not recorded), DART
+    dagger: str = ""  # a finetune run that drives while the operator labels (DAgger, tasks/dagger.py)
+    dagger_beta: float = 0.5  # with dagger: the share of blocks the operator drives
+    dagger_block_s: float = 2.0  # with dagger: the length of one driver's block, s
 
 
 class ArmNoise:
@@ -115,6 +121,11 @@ class TeleopGenerator:
         for t in self.tasks:
             tasks.check_variant(t, cfg.variant)
         self.robot = registry.get(cfg.robot)
+        self.learner = None
+        if cfg.dagger:
+            from wbvla_cli.tasks import policies
+
+            self.learner = policies.make(cfg.dagger, self.tasks[0], self.robot)
 
     def clip(self, index: int) -> SegmentData:
         from wbvla_cli.tasks import executors
@@ -129,6 +140,7 @@ class TeleopGenerator:
         world = TaskWorld(self.robot, layout)
         rows: dict[str, list] = {k: [] for k in ("frames", "joint_pos", "joint_vel", "base_quat", "stance_height",
                                                  "arm_targets", "gripper", "loco_command", "subgoal_flags", "arm_joints")}  # fmt: skip
+        mix = None
 
         def record(obs, arm, grip, cmd, flags) -> None:
             rows["frames"].append(obs.image)
@@ -154,19 +166,33 @@ class TeleopGenerator:
                 if cfg.loco_noise
                 else None
             )
-            result = run_episode(task, world, op, executors.make(cfg.executor, self.robot),
+            policy: Any = op
+            if self.learner is not None:
+                from wbvla_cli.tasks.dagger import MixedControl
+
+                mix = MixedControl(op, self.learner, cfg.dagger_beta, cfg.dagger_block_s,
+                                   np.random.default_rng([self.seed, episode, 3]), cfg.size)  # fmt: skip
+                policy = mix
+            result = run_episode(task, world, policy, executors.make(cfg.executor, self.robot),
                                  variant=cfg.variant, seed=self.seed, episode=episode, image_size=cfg.size,
-                                 recorder=record, perturb=noise, perturb_command=loco)  # fmt: skip
+                                 recorder=record, perturb=noise, perturb_command=loco,
+                                 executed=(lambda: mix.executed) if mix is not None else None)  # fmt: skip
         finally:
             world.close()
         n = len(rows["frames"])
-        per_frame = {
+        per_frame: dict[str, np.ndarray[Any, Any]] = {
             k: np.asarray(v, dtype=np.float32)
             for k, v in rows.items()
             if k not in ("frames", "subgoal_flags")
         }
         flags: np.ndarray[Any, Any] = np.asarray(rows["subgoal_flags"], dtype=np.uint8).reshape(n, 2)
         per_frame["subgoal_flags"] = flags
+        dagger: dict[str, Any] = {}
+        if mix is not None:  # per step: 1 where the learner's action was executed, 0 the operator's
+            per_frame["driver"] = np.asarray(mix.driver[:n], dtype=np.uint8).reshape(n)
+            dagger = {"dagger": str(cfg.dagger), "dagger_beta": float(cfg.dagger_beta),
+                      "dagger_block_s": float(cfg.dagger_block_s),
+                      "learner_share": float(per_frame["driver"].mean()) if n else 0.0}  # fmt: skip
         intr = self.robot.head_camera.intrinsics(cfg.size, cfg.size)
         return SegmentData(
             frames=np.asarray(rows["frames"], dtype=np.uint8),
@@ -185,6 +211,7 @@ class TeleopGenerator:
                 "executor": cfg.executor,
                 "arm_noise": float(cfg.arm_noise),
                 "loco_noise": float(cfg.loco_noise),
+                **dagger,
                 "episode": int(episode),
                 "success": bool(result.success),
                 "reason": result.reason,
@@ -228,7 +255,9 @@ def _generator(settings: dict[str, Any], seed: int) -> TeleopGenerator:
 
 def _settings(cfg) -> dict[str, Any]:
     return {"task": cfg.task, "variant": cfg.variant, "executor": cfg.executor, "robot": cfg.robot,
-            "size": cfg.size, "arm_noise": cfg.arm_noise, "loco_noise": cfg.loco_noise}  # fmt: skip
+            "size": cfg.size, "arm_noise": cfg.arm_noise, "loco_noise": cfg.loco_noise,
+            "dagger": str(cfg.dagger) if cfg.dagger else "", "dagger_beta": cfg.dagger_beta,
+            "dagger_block_s": cfg.dagger_block_s}  # fmt: skip
 
 
 def _check(cfg) -> None:
@@ -242,6 +271,22 @@ def _check(cfg) -> None:
     robot = registry.get(cfg.robot)
     check_robot(robot)
     executors.make(cfg.executor, robot)
+    if cfg.dagger:
+        from wbvla_cli.tasks import policies
+
+        if cfg.dagger in ("scripted",) or str(cfg.dagger).startswith(("python:", "zmq:")):
+            raise ConfigError(f"--dagger {cfg.dagger}: give a finetune run (the learner that drives)")
+        try:
+            size = policies.check(str(cfg.dagger), robot.name)
+        except ConfigError as e:
+            msg = str(e).replace(f"--policy {cfg.dagger}: ", "")
+            raise ConfigError(
+                f"--dagger {cfg.dagger}: {msg}" if not msg.startswith("unknown") else f"--dagger: {msg}"
+            ) from None
+        if size != cfg.size:
+            raise ConfigError(
+                f"--dagger {cfg.dagger}: the policy reads {size}px head images, --size is {cfg.size}"
+            )
 
 
 def _summarise(run, store) -> dict[str, Any]:

@@ -145,11 +145,14 @@ def run_episode(
     max_drop: float = MAX_DROP,
     perturb: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     perturb_command: Callable[[np.ndarray], np.ndarray] | None = None,
+    executed: Callable[[], WholeBodyAction | None] | None = None,
 ) -> EpisodeResult:
     """Run one episode to success, failure or the layout's time limit. ``perturb`` (arm targets -> arm
     targets, gripper closures -> arm targets) and ``perturb_command`` (locomotion command -> command) change
     what is executed after the action is recorded: demonstrations with injected noise, whose labels are the
-    operator's corrections (DART)."""
+    operator's corrections (DART). ``executed`` gives, after each recorded action, the action executed in its
+    place (DAgger: a learner's, :mod:`wbvla_cli.tasks.dagger`); one outside the action ranges is not executed
+    and the recorded one is."""
     executor.reset(world)
     privileged = bool(getattr(policy, "privileged", False))
     if privileged:
@@ -186,6 +189,13 @@ def run_episode(
             recorder(obs, arm, grip, cmd, flags.copy())
         if video is not None:
             video(world)
+        if executed is not None and (alt := executed()) is not None:
+            a2, g2, c2 = (
+                np.asarray(a, dtype=np.float64).ravel() for a in (alt.arm, alt.gripper, alt.command)
+            )
+            if check_action(world, a2, g2, c2, max_drop) == "":
+                arm, grip, cmd = a2, g2, c2.copy()
+                cmd[:3] = np.round(cmd[:3])
         if perturb is not None:
             arm = np.clip(perturb(arm, grip), world.q_lower[world.arms], world.q_upper[world.arms])
         if perturb_command is not None:
