@@ -375,6 +375,8 @@ def test_dagger_records_the_operator_while_the_learner_drives(demo_store, lora_r
            "--runs-root", str(tmp_path / "x")]  # fmt: skip
     p = run_cli_here(*bad, "--size", "64", "--dagger", str(Path(demo_store).parent))
     assert_one_line_error(p, "--dagger", "collect-ego")  # a run of another stage
+    p = run_cli_here(*bad, "--size", "64", "--dagger", str(tmp_path / "no-such-run"))
+    assert_one_line_error(p, "--dagger", "not a directory")
     p = run_cli_here(*bad, "--size", "64", "--dagger", learner, "--dagger-beta", "1.5")
     assert_one_line_error(p, "--dagger-beta")
     assert_one_line_error(run_cli_here(*bad, "--size", "32", "--dagger", learner), "--dagger", "64px")

@@ -272,16 +272,19 @@ def _check(cfg) -> None:
     check_robot(robot)
     executors.make(cfg.executor, robot)
     if cfg.dagger:
+        from pathlib import Path
+
         from wbvla_cli.tasks import policies
 
-        if cfg.dagger in ("scripted",) or str(cfg.dagger).startswith(("python:", "zmq:")):
-            raise ConfigError(f"--dagger {cfg.dagger}: give a finetune run (the learner that drives)")
+        if not Path(cfg.dagger).is_dir():
+            raise ConfigError(
+                f"--dagger {cfg.dagger}: not a directory (give a finetune run: the learner that drives)"
+            )
         try:
             size = policies.check(str(cfg.dagger), robot.name)
         except ConfigError as e:
-            msg = str(e).replace(f"--policy {cfg.dagger}: ", "")
             raise ConfigError(
-                f"--dagger {cfg.dagger}: {msg}" if not msg.startswith("unknown") else f"--dagger: {msg}"
+                f"--dagger {cfg.dagger}: {str(e).replace(f'--policy {cfg.dagger}: ', '')}"
             ) from None
         if size != cfg.size:
             raise ConfigError(
