@@ -409,21 +409,9 @@ class CollectStage(Stage[CollectConfig]):
                      if x is not None), None)  # fmt: skip
         if episodes is not None and clips is not None:
             raise ConfigError("give --episodes (teleop) or --clips (loco, mani), not both")
-        teleop_only = [
-            g.get(k)
-            for k in (
-                "task",
-                "variant",
-                "executor",
-                "arm_noise",
-                "loco_noise",
-                "dagger",
-                "dagger_beta",
-                "dagger_block_s",
-            )
-        ] + [  # fmt: skip
-            episodes
-        ]
+        teleop_keys = ("task", "variant", "executor", "arm_noise", "loco_noise", "dagger", "dagger_beta",
+                       "dagger_block_s")  # fmt: skip
+        teleop_only = [g.get(k) for k in teleop_keys] + [episodes]
         if synthetic != "teleop" and any(x is not None for x in teleop_only):
             raise ConfigError(
                 "--task, --episodes, --variant, --executor, --arm-noise, --loco-noise and --dagger* go with --synthetic teleop"

@@ -43,9 +43,6 @@ class MixedControl:
         self.executed: WholeBodyAction | None = None
         self.driver: list[int] = []  # per tick: 1 the learner drove, 0 the operator
 
-    def walking(self) -> bool:
-        return bool(self.operator.walking())
-
     def reset_privileged(self, world, executor) -> None:
         self.operator.reset_privileged(world, executor)
         self.learner.reset(episode_start(world, self.image_size))

@@ -280,12 +280,7 @@ def _check(cfg) -> None:
             raise ConfigError(
                 f"--dagger {cfg.dagger}: not a directory (give a finetune run: the learner that drives)"
             )
-        try:
-            size = policies.check(str(cfg.dagger), robot.name)
-        except ConfigError as e:
-            raise ConfigError(
-                f"--dagger {cfg.dagger}: {str(e).replace(f'--policy {cfg.dagger}: ', '')}"
-            ) from None
+        size = policies.check(str(cfg.dagger), robot.name, flag="--dagger")
         if size != cfg.size:
             raise ConfigError(
                 f"--dagger {cfg.dagger}: the policy reads {size}px head images, --size is {cfg.size}"

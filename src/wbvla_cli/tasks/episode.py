@@ -84,6 +84,13 @@ def check_action(
     return ""
 
 
+def _executable(arm, grip, cmd) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A checked action as the executor takes it: float64 vectors, the flags rounded to -1, 0, 1."""
+    arm, grip, cmd = (np.array(a, dtype=np.float64).ravel() for a in (arm, grip, cmd))
+    cmd[:3] = np.round(cmd[:3])
+    return arm, grip, cmd
+
+
 Recorder = Callable[[RobotObservation, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
 
@@ -182,20 +189,14 @@ def run_episode(
         reason = check_action(world, arm, grip, cmd, max_drop)
         if reason:
             break
-        arm, grip, cmd = (np.asarray(a, dtype=np.float64).ravel() for a in (arm, grip, cmd))
-        cmd = cmd.copy()
-        cmd[:3] = np.round(cmd[:3])
+        arm, grip, cmd = _executable(arm, grip, cmd)
         if recorder is not None:
             recorder(obs, arm, grip, cmd, flags.copy())
         if video is not None:
             video(world)
         if executed is not None and (alt := executed()) is not None:
-            a2, g2, c2 = (
-                np.asarray(a, dtype=np.float64).ravel() for a in (alt.arm, alt.gripper, alt.command)
-            )
-            if check_action(world, a2, g2, c2, max_drop) == "":
-                arm, grip, cmd = a2, g2, c2.copy()
-                cmd[:3] = np.round(cmd[:3])
+            if check_action(world, alt.arm, alt.gripper, alt.command, max_drop) == "":
+                arm, grip, cmd = _executable(alt.arm, alt.gripper, alt.command)
         if perturb is not None:
             arm = np.clip(perturb(arm, grip), world.q_lower[world.arms], world.q_upper[world.arms])
         if perturb_command is not None:

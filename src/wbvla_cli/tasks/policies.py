@@ -17,9 +17,9 @@ from wbvla_cli.errors import ConfigError
 POLICY_STAGES = ("finetune",)
 
 
-def check(spec: str, robot_name: str) -> int:
+def check(spec: str, robot_name: str, flag: str = "--policy") -> int:
     """Refuse a policy that cannot run on ``robot_name`` before anything starts; returns the head-image side
-    the policy reads (0: any)."""
+    the policy reads (0: any). ``flag``: the option the errors name (the policy given as what)."""
     if spec == "scripted" or spec.startswith("python:"):
         if spec.startswith("python:"):
             _factory(spec)
@@ -27,7 +27,7 @@ def check(spec: str, robot_name: str) -> int:
     if spec.startswith("zmq:"):  # a policy server: its handshake says what it drives
         meta = _remote_meta(spec)
         if meta["robot"] != robot_name:
-            raise ConfigError(f"--policy {spec}: serves a policy of robot '{meta['robot']}', the task suite runs "
+            raise ConfigError(f"{flag} {spec}: serves a policy of robot '{meta['robot']}', the task suite runs "
                               f"robot '{robot_name}'")  # fmt: skip
         return int(meta["image_size"])
     p = Path(spec)
@@ -38,7 +38,7 @@ def check(spec: str, robot_name: str) -> int:
             raise ConfigError(
                 f"unknown policy '{spec}'{suggest(spec, ('scripted',))}; policies: scripted, python:MODULE:FACTORY, a finetune run"
             )
-        raise ConfigError(f"--policy {spec}: not found")
+        raise ConfigError(f"{flag} {spec}: not found")
     from wbvla_cli.runs import RunInfo
 
     run = RunInfo.load(p)
@@ -47,11 +47,11 @@ def check(spec: str, robot_name: str) -> int:
         robot = robot.get("name")
     if robot is not None and str(robot) != robot_name:
         raise ConfigError(
-            f"--policy {p}: a policy of robot '{robot}', the task suite runs robot '{robot_name}'"
+            f"{flag} {p}: a policy of robot '{robot}', the task suite runs robot '{robot_name}'"
         )
     if run.stage not in POLICY_STAGES:
         raise ConfigError(
-            f"--policy {p}: a {run.stage} run, not a policy; task policies are scripted, "
+            f"{flag} {p}: a {run.stage} run, not a policy; task policies are scripted, "
             "python:MODULE:FACTORY or a finetune run"
         )
     import json
@@ -59,7 +59,7 @@ def check(spec: str, robot_name: str) -> int:
     meta = json.loads(run.artifact("policy.json").read_text())
     if meta.get("robot") != robot_name:
         raise ConfigError(
-            f"--policy {p}: a policy of robot '{meta.get('robot')}', the task suite runs robot '{robot_name}'"
+            f"{flag} {p}: a policy of robot '{meta.get('robot')}', the task suite runs robot '{robot_name}'"
         )
     return int(meta.get("image_size", 0))
 
