@@ -380,6 +380,7 @@ def test_dagger_records_the_operator_while_the_learner_drives(demo_store, lora_r
     p = run_cli_here(*bad, "--size", "64", "--dagger", learner, "--dagger-beta", "1.5")
     assert_one_line_error(p, "--dagger-beta")
     assert_one_line_error(run_cli_here(*bad, "--size", "32", "--dagger", learner), "--dagger", "64px")
+    assert_one_line_error(run_cli_here(*bad, "--dagger-beta", "0.3"), "--dagger-beta", "with --dagger")
     assert_one_line_error(run_cli_here("collect-ego", "--synthetic", "loco", "--dagger", learner, "--runs-root",
                                        str(tmp_path / "x")), "--dagger")  # fmt: skip
     assert not (tmp_path / "x").exists() or not any((tmp_path / "x").rglob("manifest.json"))

@@ -416,6 +416,12 @@ class CollectStage(Stage[CollectConfig]):
             raise ConfigError(
                 "--task, --episodes, --variant, --executor, --arm-noise, --loco-noise and --dagger* go with --synthetic teleop"
             )
+        if g.get("dagger") is None and (
+            g.get("dagger_beta") is not None or g.get("dagger_block_s") is not None
+        ):
+            raise ConfigError(
+                "--dagger-beta and --dagger-block go with --dagger RUN (the learner that drives)"
+            )
         g["mode"] = mode
         g["clips"] = (
             episodes if episodes is not None else (50 if synthetic == "teleop" and clips is None else clips)
