@@ -29,7 +29,12 @@ PRESETS = {
     "course": {
         "discrete": {"course_keeping": HEADING, "sweep_scale": [0.7, 0.7, 1.0]},
         "velocity": {"course_keeping": {**HEADING, "gain": 4.0}},
-    }
+    },
+    # the same heading, and the sweep at 0.7 only once the keeper is engaged: short steps keep the trained gait
+    "course-late": {
+        "discrete": {"course_keeping": {**HEADING, "engaged_sweep": [0.7, 0.7, 1.0]}},
+        "velocity": {"course_keeping": {**HEADING, "gain": 4.0}},
+    },
 }
 
 

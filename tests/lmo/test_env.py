@@ -575,6 +575,58 @@ def test_station_keeping_comes_from_the_sidecar_and_needs_odometry(tmp_path):
         PolicyRunner(ExportedPolicy(tmp_path / "sk"), robot, 1)
 
 
+def test_course_keepings_engaged_sweep_changes_the_gait_only_once_a_walk_has_been_held(tmp_path):
+    """``course_keeping.engaged_sweep`` scales the stepping reference's sweep where the keeper is engaged (the
+    command held ``engage_s``): the first steps of a walk, and any walk without odometry, keep the trained
+    gait; a malformed value is a one-line error."""
+    import json
+    import shutil
+
+    from wbvla_cli import reference_controllers
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.lmo.export import ExportedPolicy
+    from wbvla_cli.lmo.runtime import PolicyRunner, RobotState
+
+    src = reference_controllers.path("x2-lmo")
+    heading = {"start_m": 0.0, "stop_m": 0.03, "start_rad": 0.1, "stop_rad": 0.03, "engage_s": 0.1}
+    for name, sweep in (("trained", [1.0, 1.0, 1.0]), ("late", [0.0, 0.0, 1.0])):
+        shutil.copytree(src, tmp_path / name)
+        meta = json.loads((tmp_path / name / "policy.json").read_text())
+        meta["command_space"]["course_keeping"] = {**heading, "engaged_sweep": sweep}
+        (tmp_path / name / "policy.json").write_text(json.dumps(meta))
+    robot = registry.get("x2")
+    J = len(robot.actuated_joints)
+    q = robot.default_vector()[None]
+    fwd = np.array([[1.0, 0.0, 0.0, 0.74]])
+
+    def legs(name, odometry=True, steps=12):
+        runner = PolicyRunner(ExportedPolicy(tmp_path / name), robot, 1)
+        out = []
+        for k in range(steps):  # walking straight ahead, on course: the keeper steers nothing
+            st = RobotState(np.zeros((1, 3)), np.array([[0.0, 0.0, -1.0]]), q, np.zeros((1, J)),
+                            np.array([[0.02 * k, 0.0, 0.0]]) if odometry else None)  # fmt: skip
+            out.append(
+                runner.act(st, fwd, np.tile(robot.default_vector(), (1, 1)))[0][0, runner.act_idx].copy()
+            )
+        return np.array(out), runner
+
+    trained, _ = legs("trained")
+    late, runner = legs("late")
+    assert runner.course.engage == 5 and runner.course.engaged[0]
+    assert np.allclose(late[:5], trained[:5])  # not yet held 0.1 s: the trained sweep
+    assert not np.allclose(late[6:], trained[6:], atol=1e-4)  # held: the forward sweep off
+    blind, runner = legs("late", odometry=False)
+    assert np.allclose(blind, trained) and not runner.course.engaged.any()  # no odometry, no keeper
+    meta["command_space"]["course_keeping"] = {**heading, "engaged_sweep": [0.5, -1.0, 1.0]}
+    (tmp_path / "late" / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(ConfigError, match=r"engaged_sweep \[0.5, -1.0, 1.0\] is not 3 factors"):
+        PolicyRunner(ExportedPolicy(tmp_path / "late"), robot, 1)
+    meta["command_space"]["course_keeping"] = {**heading, "engaged_sweep": "fast"}
+    (tmp_path / "late" / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(ConfigError, match="engaged_sweep fast is not 3 factors"):
+        PolicyRunner(ExportedPolicy(tmp_path / "late"), robot, 1)
+
+
 def test_capture_step_steers_the_sweep_where_the_base_leans_only_while_recovering():
     from wbvla_cli.lmo.runtime import GaitReference, RecoveryLatch
     from wbvla_cli.robots import registry

@@ -278,11 +278,23 @@ class CourseKeeper:
     ``start`` 0: that kind of axis is not kept). The commanded axes pass through unchanged: the keeper
     steers, it does not set the pace. A zero command passes through (the station keeper's). A run-time
     setting (sidecar ``command_space.course_keeping``), not trained: the combined flags it sends are among
-    those trained (a fifth of Stage II's moving segments)."""
+    those trained (a fifth of Stage II's moving segments).
+
+    ``engaged_sweep`` (x, y, yaw factors): the stepping reference's sweep while the keeper is engaged (the
+    command held ``engage_steps``), so that a long walk gets a faster, straighter gait while short steps and
+    the first second of every walk keep the trained one (:attr:`engaged` says where)."""
 
     def __init__(self, n: int, start: tuple[float, float], stop: tuple[float, float], mode: str, cruise,
-                 spot: bool = True, gain: float = 2.0, engage_steps: int = 0):  # fmt: skip
+                 spot: bool = True, gain: float = 2.0, engage_steps: int = 0,
+                 engaged_sweep: tuple[float, ...] = (1.0, 1.0, 1.0)):  # fmt: skip
         self.spot, self.gain, self.engage = bool(spot), float(gain), int(engage_steps)
+        sweep = np.asarray(engaged_sweep, dtype=np.float64)
+        if sweep.shape != (3,) or not np.all(np.isfinite(sweep)) or np.any(sweep < 0):
+            raise ConfigError(
+                f"course keeping: engaged_sweep {np.asarray(engaged_sweep).tolist()} is not 3 factors of 0 or more"
+            )
+        self.engaged_sweep = sweep
+        self.engaged = np.zeros(n, dtype=bool)  # the command held engage_steps: the keeper steers
         (sm, sr), (pm, pr) = (float(x) for x in start), (float(x) for x in stop)
         if not ((sm == 0 or 0 < pm < sm) and (sr == 0 or 0 < pr < sr)) or sm == sr == 0:
             raise ConfigError(
@@ -302,6 +314,7 @@ class CourseKeeper:
         self.on[ids] = False
         self.fresh[ids] = True
         self.age[ids] = 0
+        self.engaged[ids] = False
 
     def error(self, odometry: np.ndarray, key: np.ndarray) -> np.ndarray:
         """(N, 3) what is to be undone, in the base frame (x ahead, y left in m, yaw in rad): the heading where
@@ -330,7 +343,8 @@ class CourseKeeper:
         self.key, self.fresh[:] = key, False
         self.age = np.where(reanchor, 0, self.age + 1)
         err = self.error(odometry, key)
-        free = (key == 0) & self.kept & (go & (self.age >= max(self.engage, 1)))[:, None]
+        self.engaged = go & (self.age >= max(self.engage, 1))
+        free = (key == 0) & self.kept & self.engaged[:, None]
         self.on = np.where(self.on, np.abs(err) > self.stop, np.abs(err) > self.start) & free
         if self.mode == "discrete":
             step = np.sign(err)
@@ -343,14 +357,18 @@ class CourseKeeper:
 
 def course_keeper(meta: dict, n: int) -> CourseKeeper | None:
     """The sidecar's course keeping (``command_space.course_keeping``: start_m, stop_m, start_rad, stop_rad;
-    spot, gain, engage_s), or None where it has none."""
+    spot, gain, engage_s, engaged_sweep), or None where it has none."""
     if (got := _keeper_block(meta, "course_keeping")) is None:
         return None
     ck, start, stop = got
     space = meta["command_space"]
     rate = float(meta.get("control_rate_hz", 50.0))
+    sweep = ck.get("engaged_sweep", (1.0, 1.0, 1.0))
+    if not isinstance(sweep, list | tuple) or not all(isinstance(x, int | float) for x in sweep):
+        raise ConfigError(f"course keeping: engaged_sweep {str(sweep)[:40]} is not 3 factors of 0 or more")
     return CourseKeeper(n, start, stop, space["mode"], space.get("cruise", CRUISE_SPEED), bool(ck.get("spot", True)),
-                        float(ck.get("gain", 2.0)), int(round(float(ck.get("engage_s", 0.0)) * rate)))  # fmt: skip
+                        float(ck.get("gain", 2.0)), int(round(float(ck.get("engage_s", 0.0)) * rate)),
+                        tuple(float(x) for x in sweep))  # fmt: skip
 
 
 class GaitReference:
@@ -589,5 +607,9 @@ class PolicyRunner:
         if self.gait_ref is not None:
             direction = self.gait_ref.direction(command, self.mode, self.sweep_speed)
             direction = self.recovery.steer(direction)
+            if self.course is not None:  # a long walk's own sweep (engaged only where odometry steered it)
+                direction = np.where(
+                    self.course.engaged[:, None], direction * self.course.engaged_sweep, direction
+                )
             targets[:, self.act_idx] += self.gait_ref(self.phase, self.stepping, direction)
         return targets, ok
