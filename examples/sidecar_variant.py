@@ -11,7 +11,9 @@ policy.pt). ``--course-keeping`` sets ``command_space.course_keeping`` (lmo/runt
 stepping reference's trained sweep (``gait_clock.sweep_rad``; the trained value is kept as
 ``sweep_rad_trained``). ``--preset course`` is the course-keeping variant measured in docs/model_card_x2.md
 ("Course keeping"): the heading of a walk held within 0.1 rad once the command has been held 1 s, and on the
-discrete controller the sweep at 0.7 of the trained one. The variant is checked by loading it as the runtime
+discrete controller the sweep at 0.7 of the trained one; ``--preset course-late`` the same heading with the
+sweep at 0.7 only once the keeper is engaged (``engaged_sweep``); ``--preset off`` (or ``--course-keeping
+'{}'``) no course keeping. The variant is checked by loading it as the runtime
 does; what was changed is recorded in its training.json under ``variant``.
 """
 
@@ -31,10 +33,13 @@ PRESETS = {
         "velocity": {"course_keeping": {**HEADING, "gain": 4.0}},
     },
     # the same heading, and the sweep at 0.7 only once the keeper is engaged: short steps keep the trained gait
+    # (x2-lmo's shipped setting since December 22)
     "course-late": {
         "discrete": {"course_keeping": {**HEADING, "engaged_sweep": [0.7, 0.7, 1.0]}},
         "velocity": {"course_keeping": {**HEADING, "gain": 4.0}},
     },
+    # no course keeping: the sidecar as it was trained (Table 4's rows)
+    "off": {"discrete": {"course_keeping": {}}, "velocity": {"course_keeping": {}}},
 }
 
 
@@ -88,8 +93,10 @@ def main() -> None:
     if not change:
         fail("nothing to change: give --preset, --course-keeping, --station-keeping or --sweep-scale")
 
-    if "course_keeping" in change:
+    if "course_keeping" in change:  # an empty one: none
         meta["command_space"]["course_keeping"] = dict(change["course_keeping"])
+        if not change["course_keeping"]:
+            del meta["command_space"]["course_keeping"]
     if "station_keeping" in change:
         meta["command_space"]["station_keeping"] = {**meta["command_space"].get("station_keeping", {}),
                                                     **change["station_keeping"]}  # fmt: skip

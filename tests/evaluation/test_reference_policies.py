@@ -41,6 +41,16 @@ def test_both_reference_controllers_ship_with_a_training_record():
         assert rec["run_time"]["command_space.station_keeping"] == keeper
         assert keeper["start_m"] == 0.2 and keeper["start_rad"] == 0.0  # the position kept, not the heading
         assert PolicyRunner(pol, registry.get("x2"), 1).station is not None
+        # course keeping on x2-lmo: the heading of a walk held once the command has been held 1 s, the sweep
+        # lowered from then on; x2-velocity's cost its task suite (docs/model_card_x2.md, Course keeping)
+        course = pol.meta["command_space"].get("course_keeping")
+        assert rec["run_time"].get("command_space.course_keeping") == course
+        if name == "x2-lmo":
+            assert course == {"start_m": 0.0, "stop_m": 0.03, "start_rad": 0.1, "stop_rad": 0.03, "engage_s": 1.0,
+                              "engaged_sweep": [0.7, 0.7, 1.0]}  # fmt: skip
+            assert PolicyRunner(pol, registry.get("x2"), 1).course is not None
+        else:
+            assert course is None
         assert sum(f.stat().st_size for f in path.iterdir()) < 5_000_000  # small files
     # both trained with the same budget, leg by leg
     a, b = (json.loads((P.resolve(n)[1] / "training.json").read_text()) for n in ("x2-lmo", "x2-velocity"))
@@ -73,10 +83,12 @@ def test_reference_controller_as_the_task_executor(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_course_keeping_variant_of_the_shipped_controller_walks_straighter(tmp_path):
-    """examples/sidecar_variant.py writes the same weights with course keeping and the run-time sweep (docs/
-    model_card_x2.md, Course keeping); the accuracy protocol scores it closer to the command than the shipped
-    sidecar. A bad setting is a one-line error and leaves no directory."""
+def test_the_shipped_course_keeping_walks_straighter_than_the_sidecar_without_it(tmp_path):
+    """examples/sidecar_variant.py writes the same weights with other run-time settings (docs/model_card_x2.md,
+    Course keeping): ``--preset off`` without course keeping, ``--preset course`` with the sweep lowered all
+    the time; the accuracy protocol scores the shipped sidecar (the heading kept, the sweep lowered once a walk
+    has been held 1 s) closer to the command than the one without. A bad setting is a one-line error and
+    leaves no directory."""
     import subprocess
     import sys
 
@@ -90,6 +102,12 @@ def test_a_course_keeping_variant_of_the_shipped_controller_walks_straighter(tmp
     assert clock["sweep_rad_trained"] == [0.12, 0.12, 0.075] and clock["sweep_rad"] == [0.084, 0.084, 0.075]
     assert json.loads((var / "training.json").read_text())["variant"]["of"] == "x2-lmo"
     assert PolicyRunner(ExportedPolicy(var), registry.get("x2"), 1).course.engage == 50
+    off = tmp_path / "x2-lmo-off"
+    p = subprocess.run([sys.executable, str(script), "x2-lmo", str(off), "--preset", "off"], capture_output=True,
+                       text=True)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert "course_keeping" not in json.loads((off / "policy.json").read_text())["command_space"]
+    assert PolicyRunner(ExportedPolicy(off), registry.get("x2"), 1).course is None
     bad = subprocess.run([sys.executable, str(script), "x2-lmo", str(tmp_path / "bad"), "--course-keeping",
                           '{"start_m": 0.1}'], capture_output=True, text=True)  # fmt: skip
     assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0
@@ -100,18 +118,18 @@ def test_a_course_keeping_variant_of_the_shipped_controller_walks_straighter(tmp
                          text=True)  # fmt: skip
     assert nan.returncode == 2 and "not a number" in nan.stderr and "Traceback" not in nan.stderr
     assert not (tmp_path / "bad").exists() and not (tmp_path / "bad.tmp").exists()
-    p = run_cli("eval-sim", "--metric", "accuracy", "--policy", "x2-lmo", "--policy", str(var), "--trials", "2",
+    p = run_cli("eval-sim", "--metric", "accuracy", "--policy", str(off), "--policy", "x2-lmo", "--trials", "2",
                 "--json", "--runs-root", str(tmp_path / "runs"))  # fmt: skip
     assert p.returncode == 0, p.stderr[-2000:]
-    shipped, course = json.loads(p.stdout)["policies"].values()
-    # 10 trials, seed 0: 0.41 -> 0.18 m forward/backward, 0.59 -> 0.42 m lateral, 0.21 -> 0.07 rad forward yaw
-    assert course["forward_backward"]["pos_err_mean"] < shipped["forward_backward"]["pos_err_mean"] - 0.1
-    assert course["left_right"]["pos_err_mean"] < shipped["left_right"]["pos_err_mean"]
-    assert course["forward_backward"]["yaw_err_mean"] < shipped["forward_backward"]["yaw_err_mean"]
+    without, shipped = json.loads(p.stdout)["policies"].values()
+    # 10 trials, seed 0: 0.41 -> 0.20 m forward/backward, 0.59 -> 0.42 m lateral, 0.21 -> 0.07 rad forward yaw
+    assert shipped["forward_backward"]["pos_err_mean"] < without["forward_backward"]["pos_err_mean"] - 0.1
+    assert shipped["left_right"]["pos_err_mean"] < without["left_right"]["pos_err_mean"]
+    assert shipped["forward_backward"]["yaw_err_mean"] < without["forward_backward"]["yaw_err_mean"]
     # the docs figure, relabelled
     figure = Path(__file__).resolve().parents[2] / "examples" / "accuracy_figure.py"
     run = json.loads(p.stdout)["run_dir"]
-    fig = subprocess.run([sys.executable, str(figure), run, str(tmp_path / "t.png"), "--label", "lmo=x2-lmo, course"],
+    fig = subprocess.run([sys.executable, str(figure), run, str(tmp_path / "t.png"), "--label", "lmo=x2-lmo, no course keeping"],
                          capture_output=True, text=True)  # fmt: skip
     assert fig.returncode == 0, fig.stderr
     assert (tmp_path / "t.png").read_bytes()[:4] == b"\x89PNG"

@@ -363,17 +363,18 @@ lr = LmoRobot(joints, robot, "x2-lmo", 64)
 start = lr.start()
 obs = lr.observe(with_image=True)
 assert obs.head_rgb.shape == (64, 64, 3) and start.stance_height == 0.7
-assert lr.notice == "station keeping off: the robot's driver gives no odometry"  # the sidecar keeps station
+# the shipped sidecar keeps station and course
+assert lr.notice == "station and course keeping off: the robot's driver gives no odometry", lr.notice
 import json, pathlib, shutil, tempfile
 from wbvla_cli import reference_controllers
-ck = pathlib.Path(tempfile.mkdtemp()) / "x2-lmo-course"  # a sidecar that also keeps its course
-shutil.copytree(reference_controllers.path("x2-lmo"), ck)
-meta = json.loads((ck / "policy.json").read_text())
-meta["command_space"]["course_keeping"] = {"start_m": 0.0, "stop_m": 0.03, "start_rad": 0.1, "stop_rad": 0.03}
-(ck / "policy.json").write_text(json.dumps(meta))
-both = LmoRobot(joints, robot, str(ck), 64)
-both.start()
-assert both.notice == "station and course keeping off: the robot's driver gives no odometry", both.notice
+sk = pathlib.Path(tempfile.mkdtemp()) / "x2-lmo-station"  # a sidecar that keeps station only
+shutil.copytree(reference_controllers.path("x2-lmo"), sk)
+meta = json.loads((sk / "policy.json").read_text())
+del meta["command_space"]["course_keeping"]
+(sk / "policy.json").write_text(json.dumps(meta))
+one = LmoRobot(joints, robot, str(sk), 64)
+one.start()
+assert one.notice == "station keeping off: the robot's driver gives no odometry", one.notice
 joints.written.clear()
 for _ in range(10):
     lr.apply(WholeBodyAction(start.arm_default, np.array([1.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.9])))
