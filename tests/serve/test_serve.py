@@ -321,6 +321,44 @@ def test_curve_encrypts_and_refuses_robots_whose_keys_are_not_authorized(policy,
         PolicyServer(policy, "tcp://127.0.0.1:0", curve=keys)
 
 
+def test_a_request_with_no_connection_to_send_on_times_out_instead_of_blocking():
+    """A DEALER holds no pipe while a CURVE handshake the server refused is torn down between retries; a send
+    then blocks. The client's send has the request's timeout, so the link raises TimeoutError (and renews its
+    socket) instead of wedging: here a socket that queues nothing before it connects, to a port nobody
+    listens on."""
+    import zmq
+
+    from wbvla_cli.serve.client import PolicyClient
+
+    probe = zmq.Context.instance().socket(zmq.ROUTER)
+    port = probe.bind_to_random_port("tcp://127.0.0.1")
+    probe.close(linger=0)  # a free port, nobody listening
+    c = PolicyClient(f"tcp://127.0.0.1:{port}", timeout_ms=300)
+    c.sock.close(linger=0)
+    c.sock = zmq.Context.instance().socket(zmq.DEALER)
+    c.sock.setsockopt(zmq.IMMEDIATE, 1)  # no pipe until a connection completes: send blocks
+    c.sock.setsockopt(zmq.LINGER, 0)
+    c.sock.connect(c.connect)
+    c._sndtimeo = -1
+    out: list = []
+
+    def ask():
+        t0 = time.monotonic()
+        try:
+            c.hello()
+        except TimeoutError as e:
+            out.append((str(e), time.monotonic() - t0))
+
+    t = threading.Thread(target=ask, daemon=True)
+    t.start()
+    t.join(timeout=5)
+    assert not t.is_alive(), "the request blocked in send"
+    ((msg, took),) = out
+    assert "no connection" in msg and "300 ms" in msg and 0.25 < took < 2.0
+    assert c.reconnects == 1 and not c.sock.getsockopt(zmq.IMMEDIATE)  # a fresh, ordinary socket
+    c.close()
+
+
 def test_the_robot_side_imports_without_torch_or_mujoco():
     code = ("import sys\nimport wbvla_cli.serve.robot, wbvla_cli.serve.client, wbvla_cli.serve.remote\n"
             "import wbvla_cli.serve.lmo_robot, wbvla_cli.serve.curve\n"

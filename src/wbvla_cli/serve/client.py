@@ -63,15 +63,32 @@ class PolicyClient:
 
             apply_client(s, self.curve)
         s.connect(self.connect)
-        self.sock, self._rcvtimeo = s, -1
+        self.sock, self._rcvtimeo, self._sndtimeo = s, -1, -1
 
     def request(self, msg: dict[str, Any], timeout_ms: int | None = None) -> dict[str, Any]:
-        """Send one request and wait for its reply; TimeoutError after the timeout (the socket is renewed)."""
+        """Send one request and wait for its reply; TimeoutError after the timeout (the socket is renewed).
+
+        The send has the same timeout: a DEALER with no connection to send on (a CURVE handshake the server
+        refused, torn down between retries) blocks in send, which would wedge the link for ever."""
         assert self.sock is not None
         rid = next(self.ids)
-        self.sock.send_multipart(wire.sign(self.encode({**msg, "id": rid}), self.secret), copy=False)
         limit_ms = wait_ms = self.timeout_ms if timeout_ms is None else int(timeout_ms)
         deadline = time.monotonic() + wait_ms / 1e3
+        if wait_ms != self._sndtimeo:
+            self.sock.setsockopt(zmq.SNDTIMEO, wait_ms)
+            self._sndtimeo = wait_ms
+        try:
+            self.sock.send_multipart(wire.sign(self.encode({**msg, "id": rid}), self.secret), copy=False)
+        except zmq.Again:
+            self.reconnects += 1
+            self._open()
+            raise TimeoutError(
+                f"no connection to {self.connect} took the request within {limit_ms} ms"
+            ) from None
+        if spent_ms := int(
+            (time.monotonic() - deadline) * 1e3 + limit_ms
+        ):  # a send that waited: less is left
+            wait_ms = max(1, limit_ms - spent_ms)
         while True:
             if wait_ms != self._rcvtimeo:  # a blocking receive with a timeout: no poller per request
                 self.sock.setsockopt(zmq.RCVTIMEO, wait_ms)
