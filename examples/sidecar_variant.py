@@ -94,9 +94,10 @@ def main() -> None:
         fail("nothing to change: give --preset, --course-keeping, --station-keeping or --sweep-scale")
 
     if "course_keeping" in change:  # an empty one: none
-        meta["command_space"]["course_keeping"] = dict(change["course_keeping"])
-        if not change["course_keeping"]:
-            del meta["command_space"]["course_keeping"]
+        if change["course_keeping"]:
+            meta["command_space"]["course_keeping"] = dict(change["course_keeping"])
+        else:
+            meta["command_space"].pop("course_keeping", None)
     if "station_keeping" in change:
         meta["command_space"]["station_keeping"] = {**meta["command_space"].get("station_keeping", {}),
                                                     **change["station_keeping"]}  # fmt: skip

@@ -286,12 +286,15 @@ class CourseKeeper:
 
     def __init__(self, n: int, start: tuple[float, float], stop: tuple[float, float], mode: str, cruise,
                  spot: bool = True, gain: float = 2.0, engage_steps: int = 0,
-                 engaged_sweep: tuple[float, ...] = (1.0, 1.0, 1.0)):  # fmt: skip
+                 engaged_sweep=(1.0, 1.0, 1.0)):  # fmt: skip
         self.spot, self.gain, self.engage = bool(spot), float(gain), int(engage_steps)
-        sweep = np.asarray(engaged_sweep, dtype=np.float64)
+        try:
+            sweep = np.asarray(engaged_sweep, dtype=np.float64)
+        except (TypeError, ValueError):  # a sidecar's string or map
+            sweep = np.empty(0)
         if sweep.shape != (3,) or not np.all(np.isfinite(sweep)) or np.any(sweep < 0):
             raise ConfigError(
-                f"course keeping: engaged_sweep {np.asarray(engaged_sweep).tolist()} is not 3 factors of 0 or more"
+                f"course keeping: engaged_sweep {str(engaged_sweep)[:40]} is not 3 factors of 0 or more"
             )
         self.engaged_sweep = sweep
         self.engaged = np.zeros(n, dtype=bool)  # the command held engage_steps: the keeper steers
@@ -363,12 +366,9 @@ def course_keeper(meta: dict, n: int) -> CourseKeeper | None:
     ck, start, stop = got
     space = meta["command_space"]
     rate = float(meta.get("control_rate_hz", 50.0))
-    sweep = ck.get("engaged_sweep", (1.0, 1.0, 1.0))
-    if not isinstance(sweep, list | tuple) or not all(isinstance(x, int | float) for x in sweep):
-        raise ConfigError(f"course keeping: engaged_sweep {str(sweep)[:40]} is not 3 factors of 0 or more")
     return CourseKeeper(n, start, stop, space["mode"], space.get("cruise", CRUISE_SPEED), bool(ck.get("spot", True)),
                         float(ck.get("gain", 2.0)), int(round(float(ck.get("engage_s", 0.0)) * rate)),
-                        tuple(float(x) for x in sweep))  # fmt: skip
+                        ck.get("engaged_sweep", (1.0, 1.0, 1.0)))  # fmt: skip
 
 
 class GaitReference:

@@ -73,7 +73,8 @@ class PolicyClient:
         assert self.sock is not None
         rid = next(self.ids)
         limit_ms = wait_ms = self.timeout_ms if timeout_ms is None else int(timeout_ms)
-        deadline = time.monotonic() + wait_ms / 1e3
+        t0 = time.monotonic()
+        deadline = t0 + wait_ms / 1e3
         if wait_ms != self._sndtimeo:
             self.sock.setsockopt(zmq.SNDTIMEO, wait_ms)
             self._sndtimeo = wait_ms
@@ -85,9 +86,7 @@ class PolicyClient:
             raise TimeoutError(
                 f"no connection to {self.connect} took the request within {limit_ms} ms"
             ) from None
-        if spent_ms := int(
-            (time.monotonic() - deadline) * 1e3 + limit_ms
-        ):  # a send that waited: less is left
+        if spent_ms := int((time.monotonic() - t0) * 1e3):  # a send that waited: less is left
             wait_ms = max(1, limit_ms - spent_ms)
         while True:
             if wait_ms != self._rcvtimeo:  # a blocking receive with a timeout: no poller per request
