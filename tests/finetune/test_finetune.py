@@ -341,6 +341,51 @@ def test_time_state_puts_the_robots_clock_in_s_t(demo_store, tmp_path):
     assert not root.exists()
 
 
+def test_the_conv_stem_gives_the_patch_grid_and_one_images_tokens_do_not_depend_on_the_batch():
+    """--stem conv: log2(patch) stride-2 convolutions reach the patch embedding's token grid; GroupNorm, not
+    BatchNorm, so a 10 Hz tick of one image gets exactly its row of a training batch; bad stems are refused."""
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.vla.config import check_stem
+    from wbvla_cli.vla.model import image_stem
+
+    torch.manual_seed(0)
+    x = torch.randn(3, 3, 64, 64)
+    for patch in (2, 8, 16):
+        conv, flat = image_stem("conv", patch, 32), image_stem("patch", patch, 32)
+        assert conv(x).shape == flat(x).shape == (3, 32, 64 // patch, 64 // patch)
+        assert (
+            sum(isinstance(m, torch.nn.Conv2d) and m.stride == (2, 2) for m in conv.modules())
+            == patch.bit_length() - 1
+        )
+        torch.testing.assert_close(conv(x[1:2]), conv(x)[1:2])
+    for kind, patch, fragment in (
+        ("conv", 12, "power of two"),
+        ("conv", 1, "power of two"),
+        ("cnn", 16, "--stem"),
+    ):
+        with pytest.raises(ConfigError, match=fragment):
+            check_stem(kind, patch)
+
+
+def test_a_conv_stem_policy_records_its_stem_and_reloads(demo_store, vla_run, tmp_path):
+    from wbvla_cli.finetune.train import load_policy
+
+    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                       "--heads", "2", "--stem", "conv")  # fmt: skip
+    meta = json.loads((Path(run["run_dir"]) / "policy.json").read_text())
+    assert meta["arch"]["stem"] == "conv" and meta["arch"]["patch"] == 16
+    actor, _, _ = load_policy(run["run_dir"])
+    assert isinstance(
+        actor.vla.patch, torch.nn.Sequential
+    )  # the stem rebuilt from the sidecar, not a patchify
+    root = tmp_path / "bad"
+    base = ["finetune", "--runs-root", str(root), "--steps", "2", "--data", str(demo_store)]
+    assert_one_line_error(run_cli_here(*base, "--vla", "none", "--stem", "conv", "--patch", "12"), "--patch")
+    assert_one_line_error(run_cli_here(*base, "--vla", "none", "--stem", "vit"), "--stem")
+    assert_one_line_error(run_cli_here(*base, "--vla", vla_run, "--stem", "conv"), "pretrain-vla --stem")
+    assert not root.exists()
+
+
 @pytest.mark.slow
 def test_dagger_records_the_operator_while_the_learner_drives(demo_store, lora_run, tmp_path):
     """collect-ego --dagger: every step labelled by the operator, executed by the learner in its blocks; with

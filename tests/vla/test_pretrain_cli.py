@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from tests.conftest import assert_one_line_error, one_and_two_processes, run_cli, run_cli_here
 
@@ -125,10 +126,15 @@ def test_mani_only_and_shared_variants(lams, loco_store, mani_store, tmp_path):
     assert PretrainVlaConfig(lam_mani="m").heads_wanted() == ("mani",)
     assert PretrainVlaConfig(lam_shared="s").heads_wanted() == ("shared",)
     p = run_cli_here("pretrain-vla", "--lam-mani", lams["mani"], "--data", str(mani_store), "--steps", "2", *VLA,
-                     "--no-language-only", "--runs-root", str(tmp_path), "--json", "--quiet")  # fmt: skip
+                     "--no-language-only", "--stem", "conv", "--runs-root", str(tmp_path), "--json",
+                     "--quiet")  # fmt: skip
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
     assert set(out["heads"]) == {"mani"} and out["heads"]["mani"]["language_only"] is None
+    from wbvla_cli.vla.train import load_vla
+
+    vla, _, meta = load_vla(out["run_dir"])  # the convolutional stem, recorded and rebuilt
+    assert vla.arch.stem == "conv" and isinstance(vla.patch, torch.nn.Sequential)
 
 
 def test_bad_input_is_one_line_and_leaves_no_run(lams, loco_store, mani_store, tmp_path):
@@ -155,6 +161,8 @@ def test_bad_input_is_one_line_and_leaves_no_run(lams, loco_store, mani_store, t
                                        "--weight", "elsewhere=2"), "no --data store")  # fmt: skip
     assert_one_line_error(run_cli_here(*base, "--lam-mani", lams["mani"], "--data", str(mani_store),
                                        "--fraction", "half"), "STORE=NUMBER")  # fmt: skip
+    assert_one_line_error(run_cli_here(*base, "--lam-mani", lams["mani"], "--data", str(mani_store),
+                                       "--stem", "conv", "--patch", "6"), "power of two")  # fmt: skip
     assert not root.exists() or not any(root.rglob("manifest.json"))
 
 

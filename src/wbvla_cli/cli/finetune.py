@@ -59,6 +59,8 @@ finetune = stage_command(
         Option("width", "--width", "--vla none: transformer width."),
         Option("depth", "--depth", "--vla none: transformer blocks."),
         Option("heads", "--heads", "--vla none: attention heads."),
+        Option("patch", "--patch", "--vla none: image patch side."),
+        Option("stem", "--stem", "--vla none: patch (ViT patch embedding) or conv (a convolutional stem)."),
         Option("amp", "--amp", "auto (bf16 on CUDA), bf16 or off."),
         Option("threads", "--threads", "torch threads per process."),
         Option("checkpoint_every", "--checkpoint-every", "Steps between checkpoints."),

@@ -54,6 +54,9 @@ pretrain_vla = stage_command(
         Option("depth", "--depth", "Transformer blocks."),
         Option("heads", "--heads", "Attention heads."),
         Option("patch", "--patch", "Image patch side."),
+        Option(
+            "stem", "--stem", "patch (a ViT patch embedding) or conv (a convolutional stem to the same grid)."
+        ),
         Option("amp", "--amp", "auto (bf16 on CUDA), bf16 or off."),
         Option("threads", "--threads", "torch threads per process."),
         Option("checkpoint_every", "--checkpoint-every", "Steps between checkpoints."),

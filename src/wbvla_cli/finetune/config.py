@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from wbvla_cli.errors import ConfigError
 from wbvla_cli.training.schedule import LoopConfig, loop_from
+from wbvla_cli.vla.config import check_stem
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,7 @@ class FinetuneConfig:
     depth: int = 4
     heads: int = 4
     patch: int = 16
+    stem: str = "patch"  # patch: a ViT patch embedding | conv: a convolutional stem (vla/model.py)
     max_text: int = 16
     vocab_size: int = 512
     batch_size: int = 32
@@ -71,6 +73,12 @@ class FinetuneConfig:
         for name in ("chunk", "steps", "batch_size", "decoder_width", "width", "depth", "heads", "patch"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"--{name.replace('_', '-')} must be at least 1")
+        if self.from_scratch:
+            check_stem(self.stem, self.patch)
+        elif self.stem != "patch":
+            raise ConfigError(
+                "--stem shapes the VLA of --vla none; a pretrained VLA keeps its own (pretrain-vla --stem)"
+            )
         if self.lora_rank < 0:
             raise ConfigError("--lora-rank must be >= 0 (0: full finetuning)")
         if not 0 <= self.grip_lead <= 10:

@@ -172,7 +172,7 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
         tok_path = run_path / "tokenizer.json"
         tokenizer = (InstructionTokenizer.load(tok_path, cfg.max_text) if tok_path.is_file()
                      else InstructionTokenizer.train(demos.instruction, cfg.vocab_size, cfg.max_text))  # fmt: skip
-        arch = VlaArch(image_size=demos.image_size, patch=cfg.patch, width=cfg.width, depth=cfg.depth,
+        arch = VlaArch(image_size=demos.image_size, patch=cfg.patch, stem=cfg.stem, width=cfg.width, depth=cfg.depth,
                        heads=cfg.heads, vocab=tokenizer.vocab_size, max_text=cfg.max_text, pad_id=tokenizer.pad_id,
                        head_tokens=DEFAULT_HEADS)  # fmt: skip
         torch.manual_seed(cfg.seed)

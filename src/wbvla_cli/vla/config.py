@@ -23,6 +23,18 @@ def parse_store_values(items: tuple[str, ...], what: str) -> dict[str, float]:
     return out
 
 
+STEMS = ("patch", "conv")
+
+
+def check_stem(kind: str, patch: int) -> None:
+    """A one-line ConfigError for a stem this module cannot build."""
+    if kind not in STEMS:
+        raise ConfigError(f"--stem must be one of {', '.join(STEMS)} (got {kind!r})")
+    if kind == "conv" and (patch < 2 or patch & (patch - 1)):
+        raise ConfigError(f"--stem conv halves the image per layer: --patch must be a power of two >= 2 "
+                          f"(got {patch})")  # fmt: skip
+
+
 @dataclass(frozen=True)
 class PretrainVlaConfig:
     lam_loco: str | None = None  # train-lam run of kind loco
@@ -35,6 +47,7 @@ class PretrainVlaConfig:
     backbone: str = "scratch"  # scratch: a small ViT + instruction tokens + latent queries | hf: a local VLM
     backbone_path: str | None = None  # --backbone hf: a local Hugging Face VLM directory (never downloaded)
     patch: int = 16
+    stem: str = "patch"  # patch: a ViT patch embedding | conv: a convolutional stem (vla/model.py)
     width: int = 192
     depth: int = 4
     heads: int = 4
@@ -103,6 +116,9 @@ class PretrainVlaConfig:
                 raise ConfigError(f"--{name.replace('_', '-')} must be at least 1")
         if self.width % self.heads:
             raise ConfigError("--width must be a multiple of --heads")
+        if self.backbone == "hf" and self.stem != "patch":
+            raise ConfigError("--stem shapes the scratch backbone; --backbone hf brings its own vision tower")
+        check_stem(self.stem, self.patch)
         if self.vocab_size < 8:
             raise ConfigError("--vocab-size must be at least 8")
         if self.lr <= 0:

@@ -4,7 +4,10 @@ Tokens, in one pre-norm transformer trunk (width D)::
 
     [ image patches (N) | instruction tokens (L) | latent queries: c_mani (T_m), c_loco (T_l) ]
 
-Image patches come from a strided convolution (a ViT patch embedding) of the standardised frame; instruction
+Image patches come from a strided convolution (a ViT patch embedding) of the standardised frame, or with
+``stem="conv"`` from a stack of 3x3 stride-2 convolutions to the same grid (Xiao et al., "Early convolutions
+help transformers see better", NeurIPS 2021: a convolutional stem in place of the patchify layer makes a ViT
+trained from scratch on little data more accurate and its optimisation steadier); instruction
 tokens from an embedding of the word-level ids; each latent query is a learned vector per code position.
 Every position has a learned position embedding and a type embedding (image, text, query). Padding tokens are
 masked out of attention. A linear head per action reads its queries and gives logits over its LAM's codebook.
@@ -16,11 +19,14 @@ forcing in training, greedy at inference) and masks later queries, as UniVLA dec
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from wbvla_cli.vla.config import check_stem
 
 IMAGE, TEXT, QUERY = 0, 1, 2
 
@@ -37,6 +43,7 @@ class VlaArch:
     pad_id: int
     head_tokens: tuple[tuple[str, int, int], ...]  # (head name, code positions, codebook size)
     decoding: str = "joint"
+    stem: str = "patch"  # patch: one strided convolution | conv: log2(patch) 3x3 stride-2 convolutions
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -44,6 +51,24 @@ class VlaArch:
     @classmethod
     def from_json(cls, d: dict) -> VlaArch:
         return cls(**{**d, "head_tokens": tuple(tuple(h) for h in d["head_tokens"])})
+
+
+def image_stem(kind: str, patch: int, width: int) -> nn.Module:
+    """(B, 3, H, W) -> (B, width, H / patch, W / patch): a ViT patch embedding, or a convolutional stem of
+    log2(patch) 3x3 stride-2 convolutions (channels doubling to ``width``, GroupNorm, GELU) and a 1x1
+    projection. GroupNorm rather than BatchNorm: the same function in training and at a 10 Hz tick of one image."""
+    if kind == "patch":
+        return nn.Conv2d(3, width, patch, patch)
+    check_stem(kind, patch)
+    n = patch.bit_length() - 1
+    layers: list[nn.Module] = []
+    c_in = 3
+    for i in range(n):
+        c = max(8, width >> (n - 1 - i))
+        layers += [nn.Conv2d(c_in, c, 3, 2, 1, bias=False), nn.GroupNorm(math.gcd(c, 8), c), nn.GELU()]
+        c_in = c
+    layers.append(nn.Conv2d(c_in, width, 1))
+    return nn.Sequential(*layers)
 
 
 class LatentVLA(nn.Module):
@@ -58,7 +83,7 @@ class LatentVLA(nn.Module):
         self.grid = arch.image_size // arch.patch
         n_img = self.grid * self.grid
         self.n_query = sum(t for _, t, _ in arch.head_tokens)
-        self.patch = nn.Conv2d(3, D, arch.patch, arch.patch)
+        self.patch = image_stem(arch.stem, arch.patch, D)
         self.text = nn.Embedding(arch.vocab, D)
         self.query = nn.Parameter(torch.randn(1, self.n_query, D) * 0.02)
         self.pos = nn.Parameter(torch.randn(1, n_img + arch.max_text + self.n_query, D) * 0.02)

@@ -173,7 +173,7 @@ def train(run, run_path: Path, cfg: PretrainVlaConfig, ui, resumed: bool, prep: 
         if dist.is_main and not tok_path.is_file():
             with run.artifact("tokenizer.json") as tmp:
                 tokenizer.save(tmp)
-        arch = VlaArch(image_size=stores[0].height, patch=cfg.patch, width=cfg.width, depth=cfg.depth,
+        arch = VlaArch(image_size=stores[0].height, patch=cfg.patch, stem=cfg.stem, width=cfg.width, depth=cfg.depth,
                        heads=cfg.heads, vocab=tokenizer.vocab_size, max_text=cfg.max_text, pad_id=tokenizer.pad_id,
                        head_tokens=head_tokens, decoding=cfg.decoding_used())  # fmt: skip
         model = Pair(lambda: LatentVLA(arch), cfg.language_only)  # type: ignore[arg-type]
