@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 
-def default_policy():
+def default_policy(stem: str = "patch"):
     from wbvla_cli.contracts import ARM_DOF
     from wbvla_cli.finetune import model as M
     from wbvla_cli.finetune.config import FinetuneConfig
@@ -31,11 +31,11 @@ def default_policy():
     from wbvla_cli.vla.model import LatentVLA, VlaArch
     from wbvla_cli.vla.tokenizer import InstructionTokenizer
 
-    c = FinetuneConfig()
+    c = FinetuneConfig(stem=stem)
     tok = InstructionTokenizer.train(
         ["pick up the snack bag and place it in the basket"], c.vocab_size, c.max_text
     )
-    arch = VlaArch(image_size=128, patch=c.patch, width=c.width, depth=c.depth, heads=c.heads,
+    arch = VlaArch(image_size=128, patch=c.patch, stem=c.stem, width=c.width, depth=c.depth, heads=c.heads,
                    vocab=tok.vocab_size, max_text=c.max_text, pad_id=tok.pad_id, head_tokens=DEFAULT_HEADS)  # fmt: skip
     actor = M.Actor(LatentVLA(arch), M.ActionDecoder(c.width, c.decoder_width, c.chunk, True)).eval()
     robot = registry.get("x2")
@@ -53,6 +53,12 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policy", default=None, help="a finetune run (default: the default architecture)")
+    ap.add_argument(
+        "--stem",
+        default="patch",
+        choices=("patch", "conv"),
+        help="without --policy: the image stem (patch or conv)",
+    )
     ap.add_argument("--ticks", type=int, default=200)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", action="store_true")
@@ -62,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         pol = FinetunedPolicy.load(args.policy)
         params = sum(p.numel() for p in pol.actor.parameters())
     else:
-        pol, params = default_policy()
+        pol, params = default_policy(args.stem)
     robot, size = pol.robot, pol.image_size
     n = len(robot.actuated_joints)
     pol.reset(EpisodeStart("pick up the snack bag and place it in the basket", robot.name, tuple(robot.arms),
@@ -78,7 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         if i >= 10:  # warm-up ticks left out
             times.append(time.perf_counter() - t0)
     ms = np.asarray(times) * 1e3
-    out = {"policy": args.policy or "default architecture, random weights", "parameters": int(params),
+    stem = pol.actor.vla.arch.stem
+    name = args.policy or f"default architecture ({stem} stem), random weights"
+    out = {"policy": name, "stem": stem, "parameters": int(params),
            "image_size": size, "chunk": pol.chunk, "threads": args.threads, "ticks": args.ticks,
            "p50_ms": round(float(np.percentile(ms, 50)), 2), "p99_ms": round(float(np.percentile(ms, 99)), 2),
            "max_ms": round(float(ms.max()), 2), "target_p99_ms": 100.0}  # fmt: skip
