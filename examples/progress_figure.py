@@ -21,7 +21,7 @@ COLOURS = ("#d9d9d9", "#fdae6b", "#fd8d3c", "#74c476", "#238b45", "#9e9ac8")
 
 def episode_class(ep: dict) -> str:
     done = [s["success"] for s in ep["subgoals"].values()]
-    if all(done):
+    if done and all(done):
         return "both subgoals"
     if done and done[0]:
         return "first subgoal"
@@ -54,8 +54,8 @@ def main(argv: list[str]) -> int:
     import matplotlib.pyplot as plt
 
     tasks = sorted(counts)
-    fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 3.6), sharey=True)
-    for ax, task in zip(axes if len(tasks) > 1 else [axes], tasks, strict=True):
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 3.6), sharey=True, squeeze=False)
+    for ax, task in zip(axes[0], tasks, strict=True):
         for i, label in enumerate(labels):
             c = counts[task][label]
             total, bottom = sum(c.values()) or 1, 0.0
@@ -66,8 +66,7 @@ def main(argv: list[str]) -> int:
                 bottom += share
         ax.set_xticks(range(len(labels)), labels, rotation=20)
         ax.set_title(task)
-    axes_list = list(axes) if len(tasks) > 1 else [axes]
-    axes_list[0].set_ylabel("share of episodes")
+    axes[0, 0].set_ylabel("share of episodes")
     fig.legend(loc="lower center", ncol=len(CLASSES), fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     fig.savefig(argv[0], dpi=110)
