@@ -189,12 +189,11 @@ def main(argv: list[str] | None = None) -> int:
             for s in (2, 3, 4)
         },
     }
-    text = json.dumps(out, indent=1)
     if a.out:
-        tmp = a.out.with_name(a.out.name + ".tmp")
-        tmp.write_text(text + "\n")
-        tmp.replace(a.out)
-    print(text)
+        from wbvla_cli.fsutil import write_json
+
+        write_json(a.out, out)  # a temporary name, renamed at the end
+    print(json.dumps(out, indent=1))
     return 0
 
 

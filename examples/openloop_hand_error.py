@@ -110,12 +110,11 @@ def main(argv: list[str] | None = None) -> int:
     except WbvlaError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    text = json.dumps(res, indent=1)
     if a.out:
-        tmp = a.out.with_name(a.out.name + ".tmp")
-        tmp.write_text(text + "\n")
-        tmp.replace(a.out)
-    print(text)
+        from wbvla_cli.fsutil import write_json
+
+        write_json(a.out, res)  # a temporary name, renamed at the end
+    print(json.dumps(res, indent=1))
     return 0
 
 

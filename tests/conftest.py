@@ -15,6 +15,17 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 REPO = Path(__file__).resolve().parents[1]
 
 
+def load_example(name: str):
+    """A script of examples/ as a module (its functions tested in process)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "examples" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def run_cli(
     *args: str, cwd: Path | None = None, timeout: float = 300, check: bool = False
 ) -> subprocess.CompletedProcess:

@@ -4,22 +4,20 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from tests.conftest import load_example
+
 SCRIPT = Path(__file__).resolve().parents[2] / "examples" / "coms_floor.py"
 
 
 @pytest.fixture(scope="module")
 def floor():
-    spec = importlib.util.spec_from_file_location("coms_floor", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_example("coms_floor")
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,6 @@ compared with the recorded ones where it matters for a grasp, at the hands (docs
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -12,15 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.conftest import load_example
+
 SCRIPT = Path(__file__).resolve().parents[2] / "examples" / "openloop_hand_error.py"
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("openloop_hand_error", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_example("openloop_hand_error")
 
 
 def test_a_left_arm_joint_moves_the_left_hand_alone(script):
