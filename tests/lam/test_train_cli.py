@@ -187,6 +187,8 @@ def test_ddp_with_gloo_matches_one_process(loco_store, tmp_path):
         str(loco_store),
         "--steps",
         "6",
+        "--minutes",
+        "30",  # not reached; the budget's clock is broadcast from rank 0 every step (the schedule reads it)
         *TINY,
         "--json",
         "--quiet",

@@ -10,7 +10,7 @@ from wbvla_cli.cli.common import UI, Common
 from wbvla_cli.runs import Run, latest_checkpoint
 from wbvla_cli.training.distributed import DistContext, init_distributed
 from wbvla_cli.training.loop import NanLoss, StepOutput, adamw, fit
-from wbvla_cli.training.schedule import LoopConfig, lr_at
+from wbvla_cli.training.schedule import LoopConfig, decay_position, lr_at
 
 
 class Regression:
@@ -59,6 +59,38 @@ def test_schedule_warms_up_then_decays_to_its_floor():
     assert lr_at(100, loop) == pytest.approx(0.1) and lr_at(500, loop) == pytest.approx(0.1)
 
 
+def test_a_budget_further_along_than_the_steps_moves_the_decay_and_inverts():
+    loop = LoopConfig(steps=100, lr=1.0, warmup_steps=10, min_lr_ratio=0.1)
+    assert lr_at(20, loop, 1.0) == pytest.approx(0.1)  # the budget spent: the floor, whatever the steps
+    assert lr_at(20, loop, 0.5) == pytest.approx(0.55)
+    assert lr_at(55, loop, 0.2) == pytest.approx(0.55)  # the steps further along win
+    assert lr_at(5, loop, 1.0) == pytest.approx(0.6)  # warmup is by steps alone
+    for step in (10, 30, 55, 90, 100):
+        u = (step - 10) / 90
+        assert decay_position(lr_at(step, loop), loop) == pytest.approx(u, abs=1e-6)
+
+
+def _lrs(run):
+    return [m["lr"] for m in run.read_metrics() if "lr" in m]
+
+
+def test_a_budget_ends_the_decay_and_a_resume_goes_on_from_it(tmp_path):
+    # --steps far beyond what the budget reaches: the cosine must still reach its floor when the budget ends
+    loop = LoopConfig(steps=1_000_000, lr=0.01, warmup_steps=5, min_lr_ratio=0.1, minutes=0.01, log_every=1,
+                      val_every=10**9, checkpoint_every=10**9)  # fmt: skip
+    run = Run.create(tmp_path, "toy", "decay", {})
+    got = _fit(Regression(), loop, run)
+    lrs = _lrs(run)
+    assert 50 < got.steps < 1_000_000 and len(lrs) == got.steps
+    assert lrs[5] == pytest.approx(0.01, rel=0.05)  # the peak right after warmup
+    assert all(b <= a + 1e-12 for a, b in zip(lrs[5:], lrs[6:], strict=False))  # then only down
+    assert lrs[-1] < 0.01 * 0.15  # at the floor (0.001) when the budget ended
+    # resumed under a new budget, it goes on from that rate instead of jumping back to the steps' (the peak)
+    got2 = _fit(Regression(), loop, run, resumed=True)
+    again = _lrs(run)[got.steps :]
+    assert got2.start == got.steps and again[0] < 0.01 * 0.15
+
+
 def test_fit_learns_checkpoints_and_resumes_where_it_stopped(tmp_path):
     loop = LoopConfig(steps=60, lr=0.3, warmup_steps=5, log_every=5, val_every=20, checkpoint_every=20)
     run = Run.create(tmp_path, "toy", "a", {})
@@ -96,7 +128,7 @@ def test_budget_stops_at_once_and_keeps_the_step(tmp_path):
 def test_process_group_places_collectives_on_this_process_gpu():
     single = DistContext()
     x = torch.ones(3)
-    assert single.all_reduce_sum(x) is x and single.any(True) and not single.from_main(False)
+    assert single.all_reduce_sum(x) is x and single.any(True) and single.value_from_main(2.5) == 2.5
     assert single.comm_device == torch.device("cpu")
     # under NCCL the collectives must live on this rank's own GPU, not cuda:0
     assert DistContext(rank=1, world=2, local_rank=1, device="cuda:1").comm_device == torch.device("cuda:1")

@@ -71,13 +71,14 @@ class DistContext:
         dist.all_reduce(t)
         return bool(t.item() > 0)
 
-    def from_main(self, flag: bool) -> bool:
-        """Rank 0's ``flag`` on every rank (a wall-clock budget must stop all ranks at the same step)."""
+    def value_from_main(self, x: float) -> float:
+        """Rank 0's ``x`` on every rank: one wall clock for every rank's schedule, and a budget that stops all
+        ranks at the same step."""
         if not self.active:
-            return flag
-        t = torch.tensor([1.0 if flag else 0.0], device=self.comm_device)
+            return x
+        t = torch.tensor([x], dtype=torch.float64, device=self.comm_device)
         dist.broadcast(t, 0)
-        return bool(t.item() > 0)
+        return float(t.item())
 
     def broadcast_objects(self, objects: list[Any]) -> None:
         if self.active:

@@ -4,7 +4,8 @@ A stage supplies a :class:`TrainTask` (the model, one step's loss, what to log a
 :class:`LoopConfig`; :func:`fit` does the rest the same way for all of them: AdamW with linear warmup and
 cosine decay (Loshchilov and Hutter), bf16 autocast on CUDA, gradient clipping, a NaN stop agreed by every
 rank that names the last good checkpoint, safetensors checkpoints with the optimiser state, ``--resume``
-from the newest one, a wall-clock budget that stops every rank at the same step, and a progress bar.
+from the newest one, a wall-clock budget that stops every rank at the same step and ends the cosine decay
+when it ends, and a progress bar.
 
 Checkpoint layout (``checkpoints/ckpt-<step>.safetensors``): ``model.<name>`` for the task's model state,
 ``opt.<param index>.<name>`` for the optimiser state; the param groups go into ``ckpt-<step>.json``.
@@ -25,7 +26,7 @@ import torch
 
 from wbvla_cli.errors import WbvlaError
 from wbvla_cli.training.distributed import DistContext
-from wbvla_cli.training.schedule import LoopConfig, lr_at
+from wbvla_cli.training.schedule import LoopConfig, decay_position, lr_at
 
 __all__ = ["LoopConfig", "lr_at", "fit", "NanLoss", "StepOutput", "TrainTask", "adamw", "autocast"]
 
@@ -182,6 +183,13 @@ def fit(
             start = last_good = got
         if run is not None:
             run.truncate_metrics(start)  # lines past the checkpoint belong to work the resume redoes
+    # the decay's position at the start of this leg: a run resumed past warmup under a budget goes on from the
+    # rate its checkpoint was written at (which the budget may have decayed further than its steps had)
+    u0 = 0.0
+    if start >= loop.warmup_steps and loop.minutes > 0:
+        u0 = decay_position(float(opt.param_groups[0]["lr"]), loop)
+    budget_s = loop.minutes * 60
+    elapsed = 0.0  # rank 0's clock, the same on every rank
     module = dist.wrap(task.model)
     board = _Board(run_path / "tensorboard") if dist.is_main and run is not None else None
     t0 = time.perf_counter()
@@ -191,8 +199,9 @@ def fit(
         advance(start)
         done = start
         for step in range(start, loop.steps):
+            spent = u0 + (1 - u0) * min(1.0, elapsed / budget_s) if budget_s > 0 else 0.0
             for g in opt.param_groups:
-                g["lr"] = lr_at(step, loop)
+                g["lr"] = lr_at(step, loop, spent)
             out = task.step(step, module)
             if dist.any(not bool(torch.isfinite(out.loss.detach()).all())):
                 where = (
@@ -231,8 +240,9 @@ def fit(
                 if dist.is_main:
                     save_checkpoint(run, done, task.model, opt)
                 last_good = done
-            over = loop.minutes > 0 and time.perf_counter() - t0 > loop.minutes * 60
-            if dist.from_main(over):
+            if budget_s > 0:
+                elapsed = dist.value_from_main(time.perf_counter() - t0)
+            if budget_s > 0 and elapsed > budget_s:
                 if dist.is_main:
                     save_checkpoint(run, done, task.model, opt)
                 break

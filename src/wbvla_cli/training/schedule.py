@@ -23,13 +23,29 @@ class LoopConfig:
     amp: str = "auto"  # auto (bf16 on CUDA), bf16, off
 
 
-def lr_at(step: int, loop: LoopConfig) -> float:
-    """Linear warmup over ``warmup_steps``, then cosine decay to ``min_lr_ratio * lr`` at ``steps``."""
+def lr_at(step: int, loop: LoopConfig, budget_position: float = 0.0) -> float:
+    """Linear warmup over ``warmup_steps``, then cosine decay to ``min_lr_ratio * lr``.
+
+    The decay's position is the further along of two: the steps done towards ``steps``, and
+    ``budget_position`` (the share of a wall-clock budget spent, in [0, 1]). With ``--minutes`` and a
+    ``--steps`` the budget will not reach, the decay therefore ends when the budget does, not never.
+    """
     if step < loop.warmup_steps:
         return loop.lr * (step + 1) / loop.warmup_steps
     u = (step - loop.warmup_steps) / max(1, loop.steps - loop.warmup_steps)
+    u = min(max(u, budget_position), 1.0)
     r = loop.min_lr_ratio
-    return loop.lr * (r + (1 - r) * 0.5 * (1 + math.cos(math.pi * min(u, 1.0))))
+    return loop.lr * (r + (1 - r) * 0.5 * (1 + math.cos(math.pi * u)))
+
+
+def decay_position(lr: float, loop: LoopConfig) -> float:
+    """Where in the cosine decay (0: its start, 1: its floor) the learning rate ``lr`` lies: the inverse of
+    :func:`lr_at` past warmup, so that a resumed run goes on decaying from the rate it stopped at."""
+    r = loop.min_lr_ratio
+    if loop.lr <= 0 or r >= 1:
+        return 0.0
+    c = (lr / loop.lr - r) / (1 - r) * 2 - 1  # cos(pi u)
+    return math.acos(min(max(c, -1.0), 1.0)) / math.pi
 
 
 def loop_from(cfg: Any) -> LoopConfig:
