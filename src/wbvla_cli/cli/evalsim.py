@@ -35,7 +35,7 @@ eval_sim = stage_command(
             "aligned_joints.h5-layout arm clips (coms; default: built in).",
             type=Path,
         ),  # fmt: skip
-        Option("threads", "--threads", "Simulation threads."),
+        Option("threads", "--threads", "Simulation threads (tasks: the policies' torch threads)."),
         Option(
             "backend", "--backend", "accuracy/coms: mujoco (C, CPU threads; default) or warp (MuJoCo Warp)."
         ),

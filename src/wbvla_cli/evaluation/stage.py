@@ -225,8 +225,14 @@ class EvalSimStage(Stage[EvalSimConfig]):
         )
 
     def _tasks(self, run: Run, cfg: EvalSimConfig, ctx: Context) -> Result:
+        import sys
+
         from wbvla_cli.tasks import evaluate as E
 
+        # a learned policy or an LMO executor was loaded: --threads bounds its torch threads too, so that
+        # several evaluations side by side do not each claim every core
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(cfg.threads)
         summary = E.run_tasks(run, cfg.tasks, list(cfg.policies), ctx.prepared, cfg.seed, ctx.ui)
         per = summary["policies"]
         first = next(iter(per.values()))
