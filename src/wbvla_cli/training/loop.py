@@ -242,10 +242,10 @@ def fit(
                 last_good = done
             if budget_s > 0:
                 elapsed = dist.value_from_main(time.perf_counter() - t0)
-            if budget_s > 0 and elapsed > budget_s:
-                if dist.is_main:
-                    save_checkpoint(run, done, task.model, opt)
-                break
+                if elapsed > budget_s:
+                    if dist.is_main:
+                        save_checkpoint(run, done, task.model, opt)
+                    break
     if board is not None:
         board.close()
     return FitResult(start=start, steps=done, samples=samples, seconds=time.perf_counter() - t0)
