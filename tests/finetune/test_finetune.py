@@ -98,6 +98,35 @@ def test_ablations_run_with_the_same_architecture(demo_store, lora_run, tmp_path
     assert actor.decoder.state.in_features == 17  # 14 arm joints, 2 gripper joints, the pelvis height
 
 
+def _predict_at_height(pol, height: float):
+    from wbvla_cli.contracts import EpisodeStart, Proprioception, RobotObservation
+
+    j = len(pol.robot.actuated_joints)
+    pol.reset(EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]), np.zeros(14),
+                           -np.full(14, 3.0), np.full(14, 3.0), 0.74, pol.image_size))  # fmt: skip
+    img = np.random.default_rng(0).integers(0, 255, (pol.image_size, pol.image_size, 3), dtype=np.uint8)
+    prop = Proprioception(np.zeros(j), np.zeros(j), np.array([1.0, 0, 0, 0]), height)
+    return pol.predict(RobotObservation(1.0, img, prop, "push the cart"))[0]
+
+
+def test_no_height_state_leaves_the_pelvis_height_out_of_s_t(demo_store, lora_run, tmp_path):
+    """--no-height-state: the sidecar says so, the decoder reads 14 arm joints and the clock, and what the
+    policy predicts no longer depends on the measured pelvis height (with it, the default, it does)."""
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+
+    out = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                       "--heads", "2", "--no-height-state", "--time-state")  # fmt: skip
+    meta = json.loads((Path(out["run_dir"]) / "policy.json").read_text())
+    assert meta["height_state"] is False and meta["time_state"] is True
+    assert "stance_height" not in meta["state_layout"] and "time" in meta["state_layout"]
+    pol = FinetunedPolicy.load(out["run_dir"])
+    assert pol.actor.decoder.state.in_features == 15  # 14 arm joints and the clock
+    np.testing.assert_array_equal(_predict_at_height(pol, 0.74), _predict_at_height(pol, 0.60))
+    default = FinetunedPolicy.load(lora_run["run_dir"])
+    assert default.meta["height_state"] is True and "stance_height" in default.meta["state_layout"]
+    assert not np.array_equal(_predict_at_height(default, 0.74), _predict_at_height(default, 0.60))
+
+
 def test_temporal_ensembling_averages_the_predictions_for_a_tick(lora_run):
     """Feeding chunk predictions by hand: the executed action is the exp(-m i) average, oldest first."""
     from wbvla_cli.contracts import EpisodeStart

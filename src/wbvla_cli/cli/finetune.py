@@ -31,6 +31,11 @@ finetune = stage_command(
             "s_t also holds the measured gripper joints.",
         ),
         Option(
+            "height_state",
+            "--height-state/--no-height-state",
+            "s_t holds the measured pelvis height.",
+        ),
+        Option(
             "time_state",
             "--time-state/--no-time-state",
             "s_t also holds the seconds since the instruction.",

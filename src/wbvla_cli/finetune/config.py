@@ -20,6 +20,7 @@ class FinetuneConfig:
     use_state: bool = True  # the decoder reads the robot state s_t (--no-state: the ablation)
     gripper_state: bool = False  # s_t also holds the measured gripper joints (off: the decoder copies them)
     time_state: bool = False  # s_t also holds the seconds since the instruction (the robot's clock)
+    height_state: bool = True  # s_t holds the measured pelvis height (off: h* cannot copy it, data.py)
     chunk: int = 10  # actions predicted per tick (10 Hz; 1 s), executed with temporal ensembling (docs/vla.md: measured)
     ensemble: float = 0.5  # ACT: weights exp(-m i) over the predictions for one tick, i = 0 the oldest
     decoder_width: int = 128

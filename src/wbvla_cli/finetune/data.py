@@ -9,6 +9,9 @@ The robot state s_t is the measured arm joints and the pelvis height: what the r
 policy tick (paper Sec. 3.1: "s_t the current robot state"); the measured gripper joints are kept beside them
 and join s_t with ``--gripper-state``. Off by default, measured: with them the decoder learns to copy the
 gripper's own state (right on every step but the one where the demonstration closes it) and never closes.
+The pelvis height is the same trap for h*: the executor moves the pelvis to the commanded h* within a few
+ticks and holds it there, so on all but the few steps where the demonstration starts a squat, h* equals the
+measured height; ``--no-height-state`` leaves it out of s_t (docs/vla.md: measured).
 """
 
 from __future__ import annotations
@@ -26,15 +29,16 @@ STATE_ARRAYS = {"arm_joints": ARM_DOF, "stance_height": 1}
 STATE_DIM = ARM_DOF + GRIPPERS + 1  # measured arm joints, gripper joints, pelvis height (the full state kept)
 
 
-def state_columns(gripper_state: bool) -> np.ndarray:
-    """The columns of the full state that s_t reads: arm joints and pelvis height, and the gripper joints."""
+def state_columns(gripper_state: bool, height_state: bool = True) -> np.ndarray:
+    """The columns of the full state that s_t reads: arm joints, the gripper joints with ``gripper_state``,
+    the pelvis height with ``height_state``."""
     cols = list(range(ARM_DOF)) + (list(range(ARM_DOF, ARM_DOF + GRIPPERS)) if gripper_state else [])
-    return np.array([*cols, STATE_DIM - 1])
+    return np.array([*cols, *([STATE_DIM - 1] if height_state else [])], dtype=np.int64)
 
 
-def state_dim(gripper_state: bool, time_state: bool) -> int:
+def state_dim(gripper_state: bool, time_state: bool, height_state: bool = True) -> int:
     """Width of the decoder's s_t: the columns of :func:`state_columns`, and the clock with ``time_state``."""
-    return len(state_columns(gripper_state)) + int(time_state)
+    return len(state_columns(gripper_state, height_state)) + int(time_state)
 
 
 REG_DIM = ARM_DOF + 1  # regressed: arm targets, h*

@@ -43,7 +43,9 @@ class FinetunedPolicy:
         order = list(self.robot.actuated_joints)
         self.arm_idx = np.array([order.index(j) for j in self.meta["action_layout"]["arm"]])
         self.grip_idx = np.array([order.index(j) for j in self.robot.grippers])
-        self.cols = state_columns(bool(self.meta.get("gripper_state", False)))
+        self.cols = state_columns(
+            bool(self.meta.get("gripper_state", False)), bool(self.meta.get("height_state", True))
+        )
         self.time_state = bool(self.meta.get("time_state", False))
         norm = self.meta["normalisation"]
         self.t_mean, self.t_std = (

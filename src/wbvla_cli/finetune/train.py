@@ -42,11 +42,11 @@ class Encoded:
 
     def __init__(self, demos: Demos, norm: dict[str, list[float]], tokenizer: InstructionTokenizer, chunk: int,
                  gripper_state: bool = False, codes: dict[str, list[np.ndarray]] | None = None,
-                 time_state: bool = False):  # fmt: skip
+                 time_state: bool = False, height_state: bool = True):  # fmt: skip
         self.d, self.chunk, self.time_state = demos, chunk, time_state
         self.t_mean, self.t_std = float(norm["time_mean"][0]), float(norm["time_std"][0])
         self.codes = codes  # head -> per clip (T, tokens) latent labels (--latent-weight), or None
-        self.cols = state_columns(gripper_state)
+        self.cols = state_columns(gripper_state, height_state)
         self.s_mean, self.s_std = (np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std"))
         self.r_mean, self.r_std = (np.asarray(norm[k], np.float32) for k in ("reg_mean", "reg_std"))
         self.text = tokenizer(demos.instruction)  # (clips, L)
@@ -194,7 +194,7 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
     if not cfg.from_scratch and cfg.lora_rank > 0:
         peft_model = M.add_lora(vla, cfg.lora_rank, cfg.lora_alpha, tuple(cfg.lora_targets))
     decoder = M.ActionDecoder(arch.width, cfg.decoder_width, cfg.chunk, cfg.use_state,
-                              state_dim=state_dim(cfg.gripper_state, cfg.time_state))  # fmt: skip
+                              state_dim=state_dim(cfg.gripper_state, cfg.time_state, cfg.height_state))  # fmt: skip
     actor = M.Actor(vla, decoder).to(dist.device)
     # training mode matters: in eval mode with frozen weights torch's encoder layer takes its fused fast path,
     # which reads linear1/linear2 weights directly and would bypass the LoRA layers
@@ -220,7 +220,9 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
         from wbvla_cli.finetune.latents import label
 
         codes = label(demos, lams, dist.device)
-    enc = Encoded(demos, norm, tokenizer, cfg.chunk, cfg.gripper_state, codes, cfg.time_state)
+    enc = Encoded(
+        demos, norm, tokenizer, cfg.chunk, cfg.gripper_state, codes, cfg.time_state, cfg.height_state
+    )
     train_idx, val_all = demos.index("train"), demos.index("val")
     if len(val_all) == 0:  # no held-out clip: score on training steps, said in val.json
         val_all = train_idx
@@ -272,9 +274,10 @@ def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: 
                           "command": ["s_x", "s_y", "s_psi", "h_star"]},
         "state_layout": {"arm_joints": list(robot.arms),
                          **({"gripper_joints": list(robot.grippers)} if cfg.gripper_state else {}),
-                         "stance_height": "m", **({"time": "s since the instruction"} if cfg.time_state else {})}
+                         **({"stance_height": "m"} if cfg.height_state else {}),
+                         **({"time": "s since the instruction"} if cfg.time_state else {})}
         if cfg.use_state else None,
-        "gripper_state": cfg.gripper_state, "time_state": cfg.time_state,
+        "gripper_state": cfg.gripper_state, "time_state": cfg.time_state, "height_state": cfg.height_state,
         "rates_hz": {"vla": VLA_RATE_HZ, "lmo": LMO_RATE_HZ}, "control_dt": CONTROL_DT,
         "chunk": cfg.chunk, "ensemble": cfg.ensemble, "use_state": cfg.use_state,
         "decoder_width": cfg.decoder_width, "arch": arch.to_json(), "normalisation": norm,
@@ -313,7 +316,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[M.Actor, Inst
     arch = VlaArch.from_json(meta["arch"])
     vla = LatentVLA(arch)
     decoder = M.ActionDecoder(arch.width, int(meta["decoder_width"]), int(meta["chunk"]), bool(meta["use_state"]),
-                              state_dim=state_dim(bool(meta["gripper_state"]), bool(meta.get("time_state"))))  # fmt: skip
+                              state_dim=state_dim(bool(meta["gripper_state"]), bool(meta.get("time_state")),
+                                                  bool(meta.get("height_state", True))))  # fmt: skip
     state = load_file(str(info.artifact("policy.safetensors")), device=device)
     vla.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("vla.")})
     decoder.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("decoder.")})
