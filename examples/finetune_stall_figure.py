@@ -18,7 +18,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 class _Logged:
-    """A task policy that records the base pose and the executed s_x at every tick."""
+    """A task policy that records, at every tick, the time, the base pose (x, y, yaw), the commanded
+    s_x, s_y, s_psi, h* and the measured pelvis height."""
 
     def __init__(self, inner, world, privileged: bool):
         self.inner, self.world, self.rows = inner, world, []
@@ -33,28 +34,47 @@ class _Logged:
     def act(self, obs):
         a = self.inner.act(obs)
         w = self.world
-        self.rows.append((w.time, w.base_pos[0], w.base_pos[1], w.base_yaw, float(a.command[0])))
+        self.rows.append((w.time, w.base_pos[0], w.base_pos[1], w.base_yaw, *np.asarray(a.command, float)[:4],
+                          w.base_pos[2]))  # fmt: skip
         return a
 
 
-def trace(policy, privileged: bool):
+def trace_rows(policy, privileged: bool, task_name: str = "pick-place", episode: int = 0):
+    """Rerun episode ``episode`` of seed 0 of ``task_name`` (kinematic executor) with ``policy(task, robot)``
+    and return (per-tick rows of :class:`_Logged`, the episode's result)."""
     from wbvla_cli import tasks
     from wbvla_cli.robots import registry
     from wbvla_cli.tasks import executors
     from wbvla_cli.tasks.episode import run_episode
     from wbvla_cli.tasks.world import TaskWorld
 
-    robot, task = registry.get("x2"), tasks.get("pick-place")
-    world = TaskWorld(robot, task.layout(np.random.default_rng([0, 0]), "default", 0))
+    robot, task = registry.get("x2"), tasks.get(task_name)
+    world = TaskWorld(robot, task.layout(np.random.default_rng([0, episode]), "default", episode))
     logged = _Logged(policy(task, robot), world, privileged)
     try:
         result = run_episode(task, world, logged, executors.make("kinematic", robot), variant="default", seed=0,
-                             episode=0, image_size=0 if privileged else 128)  # fmt: skip
+                             episode=episode, image_size=0 if privileged else 128)  # fmt: skip
     finally:
         world.close()
-    a = np.array(logged.rows)
+    return np.array(logged.rows), result
+
+
+def trace(policy, privileged: bool):
+    a, result = trace_rows(policy, privileged)
     d, yaw0 = a[:, 1:3] - a[0, 1:3], a[0, 3]
     return a[:, 0], math.cos(yaw0) * d[:, 0] + math.sin(yaw0) * d[:, 1], a[:, 4], result
+
+
+def policy_items(runs: list[str]) -> list[tuple]:
+    """(label, make(task, robot), privileged) for the scripted operator and each "LABEL=RUN" finetune run."""
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+    from wbvla_cli.tasks import policies
+
+    items = [("scripted operator", lambda task, robot: policies.make("scripted", task, robot), True)]
+    for spec in runs:
+        label, run = spec.split("=", 1)
+        items.append((label, lambda task, robot, run=run: FinetunedPolicy.load(run), False))
+    return items
 
 
 def main(out: str, runs: list[str]) -> None:
@@ -63,13 +83,7 @@ def main(out: str, runs: list[str]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from wbvla_cli.finetune.policy import FinetunedPolicy
-    from wbvla_cli.tasks import policies
-
-    items = [("scripted operator", lambda task, robot: policies.make("scripted", task, robot), True)]
-    for spec in runs:
-        label, run = spec.split("=", 1)
-        items.append((label, lambda task, robot, run=run: FinetunedPolicy.load(run), False))
+    items = policy_items(runs)
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     for label, make, privileged in items:
         t, fwd, sx, r = trace(make, privileged)

@@ -5,7 +5,10 @@
 #   bash examples/vla_finetune_run.sh RUNS_ROOT PRETRAIN_VLA_RUN [MINUTES] [EPISODES] [SEEDS]
 # Legs already in RUNS_ROOT are reused (demos; finetune runs by name). --steps is sized to the budget
 # (STEPS_PER_MIN_LAM / STEPS_PER_MIN_NONE, measured on one thread of this project's CPUs) so that the cosine
-# schedule decays within it.
+# schedule decays within it; STEPS=N trains N steps instead, whatever the time. FT_ARGS go to both rows'
+# finetune, NONE_ARGS to the scratch row's alone. docs/vla.md's 25-episode table of December 23:
+#   STEPS=3000 FT_ARGS="--time-state --chunk 10 --lr 1e-3" NONE_ARGS="--stem conv" \
+#     bash examples/vla_finetune_run.sh RUNS <pretrain-vla run, --stem conv> 0 25 "0 1"
 set -euo pipefail
 ROOT=$1
 VLA=$2
@@ -17,6 +20,9 @@ DEMOS=${DEMOS:-50}
 ROWS=${ROWS:-lam none}
 RATE_LAM=${STEPS_PER_MIN_LAM:-70}
 RATE_NONE=${STEPS_PER_MIN_NONE:-50}
+STEPS=${STEPS:-}
+FT_ARGS=${FT_ARGS:-}
+NONE_ARGS=${NONE_ARGS:-}
 W=${WBVLA:-wbvla}
 last() { ls -d "$ROOT/$1"/*-"$2" 2>/dev/null | tail -n 1; }
 TASKS="bag-packing box-loading cart-pushing pick-place"
@@ -29,8 +35,12 @@ for seed in $SEEDS; do
   for row in $ROWS; do
     name="$row-s$seed"
     if [ -z "$(last finetune "$name")" ]; then
-      src=$VLA; rate=$RATE_LAM; [ "$row" = none ] && src=none && rate=$RATE_NONE
-      $W finetune --vla "$src" --data $STORES --steps $((MIN * rate)) --minutes "$MIN" --threads "$THREADS" \
+      src=$VLA; rate=$RATE_LAM; extra=$FT_ARGS
+      [ "$row" = none ] && src=none && rate=$RATE_NONE && extra="$FT_ARGS $NONE_ARGS"
+      budget="--steps $((MIN * rate)) --minutes $MIN"
+      [ -n "$STEPS" ] && budget="--steps $STEPS"
+      # shellcheck disable=SC2086  # the option strings split into words on purpose
+      $W finetune --vla "$src" --data $STORES $budget $extra --threads "$THREADS" \
         --seed "$seed" --val-every 250 --checkpoint-every 250 --runs-root "$ROOT" --name "$name" --json
     fi
   done
