@@ -52,8 +52,8 @@ def probe(out: str, mode: str) -> None:
         self._tick = True  # act_chunk decodes the tick's ensembled action first, then the raw chunk
         return act_chunk(self, obs)
 
-    def logged_decode(self, r, pg, pr):
-        action = decode(self, r, pg, pr)
+    def logged_decode(self, r, pg, pr, ph=None):
+        action = decode(self, r, pg, pr, ph)
         if not self._tick:
             return action
         self._tick = False

@@ -84,7 +84,7 @@ def measure(run: str, stores: list[str], clips: int, split: str) -> dict:
             s = torch.from_numpy(s_t.astype(np.float32))[None]
             img = torch.from_numpy(np.array(demos.frames[c][t], dtype=np.uint8))[None]
             with torch.no_grad():
-                reg, _, _ = pol.actor(img, text, s if pol.meta["use_state"] else None)
+                reg = pol.actor(img, text, s if pol.meta["use_state"] else None)[0]
             pred = reg[0, 0].numpy() * pol.r_std + pol.r_mean
             errs.append(fk.error(pred[:ARM_DOF], demos.reg[c][t][:ARM_DOF]))
         e = np.array(errs)

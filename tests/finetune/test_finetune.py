@@ -39,9 +39,10 @@ def test_lora_finetune_writes_a_policy_that_reloads_from_its_files(lora_run, vla
     inputs = json.loads((run / "manifest.json").read_text())["inputs"]
     assert {i.get("role") for i in inputs} == {"demos", "vla"}
     actor, tok, _ = load_policy(run)
-    reg, grip, flags = actor(torch.zeros(2, 64, 64, 3, dtype=torch.uint8),
+    reg, grip, flags, levels = actor(torch.zeros(2, 64, 64, 3, dtype=torch.uint8),
                              torch.from_numpy(tok(["push the cart"] * 2)), torch.zeros(2, 15))  # fmt: skip
     assert reg.shape == (2, 3, 15) and grip.shape == (2, 3, 2) and flags.shape == (2, 3, 3, 3)
+    assert levels.shape == (2, 3, 0)  # h* regressed (the default): no level logits
     assert set(lora_run["val"]) >= {"gripper_accuracy", "gripper_switch_accuracy", "height_l1_m"}
     assert meta["gripper_state"] is False and "gripper_joints" not in meta["state_layout"]  # the default
     # merged export: no LoRA layers are left in the saved VLA
@@ -458,3 +459,77 @@ def test_dagger_records_the_operator_while_the_learner_drives(demo_store, lora_r
     assert_one_line_error(run_cli_here("collect-ego", "--synthetic", "loco", "--dagger", learner, "--runs-root",
                                        str(tmp_path / "x")), "--dagger")  # fmt: skip
     assert not (tmp_path / "x").exists() or not any((tmp_path / "x").rglob("manifest.json"))
+
+
+def test_height_levels_group_the_demonstrated_heights():
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.finetune.data import Demos, height_class, height_levels
+
+    h = np.array([0.741, 0.742, 0.62, 0.6205, 0.5, 0.741])
+    reg = np.zeros((len(h), 15), np.float32)
+    reg[:, 14] = h
+    d = Demos([], [], [reg], [], [], [], [], ["train"], robot="x2", image_size=64)
+    levels = height_levels(d)
+    np.testing.assert_allclose(levels, [0.5, 0.62025, 0.7413333], atol=1e-6)
+    assert height_class(np.array([[0.61, 0.74], [0.51, 0.66]]), levels).tolist() == [[1, 2], [0, 1]]
+    d.reg[0][:, 14] = np.linspace(0.6, 0.74, len(h))  # 28 mm apart: every value its own level
+    assert len(height_levels(d)) == len(h)
+    with pytest.raises(ConfigError, match="levels"):
+        height_levels(d, most=3)
+    d.reg[0] = np.zeros((50, 15), np.float32)
+    d.reg[0][:, 14] = np.linspace(0.6, 0.74, 50)  # 3 mm steps: a continuous squat, no level held
+    with pytest.raises(ConfigError, match="continuously"):
+        height_levels(d)
+
+
+def _with_heights(src: Path, dst: Path, fill) -> Path:
+    """A copy of a demonstration store whose commanded h* (loco_command[:, 3]) per segment is ``fill(n)``."""
+    import shutil
+
+    import h5py
+
+    shutil.copytree(src, dst)
+    for seg in (dst / "segments").glob("*.h5"):
+        with h5py.File(seg, "r+") as f:
+            cmd = f["loco_command"][:]
+            cmd[:, 3] = fill(len(cmd))
+            f["loco_command"][:] = cmd
+    return dst
+
+
+def test_height_classes_execute_one_of_the_demonstrated_levels(demo_store, tmp_path):
+    """--height-classes: the sidecar keeps the demonstrations' levels, the decoder classifies over them, the
+    held-out error is that of the chosen level, and every executed h* is one of them; a store whose h* moves
+    continuously is refused in one line without a run directory."""
+    from wbvla_cli.contracts import EpisodeStart, Proprioception, RobotObservation
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+
+    squat = _with_heights(
+        demo_store, tmp_path / "squat", lambda n: np.where(np.arange(n) < n // 2, 0.741, 0.62)
+    )
+    out = finetune_run(tmp_path / "runs", "--vla", "none", "--data", str(squat), "--width", "32", "--depth", "1",
+                       "--heads", "2", "--height-classes", "--no-height-state")  # fmt: skip
+    meta = json.loads((Path(out["run_dir"]) / "policy.json").read_text())
+    np.testing.assert_allclose(meta["height_levels"], [0.62, 0.741], atol=1e-6)
+    acc = out["val"]["height_accuracy"]
+    assert (
+        0.0 <= acc <= 1.0
+    )  # each wrong level is 0.121 m off, a right one 0: the error is the chosen level's
+    assert out["val"]["height_l1_m"] == pytest.approx((1 - acc) * 0.121, abs=1e-5)
+    pol = FinetunedPolicy.load(out["run_dir"])
+    assert pol.actor.decoder.height.out_features == 2
+    pol.reset(EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
+                           np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.741, 64))  # fmt: skip
+    n = len(pol.robot.actuated_joints)
+    rng = np.random.default_rng(0)
+    for t in range(6):
+        img = rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)
+        act = pol.act(RobotObservation(t / 10, img, Proprioception(np.zeros(n), np.zeros(n),
+                                                                   np.array([1.0, 0, 0, 0]), 0.741), "push the cart"))  # fmt: skip
+        assert min(abs(act.command[3] - x) for x in meta["height_levels"]) < 1e-9
+    ramp = _with_heights(demo_store, tmp_path / "ramp", lambda n: np.linspace(0.6, 0.741, n))
+    root = tmp_path / "bad"
+    p = run_cli_here("finetune", "--runs-root", str(root), "--steps", "2", "--vla", "none", "--data", str(ramp),
+                     "--height-classes")  # fmt: skip
+    assert_one_line_error(p, "--height-classes")
+    assert not root.exists()

@@ -36,6 +36,14 @@ finetune = stage_command(
             "s_t holds the measured pelvis height.",
         ),
         Option(
+            "height_classes",
+            "--height-classes/--height-regression",
+            "Classify h* over the demonstrations' stance levels (executed: the most likely level).",
+        ),
+        Option(
+            "height_weight", "--height-weight", "Weight of the h* level cross-entropy (--height-classes)."
+        ),
+        Option(
             "time_state",
             "--time-state/--no-time-state",
             "s_t also holds the seconds since the instruction.",

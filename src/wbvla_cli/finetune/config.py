@@ -21,6 +21,8 @@ class FinetuneConfig:
     gripper_state: bool = False  # s_t also holds the measured gripper joints (off: the decoder copies them)
     time_state: bool = False  # s_t also holds the seconds since the instruction (the robot's clock)
     height_state: bool = True  # s_t holds the measured pelvis height (off: h* cannot copy it, data.py)
+    height_classes: bool = False  # h* also classified over the demonstrations' stance levels, executed as one
+    height_weight: float = 1.0  # weight of the h* level cross-entropy (--height-classes)
     chunk: int = 10  # actions predicted per tick (10 Hz; 1 s), executed with temporal ensembling (docs/vla.md: measured)
     ensemble: float = 0.5  # ACT: weights exp(-m i) over the predictions for one tick, i = 0 the oldest
     decoder_width: int = 128
@@ -90,6 +92,8 @@ class FinetuneConfig:
             raise ConfigError(f"--shift must be >= 0 pixels (got {self.shift})")
         if not 0 <= self.color < 1:
             raise ConfigError(f"--color must lie in [0, 1) (got {self.color})")
+        if self.height_weight < 0:
+            raise ConfigError("--height-weight must be >= 0")
         if self.latent_weight < 0:
             raise ConfigError("--latent-weight must be >= 0")
         if self.latent_weight > 0 and self.from_scratch:

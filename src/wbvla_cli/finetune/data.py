@@ -43,6 +43,8 @@ def state_dim(gripper_state: bool, time_state: bool, height_state: bool = True) 
 
 REG_DIM = ARM_DOF + 1  # regressed: arm targets, h*
 FLAGS = 3  # s_x, s_y, s_psi, each in {-1, 0, 1} (classes 0, 1, 2)
+HEIGHT_LEVEL_TOL = 0.005  # m: demonstrated h* values closer than this are one stance level
+MAX_HEIGHT_LEVELS = 16
 
 
 @dataclass
@@ -171,6 +173,29 @@ def gripper_joints(robot: str, where: str) -> np.ndarray:
                           f"{GRIPPERS}")  # fmt: skip
     order = list(spec.actuated_joints)
     return np.array([order.index(j) for j in spec.grippers])
+
+
+def height_levels(d: Demos, tol: float = HEIGHT_LEVEL_TOL, most: int = MAX_HEIGHT_LEVELS) -> np.ndarray:
+    """The stance heights h* the training demonstrations hold, for ``--height-classes``: the sorted values
+    split where two neighbours lie more than ``tol`` apart, each level the mean of its group. The scripted
+    operator commands a few discrete heights (stand, squat to the carton, to the box, ...); a recording whose
+    h* moves continuously has no levels to classify and is refused."""
+    tr = [i for i, s in enumerate(d.split) if s == "train"]
+    h = np.sort(np.concatenate([d.reg[i][:, ARM_DOF] for i in tr]).astype(np.float64))
+    groups = np.split(h, np.flatnonzero(np.diff(h) > tol) + 1)
+    wide = [g for g in groups if g[-1] - g[0] > 2 * tol]
+    if wide:
+        raise ConfigError(f"the demonstrations' h* moves continuously from {wide[0][0]:.3f} to {wide[0][-1]:.3f} m: "
+                          "--height-classes needs a few held stance heights; regress h* (the default)")  # fmt: skip
+    if len(groups) > most:
+        raise ConfigError(f"the demonstrations' h* takes {len(groups)} levels {tol * 1000:.0f} mm apart (more than "
+                          f"{most}): --height-classes needs a few held stance heights; regress h* (the default)")  # fmt: skip
+    return np.array([g.mean() for g in groups])
+
+
+def height_class(h: np.ndarray, levels: np.ndarray) -> np.ndarray:
+    """The index of the nearest level of each h* (any shape) as int64."""
+    return np.abs(np.asarray(h, np.float64)[..., None] - levels).argmin(-1).astype(np.int64)
 
 
 def normalisation(d: Demos) -> dict[str, list[float]]:

@@ -8,7 +8,9 @@ projected and added (``--no-state`` leaves it out), and an MLP gives per chunk s
   statistics, L1 loss);
 - the 2 gripper commands as open/closed (binary cross-entropy): the demonstrations' closures are binary, and a
   regression onto a bimodal target averages to a half-closed command at the moment a grasp should close;
-- the locomotion flags s_x, s_y, s_psi as 3-way classes {-1, 0, 1} (cross-entropy).
+- the locomotion flags s_x, s_y, s_psi as 3-way classes {-1, 0, 1} (cross-entropy);
+- with ``--height-classes``, h* also as one of the demonstrations' stance levels (cross-entropy): the operator
+  holds a few heights, and a regression that hesitates between standing and a squat commands a half squat.
 """
 
 from __future__ import annotations
@@ -22,14 +24,16 @@ from torch import nn
 from wbvla_cli.contracts import GRIPPERS
 from wbvla_cli.finetune.data import FLAGS, REG_DIM, STATE_DIM
 
-Outputs = tuple[torch.Tensor, torch.Tensor, torch.Tensor]  # regression, gripper logits, flag logits
+Outputs = tuple[
+    torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor
+]  # regression, gripper logits, flag logits, h* level logits (B, H, levels; 0 levels: h* regressed)
 
 
 class ActionDecoder(nn.Module):
     def __init__(self, d_vla: int, width: int, chunk: int, use_state: bool, heads: int = 4,
-                 state_dim: int = STATE_DIM - GRIPPERS):  # fmt: skip
+                 state_dim: int = STATE_DIM - GRIPPERS, height_levels: int = 0):  # fmt: skip
         super().__init__()
-        self.chunk, self.use_state = chunk, use_state
+        self.chunk, self.use_state, self.height_levels = chunk, use_state, height_levels
         self.proj = nn.Linear(d_vla, width)
         self.queries = nn.Parameter(torch.randn(1, chunk, width) * 0.02)
         self.attn = nn.MultiheadAttention(width, heads, batch_first=True)
@@ -39,10 +43,11 @@ class ActionDecoder(nn.Module):
         self.reg = nn.Linear(width, REG_DIM)
         self.grip = nn.Linear(width, GRIPPERS)
         self.flags = nn.Linear(width, FLAGS * 3)
+        self.height = nn.Linear(width, height_levels) if height_levels else None
 
     def forward(self, states: torch.Tensor, s_t: torch.Tensor | None) -> Outputs:
         """states (B, S, d_vla), s_t (B, state_dim) normalised -> reg (B, H, REG_DIM), gripper logits
-        (B, H, GRIPPERS), flag logits (B, H, 3, 3)."""
+        (B, H, GRIPPERS), flag logits (B, H, 3, 3), h* level logits (B, H, levels)."""
         kv = self.proj(states)
         q = self.queries.expand(states.shape[0], -1, -1)
         pooled, _ = self.attn(q, kv, kv, need_weights=False)
@@ -50,7 +55,8 @@ class ActionDecoder(nn.Module):
         if self.state is not None and s_t is not None:
             h = h + self.state(s_t).unsqueeze(1)
         h = h + self.mlp(h)
-        return self.reg(h), self.grip(h), self.flags(h).view(*h.shape[:2], FLAGS, 3)
+        levels = self.height(h) if self.height is not None else h.new_zeros(*h.shape[:2], 0)
+        return self.reg(h), self.grip(h), self.flags(h).view(*h.shape[:2], FLAGS, 3), levels
 
 
 class Actor(nn.Module):
@@ -72,14 +78,21 @@ class Actor(nn.Module):
         return self.decoder(self.vla.decoder_states(h), s_t), self.vla.code_logits(h)
 
 
-def loss(out: Outputs, reg_t: torch.Tensor, grip_t: torch.Tensor, flags_t: torch.Tensor, flag_weight: float,
-         grip_weight: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
-    reg, grip, flags = out
+def loss(out: Outputs, reg_t: torch.Tensor, grip_t: torch.Tensor, flags_t: torch.Tensor, height_t: torch.Tensor,
+         flag_weight: float, grip_weight: float,
+         height_weight: float = 1.0) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+    """``height_t`` (B, H) int64: the h* level of each chunk step (read only when the decoder classifies h*)."""
+    reg, grip, flags, levels = out
     l1 = F.l1_loss(reg.float(), reg_t)
     bce = F.binary_cross_entropy_with_logits(grip.float(), grip_t)
     ce = F.cross_entropy(flags.float().flatten(0, 2), flags_t.flatten())
     total = l1 + grip_weight * bce + flag_weight * ce
-    return total, {"l1": l1.detach(), "grip_bce": bce.detach(), "flag_ce": ce.detach()}
+    parts = {"l1": l1.detach(), "grip_bce": bce.detach(), "flag_ce": ce.detach()}
+    if levels.shape[-1]:
+        hce = F.cross_entropy(levels.float().flatten(0, 1), height_t.flatten())
+        total = total + height_weight * hce
+        parts["height_ce"] = hce.detach()
+    return total, parts
 
 
 def check_lora_targets(vla: nn.Module, targets: tuple[str, ...]) -> None:

@@ -4,8 +4,8 @@ proprioception in, a whole-body action out, once per 10 Hz tick.
 Each tick the model predicts an action chunk a_t .. a_{t+H-1}; the action executed at tick t is the
 temporal ensemble of every prediction made for t so far (ACT): weights exp(-m * i) with i = 0 the oldest
 prediction, regression outputs averaged, gripper and flag probabilities averaged then the most likely class
-taken (a gripper closes at an ensembled probability of at least 0.5). Arm targets are clipped to the joint
-limits, h* to the stance-height range.
+taken (a gripper closes at an ensembled probability of at least 0.5; with ``--height-classes`` h* is the
+most likely stance level). Arm targets are clipped to the joint limits, h* to the stance-height range.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from wbvla_cli.errors import ConfigError
 from wbvla_cli.finetune.data import state_columns
 
 Prediction = tuple[
-    np.ndarray, np.ndarray, np.ndarray
-]  # regression, gripper probabilities, flag probabilities
+    np.ndarray, ...
+]  # regression, gripper probabilities, flag probabilities[, h* level probabilities]
 
 
 class FinetunedPolicy:
@@ -56,6 +56,7 @@ class FinetunedPolicy:
         )
         self.chunk, self.m = int(self.meta["chunk"]), float(self.meta["ensemble"])
         self.image_size = int(self.meta["image_size"])
+        self.levels = np.asarray(self.meta.get("height_levels") or [], np.float64)  # h* classified over these
 
     @classmethod
     def load(cls, run_dir: str | Path, device: str = "cpu") -> FinetunedPolicy:
@@ -80,7 +81,8 @@ class FinetunedPolicy:
     @torch.no_grad()
     def predict(self, obs: RobotObservation) -> Prediction:
         """The chunk for this tick: regression (H, REG) in physical units, gripper closed probabilities
-        (H, GRIPPERS), flag probabilities (H, 3, 3)."""
+        (H, GRIPPERS), flag probabilities (H, 3, 3) and, with h* classified, its level probabilities
+        (H, levels)."""
         if obs.head_rgb is None:
             raise ConfigError("the finetuned policy needs the head camera image")
         q = obs.proprio.joint_pos
@@ -93,18 +95,21 @@ class FinetunedPolicy:
         s = torch.from_numpy(s_t.astype(np.float32))[None].to(self.device)
         frame = np.array(obs.head_rgb, dtype=np.uint8)  # a writable copy (wire arrays are read-only)
         img = torch.from_numpy(frame)[None].to(self.device)
-        reg, grip, flags = self.actor(img, self.text, s if self.meta["use_state"] else None)
-        return (reg[0].cpu().numpy() * self.r_std + self.r_mean, grip[0].sigmoid().cpu().numpy(),
-                flags[0].softmax(-1).cpu().numpy())  # fmt: skip
+        reg, grip, flags, levels = self.actor(img, self.text, s if self.meta["use_state"] else None)
+        out = (reg[0].cpu().numpy() * self.r_std + self.r_mean, grip[0].sigmoid().cpu().numpy(),
+               flags[0].softmax(-1).cpu().numpy())  # fmt: skip
+        return (*out, levels[0].softmax(-1).cpu().numpy()) if len(self.levels) else out
 
     def act(self, obs: RobotObservation) -> WholeBodyAction:
         return self.act_chunk(obs)[0]
 
-    def _action(self, r: np.ndarray, pg: np.ndarray, pr: np.ndarray) -> WholeBodyAction:
+    def _action(self, r: np.ndarray, pg: np.ndarray, pr: np.ndarray, ph: np.ndarray | None = None
+                ) -> WholeBodyAction:  # fmt: skip
         arm = np.clip(r[:ARM_DOF], self.lo, self.hi)
         grip = (pg >= 0.5).astype(np.float64)
         flags = np.argmax(pr, -1).astype(np.float64) - 1.0  # classes 0, 1, 2 -> -1, 0, 1
-        h = float(np.clip(r[ARM_DOF], self.h_lo, self.h_hi))
+        h = float(self.levels[int(np.argmax(ph))] if ph is not None else r[ARM_DOF])
+        h = float(np.clip(h, self.h_lo, self.h_hi))
         return WholeBodyAction(arm, grip, np.concatenate([flags, [h]]))
 
     def act_chunk(self, obs: RobotObservation) -> tuple[WholeBodyAction, list[WholeBodyAction]]:
@@ -117,5 +122,5 @@ class FinetunedPolicy:
         preds = self.pending.popleft()  # every prediction for this tick, oldest first
         w = np.exp(-self.m * np.arange(len(preds)))
         w /= w.sum()
-        avg = [np.asarray(sum(wi * p[k] for wi, p in zip(w, preds, strict=True))) for k in range(3)]
+        avg = [np.asarray(sum(wi * p[k] for wi, p in zip(w, preds, strict=True))) for k in range(len(out))]
         return self._action(*avg), [self._action(*(o[i] for o in out)) for i in range(self.chunk)]

@@ -52,6 +52,10 @@ class FinetuneStage(Stage[FinetuneConfig]):
         paths = [str(resolve_store_path(d)) for d in cfg.data]
         demos = load(paths, cfg.grip_lead)
         registry.get(demos.robot)  # a robot wbvla knows (its arm layout names the action)
+        if cfg.height_classes:  # the demonstrations hold a few stance levels to classify, before any run
+            from wbvla_cli.finetune.data import height_levels
+
+            height_levels(demos)
         if vla is not None and vla["image_size"] != demos.image_size:
             raise ConfigError(f"the VLA {cfg.vla} reads {vla['image_size']}px images, the demonstrations hold "
                               f"{demos.image_size}px (collect them with --size {vla['image_size']})")  # fmt: skip

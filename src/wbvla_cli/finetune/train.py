@@ -25,7 +25,14 @@ from wbvla_cli.contracts import ARM_DOF, CONTROL_DT, LMO_RATE_HZ, VLA_RATE_HZ
 from wbvla_cli.finetune import model as M
 from wbvla_cli.finetune.augment import augment
 from wbvla_cli.finetune.config import FinetuneConfig
-from wbvla_cli.finetune.data import Demos, normalisation, state_columns, state_dim
+from wbvla_cli.finetune.data import (
+    Demos,
+    height_class,
+    height_levels,
+    normalisation,
+    state_columns,
+    state_dim,
+)
 from wbvla_cli.finetune.latents import IGNORE
 from wbvla_cli.training.distributed import DistContext
 from wbvla_cli.training.loop import StepOutput, adamw, autocast, fit
@@ -42,8 +49,10 @@ class Encoded:
 
     def __init__(self, demos: Demos, norm: dict[str, list[float]], tokenizer: InstructionTokenizer, chunk: int,
                  gripper_state: bool = False, codes: dict[str, list[np.ndarray]] | None = None,
-                 time_state: bool = False, height_state: bool = True):  # fmt: skip
+                 time_state: bool = False, height_state: bool = True,
+                 levels: np.ndarray | None = None):  # fmt: skip
         self.d, self.chunk, self.time_state = demos, chunk, time_state
+        self.levels = levels  # the h* stance levels (--height-classes), or None
         self.t_mean, self.t_std = float(norm["time_mean"][0]), float(norm["time_std"][0])
         self.codes = codes  # head -> per clip (T, tokens) latent labels (--latent-weight), or None
         self.cols = state_columns(gripper_state, height_state)
@@ -60,10 +69,12 @@ class Encoded:
             t = np.array([(t / d.fps[c] - self.t_mean) / self.t_std for c, t in idx], np.float32)
             state = np.concatenate([state, t[:, None]], 1)
         reg, grip, flags = d.targets(idx, self.chunk)
+        height = (height_class(reg[..., ARM_DOF], self.levels) if self.levels is not None
+                  else np.zeros(reg.shape[:2], np.int64))  # fmt: skip
         reg = (reg - self.r_mean) / self.r_std
         to = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device)  # noqa: E731
         return (to(images), to(self.text[idx[:, 0]]), to(state), to(reg.astype(np.float32)), to(grip),
-                to(flags))  # fmt: skip
+                to(flags), to(height))  # fmt: skip
 
     def latent_labels(self, idx: np.ndarray, device: str) -> dict[str, torch.Tensor]:
         assert self.codes is not None
@@ -88,14 +99,15 @@ class FinetuneTask:
         pick = rng.integers(0, len(self.train_idx), self.cfg.batch_size)
         share = np.array_split(pick, self.dist.world)[self.dist.rank]
         idx = self.train_idx[share]
-        images, text, state, reg_t, grip_t, flags_t = self.enc(idx, self.dist.device)
+        images, text, state, reg_t, grip_t, flags_t, height_t = self.enc(idx, self.dist.device)
         images = augment(images, rng, self.cfg.shift, self.cfg.color)
         keep = self.cfg.latent_weight > 0
         with autocast(self.cfg.amp, self.dist.device):
             out = module(images, text, state if self.cfg.use_state else None, latents=keep)
         if keep:
             out, logits = out
-        total, parts = M.loss(out, reg_t, grip_t, flags_t, self.cfg.flag_weight, self.cfg.grip_weight)
+        total, parts = M.loss(out, reg_t, grip_t, flags_t, height_t, self.cfg.flag_weight, self.cfg.grip_weight,
+                              self.cfg.height_weight)  # fmt: skip
         if keep:
             from wbvla_cli.finetune.latents import ce
 
@@ -122,25 +134,31 @@ def evaluate(actor: M.Actor, enc: Encoded, idx: np.ndarray, cfg: FinetuneConfig,
              batch: int = 64) -> dict[str, float]:  # fmt: skip
     """Held-out errors of the first action of each chunk, in physical units; the gripper's accuracy on the
     first action, and at the chunk steps where the demonstration switches it (a closing or an opening: the
-    step that decides a grasp)."""
+    step that decides a grasp). With h* classified, its error is that of the most likely level (what the
+    policy executes) and ``height_accuracy`` the share of steps given the demonstration's level."""
     actor.eval()
     err = np.zeros(REG_SLICES_N)
-    hits = grip_hits = switch_hits = 0.0
+    hits = grip_hits = switch_hits = height_hits = 0.0
     n = switches = 0
     latent_hits: dict[str, list[float]] = {}  # head -> [right, labelled]
     for i in range(0, len(idx), batch):
-        images, text, state, reg_t, grip_t, flags_t = enc(idx[i : i + batch], device)
+        images, text, state, reg_t, grip_t, flags_t, height_t = enc(idx[i : i + batch], device)
         s_t = state if cfg.use_state else None
         if enc.codes is not None:
-            (reg, grip, flags), logits = actor(images, text, s_t, latents=True)
+            (reg, grip, flags, levels), logits = actor(images, text, s_t, latents=True)
             for h, y in enc.latent_labels(idx[i : i + batch], device).items():
                 has = y != IGNORE
                 r = latent_hits.setdefault(h, [0.0, 0.0])
                 r[0] += float((logits[h].argmax(-1) == y)[has].sum())
                 r[1] += float(has.sum())
         else:
-            reg, grip, flags = actor(images, text, s_t)
+            reg, grip, flags, levels = actor(images, text, s_t)
         diff = (reg[:, 0] - reg_t[:, 0]).abs().cpu().numpy() * enc.r_std  # physical units
+        if enc.levels is not None:  # h* as executed: the most likely level
+            pick = levels[:, 0].argmax(-1).cpu().numpy()
+            truth = reg_t[:, 0, ARM_DOF].cpu().numpy() * enc.r_std[ARM_DOF] + enc.r_mean[ARM_DOF]
+            diff[:, ARM_DOF] = np.abs(enc.levels[pick] - truth)
+            height_hits += float((pick == height_t[:, 0].cpu().numpy()).sum())
         for j, sl in enumerate(REG_SLICES.values()):
             err[j] += diff[:, sl].mean(1).sum()
         hits += float((flags[:, 0].argmax(-1) == flags_t[:, 0]).float().mean(1).sum())
@@ -157,6 +175,8 @@ def evaluate(actor: M.Actor, enc: Encoded, idx: np.ndarray, cfg: FinetuneConfig,
     out["flag_accuracy"] = hits / max(n, 1)
     out["gripper_accuracy"] = grip_hits / max(n, 1)
     out["gripper_switch_accuracy"] = switch_hits / max(switches, 1)
+    if enc.levels is not None:
+        out["height_accuracy"] = height_hits / max(n, 1)
     for h, (right, total) in latent_hits.items():  # what the VLA still predicts of its latent actions
         out[f"latent_top1_{h}"] = right / max(total, 1.0)
     return out
@@ -166,8 +186,10 @@ REG_SLICES = {"arm_l1_rad": slice(0, ARM_DOF), "height_l1_m": slice(ARM_DOF, ARM
 REG_SLICES_N = len(REG_SLICES)
 
 
-def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: DistContext):
-    """(actor, tokenizer, vla meta, peft model or None) for the pretrained VLA or --vla none."""
+def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: DistContext,
+                levels: np.ndarray | None = None):  # fmt: skip
+    """(actor, tokenizer, vla meta, peft model or None) for the pretrained VLA or --vla none; ``levels``: the
+    h* stance levels the decoder classifies (--height-classes)."""
     if cfg.from_scratch:
         tok_path = run_path / "tokenizer.json"
         tokenizer = (InstructionTokenizer.load(tok_path, cfg.max_text) if tok_path.is_file()
@@ -194,7 +216,8 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
     if not cfg.from_scratch and cfg.lora_rank > 0:
         peft_model = M.add_lora(vla, cfg.lora_rank, cfg.lora_alpha, tuple(cfg.lora_targets))
     decoder = M.ActionDecoder(arch.width, cfg.decoder_width, cfg.chunk, cfg.use_state,
-                              state_dim=state_dim(cfg.gripper_state, cfg.time_state, cfg.height_state))  # fmt: skip
+                              state_dim=state_dim(cfg.gripper_state, cfg.time_state, cfg.height_state),
+                              height_levels=len(levels) if levels is not None else 0)  # fmt: skip
     actor = M.Actor(vla, decoder).to(dist.device)
     # training mode matters: in eval mode with frozen weights torch's encoder layer takes its fused fast path,
     # which reads linear1/linear2 weights directly and would bypass the LoRA layers
@@ -208,7 +231,8 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     norm = normalisation(demos)
-    actor, tokenizer, arch, meta, peft_model = build_actor(cfg, demos, run_path, run, dist)
+    levels = height_levels(demos) if cfg.height_classes else None
+    actor, tokenizer, arch, meta, peft_model = build_actor(cfg, demos, run_path, run, dist, levels)
     if arch.image_size != demos.image_size:
         from wbvla_cli.errors import ConfigError
 
@@ -221,7 +245,7 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
 
         codes = label(demos, lams, dist.device)
     enc = Encoded(
-        demos, norm, tokenizer, cfg.chunk, cfg.gripper_state, codes, cfg.time_state, cfg.height_state
+        demos, norm, tokenizer, cfg.chunk, cfg.gripper_state, codes, cfg.time_state, cfg.height_state, levels
     )
     train_idx, val_all = demos.index("train"), demos.index("val")
     if len(val_all) == 0:  # no held-out clip: score on training steps, said in val.json
@@ -237,7 +261,7 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
     val = evaluate(actor, enc, val_idx, cfg, dist.device)
     trainable = sum(p.numel() for p in actor.parameters() if p.requires_grad)
     total = sum(p.numel() for p in actor.parameters())
-    write_artifacts(run, cfg, actor, peft_model, arch, meta, norm, demos, val, fitted.steps)
+    write_artifacts(run, cfg, actor, peft_model, arch, meta, norm, demos, val, fitted.steps, levels)
     return {"steps": fitted.steps, "val": val, "seconds": fitted.seconds, "parameters": total,
             "trainable_parameters": trainable, "train_steps": int(len(train_idx)), "val_steps": int(len(val_idx)),
             "demos": len(demos.frames), "failed_demos_left_out": demos.failed,
@@ -245,7 +269,8 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
 
 
 def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: VlaArch, meta, norm,
-                    demos: Demos, val: dict[str, float], steps: int) -> None:  # fmt: skip
+                    demos: Demos, val: dict[str, float], steps: int,
+                    levels: np.ndarray | None = None) -> None:  # fmt: skip
     from peft import get_peft_model_state_dict
 
     from wbvla_cli.robots import registry
@@ -278,6 +303,7 @@ def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: 
                          **({"time": "s since the instruction"} if cfg.time_state else {})}
         if cfg.use_state else None,
         "gripper_state": cfg.gripper_state, "time_state": cfg.time_state, "height_state": cfg.height_state,
+        "height_levels": [round(float(x), 6) for x in levels] if levels is not None else None,
         "rates_hz": {"vla": VLA_RATE_HZ, "lmo": LMO_RATE_HZ}, "control_dt": CONTROL_DT,
         "chunk": cfg.chunk, "ensemble": cfg.ensemble, "use_state": cfg.use_state,
         "decoder_width": cfg.decoder_width, "arch": arch.to_json(), "normalisation": norm,
@@ -293,7 +319,8 @@ def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: 
 def _curves(run) -> None:
     from wbvla_cli.plotting import loss_and_val_curves
 
-    loss_and_val_curves(run, "finetune", ["loss_l1", "loss_grip_bce", "loss_flag_ce", "loss_latent_ce"],
+    loss_and_val_curves(run, "finetune", ["loss_l1", "loss_grip_bce", "loss_flag_ce", "loss_height_ce",
+                                          "loss_latent_ce"],
                         ["val_arm_l1_rad", "val_gripper_accuracy", "val_flag_accuracy", "val_latent_top1_mani",
                          "val_latent_top1_loco"],
                         ("loss", "held-out"), label=lambda k: k.split("_", 1)[1])  # fmt: skip
@@ -317,7 +344,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[M.Actor, Inst
     vla = LatentVLA(arch)
     decoder = M.ActionDecoder(arch.width, int(meta["decoder_width"]), int(meta["chunk"]), bool(meta["use_state"]),
                               state_dim=state_dim(bool(meta["gripper_state"]), bool(meta.get("time_state")),
-                                                  bool(meta.get("height_state", True))))  # fmt: skip
+                                                  bool(meta.get("height_state", True))),
+                              height_levels=len(meta.get("height_levels") or []))  # fmt: skip
     state = load_file(str(info.artifact("policy.safetensors")), device=device)
     vla.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("vla.")})
     decoder.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("decoder.")})
