@@ -64,6 +64,9 @@ class Demos:
     failed: int = 0  # demonstrations left out: the operator's own episode failed (a recorded failure)
     dagger: int = 0  # DAgger episodes kept (a learner drove, the operator labelled), whatever their outcome
 
+    def train_clips(self) -> list[int]:
+        return [i for i, s in enumerate(self.split) if s == "train"]
+
     def index(self, split: str) -> np.ndarray:
         """(N, 2) (clip, t) of every step of the clips of ``split``."""
         rows = [np.stack([np.full(len(f), c), np.arange(len(f))], 1) for c, f in enumerate(self.frames)
@@ -180,16 +183,16 @@ def height_levels(d: Demos, tol: float = HEIGHT_LEVEL_TOL, most: int = MAX_HEIGH
     split where two neighbours lie more than ``tol`` apart, each level the mean of its group. The scripted
     operator commands a few discrete heights (stand, squat to the carton, to the box, ...); a recording whose
     h* moves continuously has no levels to classify and is refused."""
-    tr = [i for i, s in enumerate(d.split) if s == "train"]
-    h = np.sort(np.concatenate([d.reg[i][:, ARM_DOF] for i in tr]).astype(np.float64))
+    h = np.sort(np.concatenate([d.reg[i][:, ARM_DOF] for i in d.train_clips()]).astype(np.float64))
     groups = np.split(h, np.flatnonzero(np.diff(h) > tol) + 1)
     wide = [g for g in groups if g[-1] - g[0] > 2 * tol]
+    why = "--height-classes needs a few held stance heights; regress h* (the default)"
     if wide:
         raise ConfigError(f"the demonstrations' h* moves continuously from {wide[0][0]:.3f} to {wide[0][-1]:.3f} m: "
-                          "--height-classes needs a few held stance heights; regress h* (the default)")  # fmt: skip
+                          f"{why}")  # fmt: skip
     if len(groups) > most:
         raise ConfigError(f"the demonstrations' h* takes {len(groups)} levels {tol * 1000:.0f} mm apart (more than "
-                          f"{most}): --height-classes needs a few held stance heights; regress h* (the default)")  # fmt: skip
+                          f"{most}): {why}")  # fmt: skip
     return np.array([g.mean() for g in groups])
 
 
@@ -200,7 +203,7 @@ def height_class(h: np.ndarray, levels: np.ndarray) -> np.ndarray:
 
 def normalisation(d: Demos) -> dict[str, list[float]]:
     """Mean and std of the state and the regressed actions over the training clips (saved with the model)."""
-    tr = [i for i, s in enumerate(d.split) if s == "train"]
+    tr = d.train_clips()
     out = {}
     for key, arrs in (("state", d.state), ("reg", d.reg)):
         x = np.concatenate([arrs[i] for i in tr])

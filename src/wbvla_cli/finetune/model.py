@@ -33,7 +33,7 @@ class ActionDecoder(nn.Module):
     def __init__(self, d_vla: int, width: int, chunk: int, use_state: bool, heads: int = 4,
                  state_dim: int = STATE_DIM - GRIPPERS, height_levels: int = 0):  # fmt: skip
         super().__init__()
-        self.chunk, self.use_state, self.height_levels = chunk, use_state, height_levels
+        self.chunk, self.use_state = chunk, use_state
         self.proj = nn.Linear(d_vla, width)
         self.queries = nn.Parameter(torch.randn(1, chunk, width) * 0.02)
         self.attn = nn.MultiheadAttention(width, heads, batch_first=True)

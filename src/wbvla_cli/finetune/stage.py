@@ -52,10 +52,11 @@ class FinetuneStage(Stage[FinetuneConfig]):
         paths = [str(resolve_store_path(d)) for d in cfg.data]
         demos = load(paths, cfg.grip_lead)
         registry.get(demos.robot)  # a robot wbvla knows (its arm layout names the action)
+        levels = None
         if cfg.height_classes:  # the demonstrations hold a few stance levels to classify, before any run
             from wbvla_cli.finetune.data import height_levels
 
-            height_levels(demos)
+            levels = height_levels(demos)
         if vla is not None and vla["image_size"] != demos.image_size:
             raise ConfigError(f"the VLA {cfg.vla} reads {vla['image_size']}px images, the demonstrations hold "
                               f"{demos.image_size}px (collect them with --size {vla['image_size']})")  # fmt: skip
@@ -66,8 +67,8 @@ class FinetuneStage(Stage[FinetuneConfig]):
             lams = load_heads(vla["meta"]["heads"], demos.image_size)
             inputs += [{"run": lam.run, "manifest_sha256": lam.manifest_sha256, "role": f"lam-{lam.head}"}
                        for lam in lams]  # fmt: skip
-            return {"demos": demos, "inputs": inputs, "lams": lams}
-        return {"demos": demos, "inputs": inputs}
+            return {"demos": demos, "inputs": inputs, "lams": lams, "levels": levels}
+        return {"demos": demos, "inputs": inputs, "levels": levels}
 
     def inputs(self, cfg: FinetuneConfig, prepared: Any) -> list[dict[str, Any]]:
         return list((prepared or {}).get("inputs", []))
@@ -79,7 +80,7 @@ class FinetuneStage(Stage[FinetuneConfig]):
         dist = ctx.dist or DistContext(device=cfg.device)
         prepared = ctx.prepared or self.check(cfg)
         summary = train(run, ctx.run_path or run.path, cfg, ctx.ui, ctx.resumed, prepared["demos"], dist,
-                        prepared.get("lams"))  # fmt: skip
+                        prepared.get("lams"), prepared.get("levels"))  # fmt: skip
         if not dist.is_main:
             return Result(summary={}, json={})
         v = summary["val"]

@@ -28,7 +28,6 @@ from wbvla_cli.finetune.config import FinetuneConfig
 from wbvla_cli.finetune.data import (
     Demos,
     height_class,
-    height_levels,
     normalisation,
     state_columns,
     state_dim,
@@ -226,12 +225,13 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
 
 
 def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: Demos,
-          dist: DistContext | None = None, lams: list | None = None) -> dict[str, Any]:  # fmt: skip
+          dist: DistContext | None = None, lams: list | None = None,
+          levels: np.ndarray | None = None) -> dict[str, Any]:  # fmt: skip
+    """``levels``: the h* stance levels the stage found (--height-classes), or None: h* regressed."""
     dist = dist or DistContext(device=cfg.device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     norm = normalisation(demos)
-    levels = height_levels(demos) if cfg.height_classes else None
     actor, tokenizer, arch, meta, peft_model = build_actor(cfg, demos, run_path, run, dist, levels)
     if arch.image_size != demos.image_size:
         from wbvla_cli.errors import ConfigError
