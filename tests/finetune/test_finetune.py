@@ -533,3 +533,49 @@ def test_height_classes_execute_one_of_the_demonstrated_levels(demo_store, tmp_p
                      "--height-classes")  # fmt: skip
     assert_one_line_error(p, "--height-classes")
     assert not root.exists()
+
+
+def test_flag_balance_weights_the_rare_flag_classes(demo_store, tmp_path):
+    """--flag-balance p: each flag class weighs frequency^-p over the training clips (0 for a class never
+    seen), the mean weight over the labels stays 1, and p = 1 gives every seen class the same total weight;
+    the weighted cross-entropy with all weights 1 is the plain one; a training run records p; p > 1 refused."""
+    import torch.nn.functional as F
+
+    from wbvla_cli.finetune import model as M
+    from wbvla_cli.finetune.data import Demos, flag_class_weights
+
+    flags = np.ones((20, 3), np.int64)  # s_x: 15 zero, 4 forward, 1 back; s_y: all zero; s_psi: 10 left
+    flags[15:19, 0], flags[19, 0], flags[:10, 2] = 2, 0, 0
+    d = Demos(
+        [], [], [], [], [flags, np.full((5, 3), 2)], [], [], ["train", "val"], robot="x2", image_size=64
+    )
+    np.testing.assert_array_equal(flag_class_weights(d, 0.0), [[1, 1, 1], [0, 1, 0], [1, 1, 0]])
+    w = flag_class_weights(d, 1.0)  # the held-out clip's labels are not counted
+    for a in range(3):
+        counts = np.bincount(flags[:, a], minlength=3)
+        assert np.isclose((counts * w[a]).sum() / len(flags), 1.0)
+        assert np.allclose((counts * w[a])[counts > 0], (counts * w[a])[counts > 0][0])
+    half = flag_class_weights(d, 0.5)[0]
+    assert half[0] > half[2] > half[1] > 0  # the rarer, the heavier
+    logits = torch.randn(4, 10, 3, 3)
+    target = torch.randint(0, 3, (4, 10, 3))
+    zeros = torch.zeros(4, 10, 15)
+    out = (zeros, torch.zeros(4, 10, 2), logits, zeros[..., :0])
+    plain = F.cross_entropy(logits.flatten(0, 2), target.flatten())
+    _, parts = M.loss(out, zeros, torch.zeros(4, 10, 2), target, zeros[..., 0].long(), 1.0, 1.0, 1.0,
+                      torch.ones(3, 3))  # fmt: skip
+    assert torch.isclose(parts["flag_ce"], plain)
+    only_forward = torch.tensor([[0.0, 0.0, 1.0], [0, 0, 0], [0, 0, 0]])  # s_x = +1 labels alone count
+    _, parts = M.loss(out, zeros, torch.zeros(4, 10, 2), target, zeros[..., 0].long(), 1.0, 1.0, 1.0,
+                      only_forward)  # fmt: skip
+    pick = target[..., 0] == 2
+    assert torch.isclose(parts["flag_ce"], F.cross_entropy(logits[..., 0, :][pick], target[..., 0][pick]))
+    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                       "--heads", "2", "--flag-balance", "0.5")  # fmt: skip
+    assert json.loads((Path(run["run_dir"]) / "config.json").read_text())["flag_balance"] == 0.5
+    assert np.isfinite(run["val"]["flag_accuracy"])
+    root = tmp_path / "bad"
+    p = run_cli_here("finetune", "--runs-root", str(root), "--steps", "2", "--vla", "none", "--data",
+                     str(demo_store), "--flag-balance", "1.5")  # fmt: skip
+    assert_one_line_error(p, "--flag-balance")
+    assert not root.exists()

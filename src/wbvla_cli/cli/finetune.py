@@ -61,6 +61,11 @@ finetune = stage_command(
         Option("color", "--color", "Jitter training images' brightness and contrast by up to this (0: off)."),
         Option("flag_weight", "--flag-weight", "Weight of the locomotion-flag cross-entropy."),
         Option(
+            "flag_balance",
+            "--flag-balance",
+            "Weight each flag class by its frequency^-P in the demos (0: off, 1: balanced).",
+        ),
+        Option(
             "latent_weight",
             "--latent-weight",
             "Keep the latent-action cross-entropy with this weight (0: off).",

@@ -27,6 +27,7 @@ class FinetuneConfig:
     ensemble: float = 0.5  # ACT: weights exp(-m i) over the predictions for one tick, i = 0 the oldest
     decoder_width: int = 128
     flag_weight: float = 1.0  # weight of the locomotion-flag cross-entropy beside the L1 regression
+    flag_balance: float = 0.0  # flag classes weighted by frequency^-p over the training demos (0: unweighted)
     grip_weight: float = 1.0  # weight of the gripper open/closed cross-entropy
     latent_weight: float = 0.0  # weight of the latent-action cross-entropy kept from pretraining (0: off)
     shift: int = 0  # training images shifted by up to this many pixels (finetune/augment.py; 0: off)
@@ -92,6 +93,8 @@ class FinetuneConfig:
             raise ConfigError(f"--shift must be >= 0 pixels (got {self.shift})")
         if not 0 <= self.color < 1:
             raise ConfigError(f"--color must lie in [0, 1) (got {self.color})")
+        if not 0 <= self.flag_balance <= 1:
+            raise ConfigError(f"--flag-balance must lie in [0, 1] (got {self.flag_balance})")
         if self.height_weight < 0:
             raise ConfigError("--height-weight must be >= 0")
         if self.latent_weight < 0:

@@ -178,6 +178,19 @@ def gripper_joints(robot: str, where: str) -> np.ndarray:
     return np.array([order.index(j) for j in spec.grippers])
 
 
+def flag_class_weights(d: Demos, power: float) -> np.ndarray:
+    """(FLAGS, 3) weights of the flag classes {-1, 0, 1} per axis: frequency over the training clips' steps to
+    the power -``power`` (0: all ones, 1: inverse frequency), scaled so that the mean weight over those steps'
+    labels is 1; a class the training clips never hold gets 0."""
+    flags = np.concatenate([d.flags[c] for c in d.train_clips()] or [np.zeros((0, FLAGS), np.int64)])
+    out = np.zeros((FLAGS, 3))
+    for a in range(FLAGS):
+        freq = np.bincount(flags[:, a], minlength=3) / max(len(flags), 1)
+        w = np.where(freq > 0, np.maximum(freq, 1e-12) ** -power, 0.0)
+        out[a] = w / max(float((freq * w).sum()), 1e-12)
+    return out.astype(np.float32)
+
+
 def height_levels(d: Demos, tol: float = HEIGHT_LEVEL_TOL, most: int = MAX_HEIGHT_LEVELS) -> np.ndarray:
     """The stance heights h* the training demonstrations hold, for ``--height-classes``: the sorted values
     split where two neighbours lie more than ``tol`` apart, each level the mean of its group. The scripted

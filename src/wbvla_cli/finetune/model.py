@@ -80,12 +80,19 @@ class Actor(nn.Module):
 
 def loss(out: Outputs, reg_t: torch.Tensor, grip_t: torch.Tensor, flags_t: torch.Tensor, height_t: torch.Tensor,
          flag_weight: float, grip_weight: float,
-         height_weight: float = 1.0) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
-    """``height_t`` (B, H) int64: the h* level of each chunk step (read only when the decoder classifies h*)."""
+         height_weight: float = 1.0,
+         flag_classes: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+    """``height_t`` (B, H) int64: the h* level of each chunk step (read only when the decoder classifies h*);
+    ``flag_classes`` (FLAGS, 3): a weight per flag class (``--flag-balance``), None: unweighted."""
     reg, grip, flags, levels = out
     l1 = F.l1_loss(reg.float(), reg_t)
     bce = F.binary_cross_entropy_with_logits(grip.float(), grip_t)
-    ce = F.cross_entropy(flags.float().flatten(0, 2), flags_t.flatten())
+    if flag_classes is None:
+        ce = F.cross_entropy(flags.float().flatten(0, 2), flags_t.flatten())
+    else:  # each label's cross-entropy weighted by its class's weight on its axis, a weighted mean
+        per = F.cross_entropy(flags.float().flatten(0, 2), flags_t.flatten(), reduction="none")
+        w = flag_classes.to(per.device)[torch.arange(flags_t.shape[-1], device=per.device), flags_t].flatten()
+        ce = (per * w).sum() / w.sum().clamp_min(1e-12)
     total = l1 + grip_weight * bce + flag_weight * ce
     parts = {"l1": l1.detach(), "grip_bce": bce.detach(), "flag_ce": ce.detach()}
     if levels.shape[-1]:

@@ -27,6 +27,7 @@ from wbvla_cli.finetune.augment import augment
 from wbvla_cli.finetune.config import FinetuneConfig
 from wbvla_cli.finetune.data import (
     Demos,
+    flag_class_weights,
     height_class,
     normalisation,
     state_columns,
@@ -88,6 +89,8 @@ class FinetuneTask:
                  val_idx: np.ndarray, dist: DistContext):  # fmt: skip
         self.cfg, self.actor, self.enc, self.dist = cfg, actor, enc, dist
         self.train_idx, self.val_idx = train_idx, val_idx
+        self.flag_classes = (torch.from_numpy(flag_class_weights(enc.d, cfg.flag_balance))
+                             if cfg.flag_balance > 0 else None)  # fmt: skip
 
     @property
     def model(self) -> nn.Module:
@@ -106,7 +109,7 @@ class FinetuneTask:
         if keep:
             out, logits = out
         total, parts = M.loss(out, reg_t, grip_t, flags_t, height_t, self.cfg.flag_weight, self.cfg.grip_weight,
-                              self.cfg.height_weight)  # fmt: skip
+                              self.cfg.height_weight, self.flag_classes)  # fmt: skip
         if keep:
             from wbvla_cli.finetune.latents import ce
 
