@@ -9,7 +9,9 @@ action of each tick's chunk), puts the predicted and the recorded arm targets th
 kinematics (the pelvis frame, so the base does not enter) and reports per task the distance between the hands
 they give: the mean and 90th percentile over the clip, and at each step where the demonstration closes a
 gripper. On the training clips (``--split train``) it says whether the policy fits what it was trained on to
-the precision the task needs. Prints one JSON object.
+the precision the task needs. The same pass scores the locomotion flags (the first chunk step's most likely
+class): ``flag_recall``, the share of the steps labelled with a step or a turn (a non-zero s_x, s_y or s_psi)
+given that flag, and ``false_moves``, the share of the steps labelled 0 given one. Prints one JSON object.
 """
 
 from __future__ import annotations
@@ -72,7 +74,8 @@ def measure(run: str, stores: list[str], clips: int, split: str) -> dict:
     out: dict[str, dict] = {}
     for c in range(len(demos.frames)):
         task = demos.task[c]
-        row = out.setdefault(task, {"clips": 0, "mean_m": [], "p90_m": [], "at_closing_m": []})
+        row = out.setdefault(task, {"clips": 0, "mean_m": [], "p90_m": [], "at_closing_m": [], "moves": [0, 0],
+                                    "stands": [0, 0]})  # fmt: skip
         if demos.split[c] != split or row["clips"] >= clips:
             continue
         text = torch.from_numpy(pol.tokenizer([demos.instruction[c]]))
@@ -84,14 +87,25 @@ def measure(run: str, stores: list[str], clips: int, split: str) -> dict:
             s = torch.from_numpy(s_t.astype(np.float32))[None]
             img = torch.from_numpy(np.array(demos.frames[c][t], dtype=np.uint8))[None]
             with torch.no_grad():
-                reg = pol.actor(img, text, s if pol.meta["use_state"] else None)[0]
+                reg, _, flags, _ = pol.actor(img, text, s if pol.meta["use_state"] else None)
             pred = reg[0, 0].numpy() * pol.r_std + pol.r_mean
+            label, chosen = demos.flags[c][t], flags[0, 0].argmax(-1).numpy()
+            moving = label != 1  # class 1 is 0: no step, no turn
+            row["moves"][0] += int((chosen == label)[moving].sum())
+            row["moves"][1] += int(moving.sum())
+            row["stands"][0] += int((chosen != 1)[~moving].sum())
+            row["stands"][1] += int((~moving).sum())
             errs.append(fk.error(pred[:ARM_DOF], demos.reg[c][t][:ARM_DOF]))
         e = np.array(errs)
         row["clips"] += 1
         row["mean_m"].append(round(float(e.mean()), 4))
         row["p90_m"].append(round(float(np.percentile(e, 90)), 4))
         row["at_closing_m"] += [[round(float(x), 4) for x in e[t]] for t in closing_steps(demos.grip[c])]
+    for row in out.values():
+        (hit, moves), (false, stands) = row.pop("moves"), row.pop("stands")
+        row["flag_recall"] = round(hit / moves, 4) if moves else None
+        row["moving_labels"] = moves
+        row["false_moves"] = round(false / stands, 4) if stands else None
     return {"run": str(run), "split": split, "tasks": {k: v for k, v in out.items() if v["clips"]}}
 
 

@@ -49,6 +49,8 @@ def test_the_script_measures_a_policy_on_its_demonstrations(lora_run, demo_store
     row = res["tasks"]["cart-pushing"]
     assert row["clips"] == 1 and np.isfinite(row["mean_m"] + row["p90_m"]).all() and row["mean_m"][0] >= 0.0
     assert row["at_closing_m"] and all(len(e) == 2 for e in row["at_closing_m"])  # the cart's grasp closes
+    assert row["moving_labels"] > 0 and 0.0 <= row["flag_recall"] <= 1.0  # the cart is pushed: s_x = +1
+    assert 0.0 <= row["false_moves"] <= 1.0
 
 
 def test_a_store_that_is_not_one_is_one_line(lora_run, tmp_path):
