@@ -164,6 +164,43 @@ def test_temporal_ensembling_averages_the_predictions_for_a_tick(lora_run):
     assert acts[0].command.tolist() == pytest.approx([0.0, 0.0, 0.0, 0.6])  # flags class 1 -> 0; h* in range
 
 
+def test_the_flags_can_be_ensembled_with_their_own_decay(lora_run):
+    """m_flags (examples/ensemble_probe.py M:MF) weighs the flag predictions apart: stand, then walk, predicted
+    for one tick: the default decay (the oldest weighs most) stands, a negative one (the newest) walks; the
+    arm average keeps m."""
+    from wbvla_cli.contracts import EpisodeStart
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+
+    pol = FinetunedPolicy.load(lora_run["run_dir"])
+    assert pol.m_flags == pol.m  # as shipped the flags share m
+    start = EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
+                         np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64)  # fmt: skip
+    H = pol.chunk
+
+    def run(m_flags: float):
+        pol.m_flags = m_flags
+        pol.reset(start)
+        fake = iter([1, 2])
+
+        def predict(obs):
+            k = next(fake)
+            r = np.full((H, 15), float(k))
+            r[:, 14] = 0.6
+            p = np.zeros((H, 3, 3))
+            p[..., 1] = 1.0
+            if k == 2:  # the newer prediction: walk forward
+                p[:, 0] = (0.0, 0.0, 1.0)
+            return r, np.zeros((H, 2)), p
+
+        pol.predict = predict  # type: ignore[method-assign]
+        return [pol.act(None) for _ in range(2)][1]  # type: ignore[arg-type]
+
+    w = np.exp(-pol.m * np.arange(2))
+    lagging, prompt = run(pol.m), run(-3.0)
+    assert lagging.command[0] == 0.0 and prompt.command[0] == 1.0
+    assert lagging.arm[0] == pytest.approx(prompt.arm[0]) == pytest.approx((w[0] + 2 * w[1]) / w.sum())
+
+
 def test_the_policy_drives_a_task_episode_from_robot_observations(lora_run):
     """A short episode through the task suite's loop: the finetuned policy sees images and proprioception
     only, and its actions pass the episode's action checks (or it fails with a recorded reason)."""

@@ -55,6 +55,7 @@ class FinetunedPolicy:
             np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std", "reg_mean", "reg_std")
         )
         self.chunk, self.m = int(self.meta["chunk"]), float(self.meta["ensemble"])
+        self.m_flags = self.m  # the flags' own decay: m unless a probe sets it (examples/ensemble_probe.py)
         self.image_size = int(self.meta["image_size"])
         self.levels = np.asarray(self.meta.get("height_levels") or [], np.float64)  # h* classified over these
 
@@ -120,7 +121,8 @@ class FinetunedPolicy:
         for i in range(self.chunk):  # prediction i of this chunk is for tick t + i
             self.pending[i].append(tuple(o[i] for o in out))  # type: ignore[arg-type]
         preds = self.pending.popleft()  # every prediction for this tick, oldest first
-        w = np.exp(-self.m * np.arange(len(preds)))
-        w /= w.sum()
-        avg = [np.asarray(sum(wi * p[k] for wi, p in zip(w, preds, strict=True))) for k in range(len(out))]
+        avg = []
+        for k in range(len(out)):  # k = 2: the flag probabilities, ensembled with their own decay
+            w = np.exp(-(self.m_flags if k == 2 else self.m) * np.arange(len(preds)))
+            avg.append(np.asarray(sum(wi * p[k] for wi, p in zip(w / w.sum(), preds, strict=True))))
         return self._action(*avg), [self._action(*(o[i] for o in out)) for i in range(self.chunk)]
