@@ -91,7 +91,7 @@ def loss(out: Outputs, reg_t: torch.Tensor, grip_t: torch.Tensor, flags_t: torch
         ce = F.cross_entropy(flags.float().flatten(0, 2), flags_t.flatten())
     else:  # each label's cross-entropy weighted by its class's weight on its axis, a weighted mean
         per = F.cross_entropy(flags.float().flatten(0, 2), flags_t.flatten(), reduction="none")
-        w = flag_classes.to(per.device)[torch.arange(flags_t.shape[-1], device=per.device), flags_t].flatten()
+        w = flag_classes[torch.arange(flags_t.shape[-1], device=flags_t.device), flags_t].flatten()
         ce = (per * w).sum() / w.sum().clamp_min(1e-12)
     total = l1 + grip_weight * bce + flag_weight * ce
     parts = {"l1": l1.detach(), "grip_bce": bce.detach(), "flag_ce": ce.detach()}

@@ -121,8 +121,8 @@ class FinetunedPolicy:
         for i in range(self.chunk):  # prediction i of this chunk is for tick t + i
             self.pending[i].append(tuple(o[i] for o in out))  # type: ignore[arg-type]
         preds = self.pending.popleft()  # every prediction for this tick, oldest first
-        avg = []
-        for k in range(len(out)):  # k = 2: the flag probabilities, ensembled with their own decay
-            w = np.exp(-(self.m_flags if k == 2 else self.m) * np.arange(len(preds)))
-            avg.append(np.asarray(sum(wi * p[k] for wi, p in zip(w / w.sum(), preds, strict=True))))
+        w, w_flags = (np.exp(-m * np.arange(len(preds))) for m in (self.m, self.m_flags))
+        w, w_flags = w / w.sum(), w_flags / w_flags.sum()  # k = 2, the flag probabilities: their own decay
+        avg = [np.asarray(sum(wi * p[k] for wi, p in zip(w_flags if k == 2 else w, preds, strict=True)))
+               for k in range(len(out))]  # fmt: skip
         return self._action(*avg), [self._action(*(o[i] for o in out)) for i in range(self.chunk)]

@@ -89,7 +89,7 @@ class FinetuneTask:
                  val_idx: np.ndarray, dist: DistContext):  # fmt: skip
         self.cfg, self.actor, self.enc, self.dist = cfg, actor, enc, dist
         self.train_idx, self.val_idx = train_idx, val_idx
-        self.flag_classes = (torch.from_numpy(flag_class_weights(enc.d, cfg.flag_balance))
+        self.flag_classes = (torch.from_numpy(flag_class_weights(enc.d, cfg.flag_balance)).to(dist.device)
                              if cfg.flag_balance > 0 else None)  # fmt: skip
 
     @property
