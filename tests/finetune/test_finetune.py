@@ -616,3 +616,54 @@ def test_flag_balance_weights_the_rare_flag_classes(demo_store, tmp_path):
                      str(demo_store), "--flag-balance", "1.5")  # fmt: skip
     assert_one_line_error(p, "--flag-balance")
     assert not root.exists()
+
+
+def test_scene_weight_trains_an_auxiliary_head_the_policy_never_reads(demo_store, tmp_path):
+    """The demonstrations record the scene pose (the task's object in the pelvis heading frame, the pelvis
+    yaw); --scene-weight regresses it from the VLA's states through its own query, reports its held-out error,
+    and the policy acts from the same inputs as without it; a store without the array and a negative weight
+    are refused in one line without a run directory."""
+    import shutil
+
+    import h5py
+
+    from wbvla_cli.contracts import EpisodeStart, Proprioception, RobotObservation
+    from wbvla_cli.data.store import ClipStore
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+
+    with ClipStore(demo_store) as st:
+        pose = np.asarray(st.per_frame(0, "scene_pose"))
+    assert pose.shape[1] == 3 and np.isfinite(pose).all()
+    assert pose[0, 0] > 0.2 and abs(pose[0, 2]) < 0.1  # the cart's handle ahead, the robot facing it
+    assert pose[-1, 0] != pytest.approx(pose[0, 0], abs=1e-3)  # the object's place in the pelvis frame moves
+    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                       "--heads", "2", "--scene-weight", "1")  # fmt: skip
+    assert run["val"]["scene_xy_l1_m"] > 0 and run["val"]["scene_yaw_l1_rad"] >= 0
+    meta = json.loads((Path(run["run_dir"]) / "policy.json").read_text())
+    assert meta["scene_dim"] == 3 and meta["normalisation"]["scene_std"][0] > 0
+    pol = FinetunedPolicy.load(run["run_dir"])
+    x = (torch.zeros(2, 64, 64, 3, dtype=torch.uint8), torch.from_numpy(pol.tokenizer(["push the cart"] * 2)),
+         torch.zeros(2, 15))  # fmt: skip
+    with torch.no_grad():
+        plain = pol.actor(*x)
+        out, extras = pol.actor(*x, scene=True)
+    assert extras["scene"].shape == (2, 3)
+    assert all(torch.equal(a, b) for a, b in zip(plain, out, strict=True))  # the head changes no action
+    pol.reset(EpisodeStart("push the cart", pol.robot.name, tuple(meta["action_layout"]["arm"]), np.zeros(14),
+                           -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64))  # fmt: skip
+    n = len(pol.robot.actuated_joints)
+    proprio = Proprioception(np.zeros(n), np.zeros(n), np.array([1.0, 0, 0, 0]), 0.7)
+    assert np.isfinite(pol.predict(RobotObservation(0.0, np.full((64, 64, 3), 90, np.uint8), proprio,
+                                                    "push the cart"))[0]).all()  # fmt: skip
+    old = tmp_path / "no-scene"  # demonstrations recorded before the array existed
+    shutil.copytree(demo_store, old)
+    for seg in (old / "segments").glob("*.h5"):
+        with h5py.File(seg, "r+") as f:
+            del f["scene_pose"]
+    root = tmp_path / "bad"
+    base = ["finetune", "--runs-root", str(root), "--steps", "2", "--vla", "none"]
+    assert_one_line_error(run_cli_here(*base, "--data", str(old), "--scene-weight", "1"), "scene_pose")
+    assert_one_line_error(
+        run_cli_here(*base, "--data", str(demo_store), "--scene-weight", "-1"), "--scene-weight"
+    )
+    assert not root.exists()

@@ -70,6 +70,11 @@ finetune = stage_command(
             "--latent-weight",
             "Keep the latent-action cross-entropy with this weight (0: off).",
         ),
+        Option(
+            "scene_weight",
+            "--scene-weight",
+            "Weight of the auxiliary scene-pose L1 (the demos' recorded scene_pose; 0: off).",
+        ),
         Option("steps", "--steps", "Optimiser steps."),
         Option("minutes", "--minutes", "Stop after this many minutes."),
         Option("batch_size", "--batch-size", "Global batch (all processes)."),

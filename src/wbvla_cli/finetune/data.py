@@ -12,6 +12,11 @@ gripper's own state (right on every step but the one where the demonstration clo
 The pelvis height is the same trap for h*: the executor moves the pelvis to the commanded h* within a few
 ticks and holds it there, so on all but the few steps where the demonstration starts a squat, h* equals the
 measured height; ``--no-height-state`` leaves it out of s_t (docs/vla.md: measured).
+
+With ``--scene-weight`` the stores' ``scene_pose`` (T, 3) is read too: where the task's object lies in the
+pelvis heading frame and the pelvis yaw in the scene, recorded by the simulator for training alone. It is
+the target of an auxiliary head (finetune/model.py), never an input: the policy still acts from the image,
+the instruction and s_t.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ def state_dim(gripper_state: bool, time_state: bool, height_state: bool = True) 
 
 
 REG_DIM = ARM_DOF + 1  # regressed: arm targets, h*
+SCENE_DIM = 3  # the auxiliary target: the object's x, y in the pelvis heading frame (m), the pelvis yaw (rad)
 FLAGS = 3  # s_x, s_y, s_psi, each in {-1, 0, 1} (classes 0, 1, 2)
 HEIGHT_LEVEL_TOL = 0.005  # m: demonstrated h* values closer than this are one stance level
 MAX_HEIGHT_LEVELS = 16
@@ -63,6 +69,7 @@ class Demos:
     fps: list[float] = field(default_factory=list)  # per clip: frames per second of its recording
     failed: int = 0  # demonstrations left out: the operator's own episode failed (a recorded failure)
     dagger: int = 0  # DAgger episodes kept (a learner drove, the operator labelled), whatever their outcome
+    scene: list[np.ndarray] = field(default_factory=list)  # per clip (T, SCENE_DIM), with load(scene=True)
 
     def train_clips(self) -> list[int]:
         return [i for i, s in enumerate(self.split) if s == "train"]
@@ -96,9 +103,10 @@ def lead_closings(grip: np.ndarray, lead: int) -> np.ndarray:
     return out
 
 
-def load(paths: list[str], grip_lead: int = 0) -> Demos:
+def load(paths: list[str], grip_lead: int = 0, scene: bool = False) -> Demos:
     """Every task clip of the stores, checked for the action layout, one robot and one image size;
-    ``grip_lead``: each gripper closing is labelled that many 10 Hz steps early (:func:`lead_closings`)."""
+    ``grip_lead``: each gripper closing is labelled that many 10 Hz steps early (:func:`lead_closings`);
+    ``scene``: each clip's ``scene_pose`` too (the auxiliary target of ``--scene-weight``)."""
     from wbvla_cli.data.store import ClipStore
 
     d = Demos([], [], [], [], [], [], [], [], robot="", image_size=0)
@@ -128,9 +136,14 @@ def load(paths: list[str], grip_lead: int = 0) -> Demos:
                 d.robot = robot
                 grip_idx = gripper_joints(robot, str(st.path))
                 arrays = {}
-                dims = {**ACTION_ARRAYS, **STATE_ARRAYS, "joint_pos": None}
+                dims = {**ACTION_ARRAYS, **STATE_ARRAYS, "joint_pos": None,
+                        **({"scene_pose": SCENE_DIM} if scene else {})}  # fmt: skip
                 for name, dim in dims.items():
                     v = st.per_frame(ci, name)
+                    if v is None and name == "scene_pose":
+                        raise ConfigError(f"store {st.path}: clip {st.clips[ci].clip_id} has no 'scene_pose' array "
+                                          "(--scene-weight needs demonstrations recorded by collect-ego --synthetic "
+                                          "teleop since it records one)")  # fmt: skip
                     if v is None:
                         raise ConfigError(f"store {st.path}: clip {st.clips[ci].clip_id} has no '{name}' array "
                                           "(not a demonstration of the whole-body action layout)")  # fmt: skip
@@ -156,6 +169,8 @@ def load(paths: list[str], grip_lead: int = 0) -> Demos:
                 d.task.append(str(a.get("task", "")))
                 d.split.append(st.clips[ci].split)
                 d.fps.append(float(st.clips[ci].fps))
+                if scene:
+                    d.scene.append(arrays["scene_pose"][:n])
         d.stores.append(str(Path(path)))
     if not any(s == "train" for s in d.split):
         raise ConfigError("the demonstration stores have no training clips")
@@ -222,6 +237,9 @@ def normalisation(d: Demos) -> dict[str, list[float]]:
         x = np.concatenate([arrs[i] for i in tr])
         out[f"{key}_mean"] = x.mean(0).tolist()
         out[f"{key}_std"] = np.maximum(x.std(0), 1e-3).tolist()
+    if d.scene:  # the auxiliary scene target (--scene-weight)
+        x = np.concatenate([d.scene[i] for i in tr])
+        out["scene_mean"], out["scene_std"] = x.mean(0).tolist(), np.maximum(x.std(0), 1e-3).tolist()
     t = np.concatenate([np.arange(len(d.frames[i])) / d.fps[i] for i in tr])  # s since the instruction
     out["time_mean"], out["time_std"] = [float(t.mean())], [float(max(t.std(), 1e-3))]
     return out

@@ -11,6 +11,12 @@ projected and added (``--no-state`` leaves it out), and an MLP gives per chunk s
 - the locomotion flags s_x, s_y, s_psi as 3-way classes {-1, 0, 1} (cross-entropy);
 - with ``--height-classes``, h* also as one of the demonstrations' stance levels (cross-entropy): the operator
   holds a few heights, and a regression that hesitates between standing and a squat commands a half squat.
+
+With ``--scene-weight`` one more learned query attends over the same VLA states, without s_t, and a linear
+head regresses the scene pose the simulator recorded (the task's object in the pelvis heading frame, the
+pelvis yaw; L1 on normalised values): an auxiliary task that asks the image tokens for the geometry the
+actions turn on (how far the object is, which way the robot faces it), as Levine et al. (JMLR 2016) trained
+their visuomotor policy's vision layers on object poses. It is never an input and never executed.
 """
 
 from __future__ import annotations
@@ -31,7 +37,8 @@ Outputs = tuple[
 
 class ActionDecoder(nn.Module):
     def __init__(self, d_vla: int, width: int, chunk: int, use_state: bool, heads: int = 4,
-                 state_dim: int = STATE_DIM - GRIPPERS, height_levels: int = 0):  # fmt: skip
+                 state_dim: int = STATE_DIM - GRIPPERS, height_levels: int = 0,
+                 scene_dim: int = 0):  # fmt: skip
         super().__init__()
         self.chunk, self.use_state = chunk, use_state
         self.proj = nn.Linear(d_vla, width)
@@ -44,6 +51,19 @@ class ActionDecoder(nn.Module):
         self.grip = nn.Linear(width, GRIPPERS)
         self.flags = nn.Linear(width, FLAGS * 3)
         self.height = nn.Linear(width, height_levels) if height_levels else None
+        self.scene_query = nn.Parameter(torch.randn(1, 1, width) * 0.02) if scene_dim else None
+        self.scene_head = (nn.Sequential(nn.LayerNorm(width), nn.Linear(width, width), nn.GELU(),
+                                         nn.Linear(width, scene_dim)) if scene_dim else None)  # fmt: skip
+
+    def scene(self, states: torch.Tensor) -> torch.Tensor:
+        """states (B, S, d_vla) -> the auxiliary scene pose (B, scene_dim), normalised; the image and
+        latent states alone (no s_t), so the geometry has to come from the view."""
+        if self.scene_query is None or self.scene_head is None:
+            raise ValueError("this decoder has no scene head (finetune without --scene-weight)")
+        kv = self.proj(states)
+        q = self.scene_query.expand(states.shape[0], -1, -1)
+        pooled, _ = self.attn(q, kv, kv, need_weights=False)
+        return self.scene_head(pooled[:, 0] + q[:, 0])
 
     def forward(self, states: torch.Tensor, s_t: torch.Tensor | None) -> Outputs:
         """states (B, S, d_vla), s_t (B, state_dim) normalised -> reg (B, H, REG_DIM), gripper logits
@@ -67,15 +87,23 @@ class Actor(nn.Module):
         self.vla: Any = vla  # a LatentVLA (LoRA layers injected in place, or merged)
         self.decoder = decoder
 
-    def forward(
-        self, images: torch.Tensor, text: torch.Tensor, s_t: torch.Tensor | None, latents: bool = False
-    ):
-        """The decoder's outputs; with ``latents`` also the VLA's code logits per head from the same pass
-        (a joint-decoding VLA: the queries' states are the ones the decoder reads)."""
-        if not latents:
+    def forward(self, images: torch.Tensor, text: torch.Tensor, s_t: torch.Tensor | None, latents: bool = False,
+                scene: bool = False):  # fmt: skip
+        """The decoder's outputs; with ``latents`` or ``scene`` the pair (outputs, extras), extras holding
+        the VLA's code logits per head from the same pass (``codes``; a joint-decoding VLA: the queries' states
+        are the ones the decoder reads) and the auxiliary scene pose (``scene``, B x scene_dim normalised)."""
+        if not latents and not scene:
             return self.decoder(self.vla.action_states(images, text), s_t)
-        h = self.vla.hidden(images, text)
-        return self.decoder(self.vla.decoder_states(h), s_t), self.vla.code_logits(h)
+        extras: dict[str, Any] = {}
+        if latents:
+            h = self.vla.hidden(images, text)
+            states = self.vla.decoder_states(h)
+            extras["codes"] = self.vla.code_logits(h)
+        else:
+            states = self.vla.action_states(images, text)
+        if scene:
+            extras["scene"] = self.decoder.scene(states)
+        return self.decoder(states, s_t), extras
 
 
 def loss(out: Outputs, reg_t: torch.Tensor, grip_t: torch.Tensor, flags_t: torch.Tensor, height_t: torch.Tensor,
@@ -100,6 +128,11 @@ def loss(out: Outputs, reg_t: torch.Tensor, grip_t: torch.Tensor, flags_t: torch
         total = total + height_weight * hce
         parts["height_ce"] = hce.detach()
     return total, parts
+
+
+def scene_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """L1 between the predicted and the recorded scene pose (both normalised), the auxiliary loss."""
+    return F.l1_loss(pred.float(), target)
 
 
 def check_lora_targets(vla: nn.Module, targets: tuple[str, ...]) -> None:

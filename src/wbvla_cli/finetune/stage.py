@@ -50,7 +50,7 @@ class FinetuneStage(Stage[FinetuneConfig]):
 
         vla = check_vla(cfg)
         paths = [str(resolve_store_path(d)) for d in cfg.data]
-        demos = load(paths, cfg.grip_lead)
+        demos = load(paths, cfg.grip_lead, scene=cfg.scene_weight > 0)
         registry.get(demos.robot)  # a robot wbvla knows (its arm layout names the action)
         levels = None
         if cfg.height_classes:  # the demonstrations hold a few stance levels to classify, before any run

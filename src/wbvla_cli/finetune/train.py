@@ -7,7 +7,8 @@ Run directory (``runs/finetune/<stamp>-<name>/``)::
     policy.safetensors   the VLA (LoRA merged, or the base weights with --export adapter) and the decoder
     lora.safetensors     --export adapter: the LoRA weights alone (peft's layout), applied at load
     tokenizer.json       the instruction tokenizer (the pretrained VLA's, or one trained on the demos)
-    val.json             held-out L1 (rad) of the arm targets, h* error, gripper and flag accuracy
+    val.json             held-out L1 (rad) of the arm targets, h* error, gripper and flag accuracy (and with
+                         --scene-weight the auxiliary scene pose's errors, m and rad)
     curves.png           the training losses and held-out errors
 """
 
@@ -26,6 +27,7 @@ from wbvla_cli.finetune import model as M
 from wbvla_cli.finetune.augment import augment
 from wbvla_cli.finetune.config import FinetuneConfig
 from wbvla_cli.finetune.data import (
+    SCENE_DIM,
     Demos,
     flag_class_weights,
     height_class,
@@ -59,6 +61,9 @@ class Encoded:
         self.s_mean, self.s_std = (np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std"))
         self.r_mean, self.r_std = (np.asarray(norm[k], np.float32) for k in ("reg_mean", "reg_std"))
         self.text = tokenizer(demos.instruction)  # (clips, L)
+        self.scene = bool(demos.scene)  # the auxiliary scene targets (--scene-weight)
+        if self.scene:
+            self.sc_mean, self.sc_std = (np.asarray(norm[k], np.float32) for k in ("scene_mean", "scene_std"))
 
     def __call__(self, idx: np.ndarray, device: str):
         d = self.d
@@ -75,6 +80,11 @@ class Encoded:
         to = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device)  # noqa: E731
         return (to(images), to(self.text[idx[:, 0]]), to(state), to(reg.astype(np.float32)), to(grip),
                 to(flags), to(height))  # fmt: skip
+
+    def scene_targets(self, idx: np.ndarray, device: str) -> torch.Tensor:
+        """(B, SCENE_DIM) the recorded scene pose of each (clip, t), normalised."""
+        x = np.stack([(self.d.scene[c][t] - self.sc_mean) / self.sc_std for c, t in idx]).astype(np.float32)
+        return torch.from_numpy(x).to(device)
 
     def latent_labels(self, idx: np.ndarray, device: str) -> dict[str, torch.Tensor]:
         assert self.codes is not None
@@ -103,19 +113,24 @@ class FinetuneTask:
         idx = self.train_idx[share]
         images, text, state, reg_t, grip_t, flags_t, height_t = self.enc(idx, self.dist.device)
         images = augment(images, rng, self.cfg.shift, self.cfg.color)
-        keep = self.cfg.latent_weight > 0
+        keep, scene = self.cfg.latent_weight > 0, self.cfg.scene_weight > 0
         with autocast(self.cfg.amp, self.dist.device):
-            out = module(images, text, state if self.cfg.use_state else None, latents=keep)
-        if keep:
-            out, logits = out
+            out = module(images, text, state if self.cfg.use_state else None, latents=keep, scene=scene)
+        extras: dict = {}
+        if keep or scene:
+            out, extras = out
         total, parts = M.loss(out, reg_t, grip_t, flags_t, height_t, self.cfg.flag_weight, self.cfg.grip_weight,
                               self.cfg.height_weight, self.flag_classes)  # fmt: skip
         if keep:
             from wbvla_cli.finetune.latents import ce
 
-            lat = ce(logits, self.enc.latent_labels(idx, self.dist.device))
+            lat = ce(extras["codes"], self.enc.latent_labels(idx, self.dist.device))
             total = total + self.cfg.latent_weight * lat
             parts["latent_ce"] = lat.detach()
+        if scene:
+            sl = M.scene_loss(extras["scene"], self.enc.scene_targets(idx, self.dist.device))
+            total = total + self.cfg.scene_weight * sl
+            parts["scene_l1"] = sl.detach()
         return StepOutput(total, len(share), parts)
 
     def after_step(self, step: int, out: StepOutput) -> dict[str, float]:
@@ -143,16 +158,22 @@ def evaluate(actor: M.Actor, enc: Encoded, idx: np.ndarray, cfg: FinetuneConfig,
     hits = grip_hits = switch_hits = height_hits = 0.0
     n = switches = 0
     latent_hits: dict[str, list[float]] = {}  # head -> [right, labelled]
+    scene_err = np.zeros(SCENE_DIM)
     for i in range(0, len(idx), batch):
         images, text, state, reg_t, grip_t, flags_t, height_t = enc(idx[i : i + batch], device)
         s_t = state if cfg.use_state else None
-        if enc.codes is not None:
-            (reg, grip, flags, levels), logits = actor(images, text, s_t, latents=True)
-            for h, y in enc.latent_labels(idx[i : i + batch], device).items():
-                has = y != IGNORE
-                r = latent_hits.setdefault(h, [0.0, 0.0])
-                r[0] += float((logits[h].argmax(-1) == y)[has].sum())
-                r[1] += float(has.sum())
+        if enc.codes is not None or enc.scene:
+            (reg, grip, flags, levels), extras = actor(images, text, s_t, latents=enc.codes is not None,
+                                                       scene=enc.scene)  # fmt: skip
+            if enc.codes is not None:
+                for h, y in enc.latent_labels(idx[i : i + batch], device).items():
+                    has = y != IGNORE
+                    r = latent_hits.setdefault(h, [0.0, 0.0])
+                    r[0] += float((extras["codes"][h].argmax(-1) == y)[has].sum())
+                    r[1] += float(has.sum())
+            if enc.scene:  # physical units: m for the object's x, y, rad for the yaw
+                d = (extras["scene"] - enc.scene_targets(idx[i : i + batch], device)).abs().cpu().numpy()
+                scene_err += (d * enc.sc_std).sum(0)
         else:
             reg, grip, flags, levels = actor(images, text, s_t)
         diff = (reg[:, 0] - reg_t[:, 0]).abs().cpu().numpy() * enc.r_std  # physical units
@@ -181,6 +202,9 @@ def evaluate(actor: M.Actor, enc: Encoded, idx: np.ndarray, cfg: FinetuneConfig,
         out["height_accuracy"] = height_hits / max(n, 1)
     for h, (right, total) in latent_hits.items():  # what the VLA still predicts of its latent actions
         out[f"latent_top1_{h}"] = right / max(total, 1.0)
+    if enc.scene:  # the auxiliary head: how well the view gives the object's place and the heading
+        out["scene_xy_l1_m"] = float(scene_err[:2].mean() / max(n, 1))
+        out["scene_yaw_l1_rad"] = float(scene_err[2] / max(n, 1))
     return out
 
 
@@ -219,7 +243,8 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
         peft_model = M.add_lora(vla, cfg.lora_rank, cfg.lora_alpha, tuple(cfg.lora_targets))
     decoder = M.ActionDecoder(arch.width, cfg.decoder_width, cfg.chunk, cfg.use_state,
                               state_dim=state_dim(cfg.gripper_state, cfg.time_state, cfg.height_state),
-                              height_levels=len(levels) if levels is not None else 0)  # fmt: skip
+                              height_levels=len(levels) if levels is not None else 0,
+                              scene_dim=SCENE_DIM if cfg.scene_weight > 0 else 0)  # fmt: skip
     actor = M.Actor(vla, decoder).to(dist.device)
     # training mode matters: in eval mode with frozen weights torch's encoder layer takes its fused fast path,
     # which reads linear1/linear2 weights directly and would bypass the LoRA layers
@@ -307,6 +332,7 @@ def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: 
         if cfg.use_state else None,
         "gripper_state": cfg.gripper_state, "time_state": cfg.time_state, "height_state": cfg.height_state,
         "height_levels": [round(float(x), 6) for x in levels] if levels is not None else None,
+        "scene_dim": SCENE_DIM if cfg.scene_weight > 0 else 0,  # the auxiliary head's (training only)
         "rates_hz": {"vla": VLA_RATE_HZ, "lmo": LMO_RATE_HZ}, "control_dt": CONTROL_DT,
         "chunk": cfg.chunk, "ensemble": cfg.ensemble, "use_state": cfg.use_state,
         "decoder_width": cfg.decoder_width, "arch": arch.to_json(), "normalisation": norm,
@@ -323,7 +349,7 @@ def _curves(run) -> None:
     from wbvla_cli.plotting import loss_and_val_curves
 
     loss_and_val_curves(run, "finetune", ["loss_l1", "loss_grip_bce", "loss_flag_ce", "loss_height_ce",
-                                          "loss_latent_ce"],
+                                          "loss_latent_ce", "loss_scene_l1"],
                         ["val_arm_l1_rad", "val_gripper_accuracy", "val_flag_accuracy", "val_latent_top1_mani",
                          "val_latent_top1_loco"],
                         ("loss", "held-out"), label=lambda k: k.split("_", 1)[1])  # fmt: skip
@@ -348,7 +374,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[M.Actor, Inst
     decoder = M.ActionDecoder(arch.width, int(meta["decoder_width"]), int(meta["chunk"]), bool(meta["use_state"]),
                               state_dim=state_dim(bool(meta["gripper_state"]), bool(meta.get("time_state")),
                                                   bool(meta.get("height_state", True))),
-                              height_levels=len(meta.get("height_levels") or []))  # fmt: skip
+                              height_levels=len(meta.get("height_levels") or []),
+                              scene_dim=int(meta.get("scene_dim", 0)))  # fmt: skip
     state = load_file(str(info.artifact("policy.safetensors")), device=device)
     vla.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("vla.")})
     decoder.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("decoder.")})

@@ -15,6 +15,9 @@ gripper            (T, 2)      gripper closure commands, 0 open .. 1 closed
 loco_command       (T, 4)      s_x, s_y, s_psi in {-1, 0, 1} and h* (m)
 subgoal_flags      (T, 2)      uint8: subgoal 1 / 2 achieved before this step
 arm_joints         (T, 14)     measured arm joint positions (what the LAM and AgiBot tooling read)
+scene_pose         (T, 3)      privileged, for training only: the task's first grasped object's centre in the
+                               pelvis heading frame (x ahead, y left, m) and the pelvis yaw in the scene frame
+                               (rad; the task faces its object at 0): ``finetune --scene-weight``'s targets
 driver             (T,)        uint8, ``--dagger`` only: 1 where the learner's action was executed
 =================  ==========  ====================================================================
 
@@ -139,8 +142,9 @@ class TeleopGenerator:
         layout = task.layout(rng, cfg.variant, episode)
         world = TaskWorld(self.robot, layout)
         rows: dict[str, list] = {k: [] for k in ("frames", "joint_pos", "joint_vel", "base_quat", "stance_height",
-                                                 "arm_targets", "gripper", "loco_command", "subgoal_flags", "arm_joints")}  # fmt: skip
+                                                 "arm_targets", "gripper", "loco_command", "subgoal_flags", "arm_joints", "scene_pose")}  # fmt: skip
         mix = None
+        target = next(iter(layout.grasp_points))  # the object the task first grasps
 
         def record(obs, arm, grip, cmd, flags) -> None:
             rows["frames"].append(obs.image)
@@ -153,6 +157,7 @@ class TeleopGenerator:
             rows["loco_command"].append(cmd)
             rows["subgoal_flags"].append(flags.astype(np.uint8))
             rows["arm_joints"].append(obs.joint_pos[world.arms])
+            rows["scene_pose"].append([*world.to_base(world.body_pos(target))[:2], world.base_yaw])
 
         try:
             noise = (
