@@ -666,4 +666,29 @@ def test_scene_weight_trains_an_auxiliary_head_the_policy_never_reads(demo_store
     assert_one_line_error(
         run_cli_here(*base, "--data", str(demo_store), "--scene-weight", "-1"), "--scene-weight"
     )
+    assert_one_line_error(run_cli_here(*base, "--data", str(demo_store), "--scene-input"), "--scene-weight")
     assert not root.exists()
+
+
+def test_scene_input_feeds_the_heads_estimate_to_the_actions(demo_store, tmp_path):
+    """--scene-input: the decoder adds its scene head's estimate to the chunk queries, so the actions move
+    with the estimate (and the estimate's gradient comes from the auxiliary loss alone: detached)."""
+    from wbvla_cli.finetune.train import load_policy
+
+    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                       "--heads", "2", "--scene-weight", "1", "--scene-input")  # fmt: skip
+    meta = json.loads((Path(run["run_dir"]) / "policy.json").read_text())
+    assert meta["scene_input"] is True and meta["scene_dim"] == 3
+    actor, tok, _ = load_policy(run["run_dir"])
+    x = (torch.from_numpy(np.random.default_rng(0).integers(0, 255, (2, 64, 64, 3), dtype=np.uint8)),
+         torch.from_numpy(tok(["push the cart"] * 2)), torch.zeros(2, 15))  # fmt: skip
+    with torch.no_grad():
+        before = actor(*x)[0]
+        actor.decoder.scene_head[-1].bias += 1.0  # another estimate, everything else the same
+        after = actor(*x)[0]
+    assert not torch.allclose(before, after)
+    states = actor.vla.action_states(*x[:2])
+    reg, *_ = actor.decoder(states, x[2])
+    reg.sum().backward()
+    assert actor.decoder.scene_head[-1].weight.grad is None  # the actions do not train the estimate
+    assert actor.decoder.scene_in.weight.grad is not None

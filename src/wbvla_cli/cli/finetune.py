@@ -75,6 +75,11 @@ finetune = stage_command(
             "--scene-weight",
             "Weight of the auxiliary scene-pose L1 (the demos' recorded scene_pose; 0: off).",
         ),
+        Option(
+            "scene_input",
+            "--scene-input/--no-scene-input",
+            "The decoder reads the scene head's own estimate beside s_t (needs --scene-weight).",
+        ),
         Option("steps", "--steps", "Optimiser steps."),
         Option("minutes", "--minutes", "Stop after this many minutes."),
         Option("batch_size", "--batch-size", "Global batch (all processes)."),

@@ -16,7 +16,10 @@ With ``--scene-weight`` one more learned query attends over the same VLA states,
 head regresses the scene pose the simulator recorded (the task's object in the pelvis heading frame, the
 pelvis yaw; L1 on normalised values): an auxiliary task that asks the image tokens for the geometry the
 actions turn on (how far the object is, which way the robot faces it), as Levine et al. (JMLR 2016) trained
-their visuomotor policy's vision layers on object poses. It is never an input and never executed.
+their visuomotor policy's vision layers on object poses. The recorded pose is never an input; with
+``--scene-input`` the head's own estimate (detached: trained by the auxiliary loss alone) is projected and
+added to the chunk queries beside s_t, so the actions can turn on an explicit estimate of the geometry the
+operator's rules read, the way a state estimator feeds a controller.
 """
 
 from __future__ import annotations
@@ -38,8 +41,10 @@ Outputs = tuple[
 class ActionDecoder(nn.Module):
     def __init__(self, d_vla: int, width: int, chunk: int, use_state: bool, heads: int = 4,
                  state_dim: int = STATE_DIM - GRIPPERS, height_levels: int = 0,
-                 scene_dim: int = 0):  # fmt: skip
+                 scene_dim: int = 0, scene_input: bool = False):  # fmt: skip
         super().__init__()
+        if scene_input and not scene_dim:
+            raise ValueError("scene_input needs the scene head (scene_dim > 0)")
         self.chunk, self.use_state = chunk, use_state
         self.proj = nn.Linear(d_vla, width)
         self.queries = nn.Parameter(torch.randn(1, chunk, width) * 0.02)
@@ -54,6 +59,7 @@ class ActionDecoder(nn.Module):
         self.scene_query = nn.Parameter(torch.randn(1, 1, width) * 0.02) if scene_dim else None
         self.scene_head = (nn.Sequential(nn.LayerNorm(width), nn.Linear(width, width), nn.GELU(),
                                          nn.Linear(width, scene_dim)) if scene_dim else None)  # fmt: skip
+        self.scene_in = nn.Linear(scene_dim, width) if scene_input else None
 
     def scene(self, states: torch.Tensor) -> torch.Tensor:
         """states (B, S, d_vla) -> the auxiliary scene pose (B, scene_dim), normalised; the image and
@@ -74,6 +80,10 @@ class ActionDecoder(nn.Module):
         h = pooled + q
         if self.state is not None and s_t is not None:
             h = h + self.state(s_t).unsqueeze(1)
+        if (
+            self.scene_in is not None
+        ):  # the decoder's own estimate of the scene pose, as an estimator's output
+            h = h + self.scene_in(self.scene(states).detach()).unsqueeze(1)
         h = h + self.mlp(h)
         levels = self.height(h) if self.height is not None else h.new_zeros(*h.shape[:2], 0)
         return self.reg(h), self.grip(h), self.flags(h).view(*h.shape[:2], FLAGS, 3), levels

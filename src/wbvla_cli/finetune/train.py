@@ -244,7 +244,8 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
     decoder = M.ActionDecoder(arch.width, cfg.decoder_width, cfg.chunk, cfg.use_state,
                               state_dim=state_dim(cfg.gripper_state, cfg.time_state, cfg.height_state),
                               height_levels=len(levels) if levels is not None else 0,
-                              scene_dim=SCENE_DIM if cfg.scene_weight > 0 else 0)  # fmt: skip
+                              scene_dim=SCENE_DIM if cfg.scene_weight > 0 else 0,
+                              scene_input=cfg.scene_input)  # fmt: skip
     actor = M.Actor(vla, decoder).to(dist.device)
     # training mode matters: in eval mode with frozen weights torch's encoder layer takes its fused fast path,
     # which reads linear1/linear2 weights directly and would bypass the LoRA layers
@@ -332,7 +333,8 @@ def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: 
         if cfg.use_state else None,
         "gripper_state": cfg.gripper_state, "time_state": cfg.time_state, "height_state": cfg.height_state,
         "height_levels": [round(float(x), 6) for x in levels] if levels is not None else None,
-        "scene_dim": SCENE_DIM if cfg.scene_weight > 0 else 0,  # the auxiliary head's (training only)
+        "scene_dim": SCENE_DIM if cfg.scene_weight > 0 else 0,  # the auxiliary head's
+        "scene_input": cfg.scene_input,  # the decoder reads the head's estimate
         "rates_hz": {"vla": VLA_RATE_HZ, "lmo": LMO_RATE_HZ}, "control_dt": CONTROL_DT,
         "chunk": cfg.chunk, "ensemble": cfg.ensemble, "use_state": cfg.use_state,
         "decoder_width": cfg.decoder_width, "arch": arch.to_json(), "normalisation": norm,
@@ -375,7 +377,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[M.Actor, Inst
                               state_dim=state_dim(bool(meta["gripper_state"]), bool(meta.get("time_state")),
                                                   bool(meta.get("height_state", True))),
                               height_levels=len(meta.get("height_levels") or []),
-                              scene_dim=int(meta.get("scene_dim", 0)))  # fmt: skip
+                              scene_dim=int(meta.get("scene_dim", 0)),
+                              scene_input=bool(meta.get("scene_input", False)))  # fmt: skip
     state = load_file(str(info.artifact("policy.safetensors")), device=device)
     vla.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("vla.")})
     decoder.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("decoder.")})
