@@ -692,3 +692,49 @@ def test_scene_input_feeds_the_heads_estimate_to_the_actions(demo_store, tmp_pat
     reg.sum().backward()
     assert actor.decoder.scene_head[-1].weight.grad is None  # the actions do not train the estimate
     assert actor.decoder.scene_in.weight.grad is not None
+
+
+def test_keyframes_are_where_the_demonstration_departs_from_what_the_robot_does(demo_store, tmp_path):
+    """A keyframe: a gripper command or a flag other than the step before's (before the first step: open
+    hands, no flag), or an h* more than 1 cm from the measured pelvis height; --keyframe-weight K weighs them
+    1 + K in every loss term, a weight of 1 everywhere is the plain loss; a negative K is refused."""
+    import torch.nn.functional as F
+
+    from wbvla_cli.finetune import model as M
+    from wbvla_cli.finetune.data import Demos
+
+    T = 6
+    flags = np.ones((T, 3), np.int64)
+    flags[0, 0] = 2  # a step forward on the first tick: a keyframe
+    flags[1, 0] = 2  # held: not one
+    grip = np.zeros((T, 2), np.float32)
+    grip[3:, 1] = 1.0  # the right hand closes at step 3
+    state = np.zeros((T, 17), np.float32)
+    state[:, -1] = 0.74
+    reg = np.zeros((T, 15), np.float32)
+    reg[:, -1] = 0.74
+    reg[5, -1] = 0.61  # a squat commanded at step 5, the pelvis still up
+    state[4, -1] = 0.735  # within 1 cm of h*: no squat under way
+    d = Demos([np.zeros((T, 8, 8, 3), np.uint8)], [state], [reg], [grip], [flags], ["x"], ["t"], ["train"],
+              robot="x2", image_size=8)  # fmt: skip
+    assert d.keyframes(0).tolist() == [True, False, True, True, False, True]  # step 2: the flag drops
+    logits, target = torch.randn(3, 4, 3, 3), torch.randint(0, 3, (3, 4, 3))
+    reg_p, reg_t = torch.randn(3, 4, 15), torch.randn(3, 4, 15)
+    grip_p, grip_t = torch.randn(3, 4, 2), torch.randint(0, 2, (3, 4, 2)).float()
+    out = (reg_p, grip_p, logits, reg_p[..., :0])
+    h = torch.zeros(3, 4, dtype=torch.long)
+    plain, _ = M.loss(out, reg_t, grip_t, target, h, 1.0, 1.0)
+    ones, _ = M.loss(out, reg_t, grip_t, target, h, 1.0, 1.0, sample_w=torch.ones(3))
+    assert torch.isclose(plain, ones)
+    _, parts = M.loss(out, reg_t, grip_t, target, h, 1.0, 1.0, sample_w=torch.tensor([0.0, 1.0, 0.0]))
+    assert torch.isclose(parts["l1"], F.l1_loss(reg_p[1], reg_t[1]))  # the weighted sample alone counts
+    assert torch.isclose(parts["flag_ce"], F.cross_entropy(logits[1].flatten(0, 1), target[1].flatten()))
+    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                       "--heads", "2", "--keyframe-weight", "4")  # fmt: skip
+    assert json.loads((Path(run["run_dir"]) / "config.json").read_text())["keyframe_weight"] == 4.0
+    assert np.isfinite(run["val"]["arm_l1_rad"])
+    root = tmp_path / "bad"
+    p = run_cli_here("finetune", "--runs-root", str(root), "--steps", "2", "--vla", "none", "--data",
+                     str(demo_store), "--keyframe-weight", "-1")  # fmt: skip
+    assert_one_line_error(p, "--keyframe-weight")
+    assert not root.exists()

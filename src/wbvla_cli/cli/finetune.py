@@ -76,6 +76,11 @@ finetune = stage_command(
             "Weight of the auxiliary scene-pose L1 (the demos' recorded scene_pose; 0: off).",
         ),
         Option(
+            "keyframe_weight",
+            "--keyframe-weight",
+            "Steps where the demo starts a step, turn, squat or grasp weigh 1 + this (0: off).",
+        ),
+        Option(
             "scene_input",
             "--scene-input/--no-scene-input",
             "The decoder reads the scene head's own estimate beside s_t (needs --scene-weight).",

@@ -51,6 +51,7 @@ SCENE_DIM = 3  # the auxiliary target: the object's x, y in the pelvis heading f
 FLAGS = 3  # s_x, s_y, s_psi, each in {-1, 0, 1} (classes 0, 1, 2)
 HEIGHT_LEVEL_TOL = 0.005  # m: demonstrated h* values closer than this are one stance level
 MAX_HEIGHT_LEVELS = 16
+KEYFRAME_HEIGHT_M = 0.01  # an h* this far from the measured pelvis height is a squat or rise under way
 
 
 @dataclass
@@ -70,6 +71,18 @@ class Demos:
     failed: int = 0  # demonstrations left out: the operator's own episode failed (a recorded failure)
     dagger: int = 0  # DAgger episodes kept (a learner drove, the operator labelled), whatever their outcome
     scene: list[np.ndarray] = field(default_factory=list)  # per clip (T, SCENE_DIM), with load(scene=True)
+
+    def keyframes(self, c: int) -> np.ndarray:
+        """(T,) bool: the steps of clip ``c`` where the demonstration departs from what the robot is already
+        doing: a gripper command or a locomotion flag other than the previous step's (before the first step:
+        open hands, no flag), or an h* more than KEYFRAME_HEIGHT_M from the measured pelvis height (a squat or
+        a rise commanded and not yet reached). On every other step copying the state or the last action is
+        right, which is how a behaviour-cloned policy learns never to start anything (Wen et al., "Keyframe-
+        focused visual imitation learning", ICML 2021)."""
+        grip = np.concatenate([np.zeros((1, GRIPPERS), np.float32), self.grip[c]])
+        flags = np.concatenate([np.ones((1, FLAGS), np.int64), self.flags[c]])
+        changed = (grip[1:] != grip[:-1]).any(1) | (flags[1:] != flags[:-1]).any(1)
+        return changed | (np.abs(self.reg[c][:, ARM_DOF] - self.state[c][:, -1]) > KEYFRAME_HEIGHT_M)
 
     def train_clips(self) -> list[int]:
         return [i for i, s in enumerate(self.split) if s == "train"]

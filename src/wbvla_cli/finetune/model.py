@@ -116,25 +116,40 @@ class Actor(nn.Module):
         return self.decoder(states, s_t), extras
 
 
+def _mean(x: torch.Tensor, sample_w: torch.Tensor | None) -> torch.Tensor:
+    """The mean of per-element losses (B, ...); with ``sample_w`` (B,) a mean weighted per sample."""
+    if sample_w is None:
+        return x.mean()
+    per = x.flatten(1).mean(1)
+    return (per * sample_w).sum() / sample_w.sum().clamp_min(1e-12)
+
+
 def loss(out: Outputs, reg_t: torch.Tensor, grip_t: torch.Tensor, flags_t: torch.Tensor, height_t: torch.Tensor,
          flag_weight: float, grip_weight: float,
          height_weight: float = 1.0,
-         flag_classes: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+         flag_classes: torch.Tensor | None = None,
+         sample_w: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
     """``height_t`` (B, H) int64: the h* level of each chunk step (read only when the decoder classifies h*);
-    ``flag_classes`` (FLAGS, 3): a weight per flag class (``--flag-balance``), None: unweighted."""
+    ``flag_classes`` (FLAGS, 3): a weight per flag class (``--flag-balance``), None: unweighted;
+    ``sample_w`` (B,): a weight per sample on every term (``--keyframe-weight``), None: all alike."""
     reg, grip, flags, levels = out
-    l1 = F.l1_loss(reg.float(), reg_t)
-    bce = F.binary_cross_entropy_with_logits(grip.float(), grip_t)
+    l1 = _mean(F.l1_loss(reg.float(), reg_t, reduction="none"), sample_w)
+    bce = _mean(F.binary_cross_entropy_with_logits(grip.float(), grip_t, reduction="none"), sample_w)
+    per = F.cross_entropy(flags.float().flatten(0, 2), flags_t.flatten(), reduction="none").view(
+        flags_t.shape
+    )
     if flag_classes is None:
-        ce = F.cross_entropy(flags.float().flatten(0, 2), flags_t.flatten())
+        ce = _mean(per, sample_w)
     else:  # each label's cross-entropy weighted by its class's weight on its axis, a weighted mean
-        per = F.cross_entropy(flags.float().flatten(0, 2), flags_t.flatten(), reduction="none")
-        w = flag_classes[torch.arange(flags_t.shape[-1], device=flags_t.device), flags_t].flatten()
+        w = flag_classes[torch.arange(flags_t.shape[-1], device=flags_t.device), flags_t]
+        if sample_w is not None:
+            w = w * sample_w.view(-1, *([1] * (w.dim() - 1)))
         ce = (per * w).sum() / w.sum().clamp_min(1e-12)
     total = l1 + grip_weight * bce + flag_weight * ce
     parts = {"l1": l1.detach(), "grip_bce": bce.detach(), "flag_ce": ce.detach()}
     if levels.shape[-1]:
-        hce = F.cross_entropy(levels.float().flatten(0, 1), height_t.flatten())
+        hce = F.cross_entropy(levels.float().flatten(0, 1), height_t.flatten(), reduction="none")
+        hce = _mean(hce.view(height_t.shape), sample_w)
         total = total + height_weight * hce
         parts["height_ce"] = hce.detach()
     return total, parts

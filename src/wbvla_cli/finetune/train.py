@@ -62,6 +62,7 @@ class Encoded:
         self.r_mean, self.r_std = (np.asarray(norm[k], np.float32) for k in ("reg_mean", "reg_std"))
         self.text = tokenizer(demos.instruction)  # (clips, L)
         self.scene = bool(demos.scene)  # the auxiliary scene targets (--scene-weight)
+        self._keys: list[np.ndarray] | None = None  # per clip the keyframes (--keyframe-weight), on first use
         if self.scene:
             self.sc_mean, self.sc_std = (np.asarray(norm[k], np.float32) for k in ("scene_mean", "scene_std"))
 
@@ -80,6 +81,13 @@ class Encoded:
         to = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device)  # noqa: E731
         return (to(images), to(self.text[idx[:, 0]]), to(state), to(reg.astype(np.float32)), to(grip),
                 to(flags), to(height))  # fmt: skip
+
+    def sample_weights(self, idx: np.ndarray, weight: float, device: str) -> torch.Tensor:
+        """(B,) 1 + ``weight`` at the keyframes of each (clip, t) (:meth:`Demos.keyframes`), 1 elsewhere."""
+        if self._keys is None:
+            self._keys = [self.d.keyframes(c) for c in range(len(self.d.frames))]
+        k = np.array([self._keys[c][t] for c, t in idx], np.float32)
+        return torch.from_numpy(1.0 + weight * k).to(device)
 
     def scene_targets(self, idx: np.ndarray, device: str) -> torch.Tensor:
         """(B, SCENE_DIM) the recorded scene pose of each (clip, t), normalised."""
@@ -119,8 +127,10 @@ class FinetuneTask:
         extras: dict = {}
         if keep or scene:
             out, extras = out
+        sample_w = (self.enc.sample_weights(idx, self.cfg.keyframe_weight, self.dist.device)
+                    if self.cfg.keyframe_weight > 0 else None)  # fmt: skip
         total, parts = M.loss(out, reg_t, grip_t, flags_t, height_t, self.cfg.flag_weight, self.cfg.grip_weight,
-                              self.cfg.height_weight, self.flag_classes)  # fmt: skip
+                              self.cfg.height_weight, self.flag_classes, sample_w)  # fmt: skip
         if keep:
             from wbvla_cli.finetune.latents import ce
 
