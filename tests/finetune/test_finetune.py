@@ -22,6 +22,21 @@ from tests.conftest import (
 )
 
 
+def option_run_and_refusal(demo_store: Path, tmp_path: Path, option: str, good: str, bad: str) -> dict:
+    """A tiny --vla none run with ``option good`` (its config.json records the value), and ``option bad``
+    refused in one line naming the option, without a run directory; returns the good run's JSON."""
+    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                       "--heads", "2", option, good)  # fmt: skip
+    key = option.lstrip("-").replace("-", "_")
+    assert json.loads((Path(run["run_dir"]) / "config.json").read_text())[key] == float(good)
+    root = tmp_path / "bad"
+    p = run_cli_here("finetune", "--runs-root", str(root), "--steps", "2", "--vla", "none", "--data",
+                     str(demo_store), option, bad)  # fmt: skip
+    assert_one_line_error(p, option)
+    assert not root.exists()
+    return run
+
+
 def test_lora_finetune_writes_a_policy_that_reloads_from_its_files(lora_run, vla_run):
     from wbvla_cli.finetune.train import load_policy
 
@@ -607,15 +622,8 @@ def test_flag_balance_weights_the_rare_flag_classes(demo_store, tmp_path):
                       only_forward)  # fmt: skip
     pick = target[..., 0] == 2
     assert torch.isclose(parts["flag_ce"], F.cross_entropy(logits[..., 0, :][pick], target[..., 0][pick]))
-    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
-                       "--heads", "2", "--flag-balance", "0.5")  # fmt: skip
-    assert json.loads((Path(run["run_dir"]) / "config.json").read_text())["flag_balance"] == 0.5
+    run = option_run_and_refusal(demo_store, tmp_path, "--flag-balance", "0.5", "1.5")
     assert np.isfinite(run["val"]["flag_accuracy"])
-    root = tmp_path / "bad"
-    p = run_cli_here("finetune", "--runs-root", str(root), "--steps", "2", "--vla", "none", "--data",
-                     str(demo_store), "--flag-balance", "1.5")  # fmt: skip
-    assert_one_line_error(p, "--flag-balance")
-    assert not root.exists()
 
 
 def test_scene_weight_trains_an_auxiliary_head_the_policy_never_reads(demo_store, tmp_path):
@@ -729,12 +737,5 @@ def test_keyframes_are_where_the_demonstration_departs_from_what_the_robot_does(
     _, parts = M.loss(out, reg_t, grip_t, target, h, 1.0, 1.0, sample_w=torch.tensor([0.0, 1.0, 0.0]))
     assert torch.isclose(parts["l1"], F.l1_loss(reg_p[1], reg_t[1]))  # the weighted sample alone counts
     assert torch.isclose(parts["flag_ce"], F.cross_entropy(logits[1].flatten(0, 1), target[1].flatten()))
-    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
-                       "--heads", "2", "--keyframe-weight", "4")  # fmt: skip
-    assert json.loads((Path(run["run_dir"]) / "config.json").read_text())["keyframe_weight"] == 4.0
+    run = option_run_and_refusal(demo_store, tmp_path, "--keyframe-weight", "4", "-1")
     assert np.isfinite(run["val"]["arm_l1_rad"])
-    root = tmp_path / "bad"
-    p = run_cli_here("finetune", "--runs-root", str(root), "--steps", "2", "--vla", "none", "--data",
-                     str(demo_store), "--keyframe-weight", "-1")  # fmt: skip
-    assert_one_line_error(p, "--keyframe-weight")
-    assert not root.exists()
