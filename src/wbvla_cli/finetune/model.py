@@ -61,32 +61,34 @@ class ActionDecoder(nn.Module):
                                          nn.Linear(width, scene_dim)) if scene_dim else None)  # fmt: skip
         self.scene_in = nn.Linear(scene_dim, width) if scene_input else None
 
-    def scene(self, states: torch.Tensor) -> torch.Tensor:
-        """states (B, S, d_vla) -> the auxiliary scene pose (B, scene_dim), normalised; the image and
-        latent states alone (no s_t), so the geometry has to come from the view."""
+    def _scene(self, kv: torch.Tensor) -> torch.Tensor:
+        """The auxiliary scene pose (B, scene_dim), normalised, from the projected VLA states ``kv``: the image
+        and latent states alone (no s_t), so the geometry has to come from the view."""
         if self.scene_query is None or self.scene_head is None:
             raise ValueError("this decoder has no scene head (finetune without --scene-weight)")
-        kv = self.proj(states)
-        q = self.scene_query.expand(states.shape[0], -1, -1)
+        q = self.scene_query.expand(kv.shape[0], -1, -1)
         pooled, _ = self.attn(q, kv, kv, need_weights=False)
         return self.scene_head(pooled[:, 0] + q[:, 0])
 
-    def forward(self, states: torch.Tensor, s_t: torch.Tensor | None) -> Outputs:
+    def forward(self, states: torch.Tensor, s_t: torch.Tensor | None, with_scene: bool = False):
         """states (B, S, d_vla), s_t (B, state_dim) normalised -> reg (B, H, REG_DIM), gripper logits
-        (B, H, GRIPPERS), flag logits (B, H, 3, 3), h* level logits (B, H, levels)."""
+        (B, H, GRIPPERS), flag logits (B, H, 3, 3), h* level logits (B, H, levels); with ``with_scene`` the pair
+        (those, the scene pose estimate (B, scene_dim)) from the same pass."""
         kv = self.proj(states)
         q = self.queries.expand(states.shape[0], -1, -1)
         pooled, _ = self.attn(q, kv, kv, need_weights=False)
         h = pooled + q
         if self.state is not None and s_t is not None:
             h = h + self.state(s_t).unsqueeze(1)
+        est = self._scene(kv) if with_scene or self.scene_in is not None else None
         if (
-            self.scene_in is not None
-        ):  # the decoder's own estimate of the scene pose, as an estimator's output
-            h = h + self.scene_in(self.scene(states).detach()).unsqueeze(1)
+            self.scene_in is not None and est is not None
+        ):  # the decoder's own estimate, as an estimator's output
+            h = h + self.scene_in(est.detach()).unsqueeze(1)
         h = h + self.mlp(h)
         levels = self.height(h) if self.height is not None else h.new_zeros(*h.shape[:2], 0)
-        return self.reg(h), self.grip(h), self.flags(h).view(*h.shape[:2], FLAGS, 3), levels
+        out = (self.reg(h), self.grip(h), self.flags(h).view(*h.shape[:2], FLAGS, 3), levels)
+        return (out, est) if with_scene else out
 
 
 class Actor(nn.Module):
@@ -111,9 +113,10 @@ class Actor(nn.Module):
             extras["codes"] = self.vla.code_logits(h)
         else:
             states = self.vla.action_states(images, text)
-        if scene:
-            extras["scene"] = self.decoder.scene(states)
-        return self.decoder(states, s_t), extras
+        if not scene:
+            return self.decoder(states, s_t), extras
+        out, extras["scene"] = self.decoder(states, s_t, with_scene=True)
+        return out, extras
 
 
 def _mean(x: torch.Tensor, sample_w: torch.Tensor | None) -> torch.Tensor:
