@@ -35,7 +35,8 @@ def estimates(run: str, stores: list[str], split: str) -> dict[str, dict]:
         raise ConfigError(f"{run} has no scene head (finetune it with --scene-weight)")
     demos = load(stores, scene=True)
     enc = Encoded(demos, meta["normalisation"], tok, int(meta["chunk"]), bool(meta["gripper_state"]), None,
-                  bool(meta.get("time_state")), bool(meta.get("height_state", True)))  # fmt: skip
+                  bool(meta.get("time_state")), bool(meta.get("height_state", True)),
+                  time_log=float(meta.get("time_log", 0.0)))  # fmt: skip
     out: dict[str, dict] = {}
     for c, task in enumerate(demos.task):
         if demos.split[c] != split or task in out:

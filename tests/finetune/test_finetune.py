@@ -423,6 +423,46 @@ def test_time_state_puts_the_robots_clock_in_s_t(demo_store, tmp_path):
     assert not root.exists()
 
 
+def test_time_log_resolves_the_first_ticks_and_training_and_the_policy_read_one_clock(demo_store, tmp_path):
+    """--time-log S: s_t gains log(1 + t/S) beside the linear clock, which tells t = 0 from t = 0.1 s far
+    better; the training batches and the executing policy compute the same two columns for the same time;
+    without --time-state, or negative, it is refused in one line."""
+    from wbvla_cli.contracts import EpisodeStart, Proprioception, RobotObservation
+    from wbvla_cli.finetune.data import clock, load
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+    from wbvla_cli.finetune.train import Encoded
+
+    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                       "--heads", "2", "--time-state", "--time-log", "0.1")  # fmt: skip
+    meta = json.loads((Path(run["run_dir"]) / "policy.json").read_text())
+    norm = meta["normalisation"]
+    assert meta["time_log"] == 0.1 and "time_log" in meta["state_layout"] and norm["timelog_std"][0] > 0
+    c = clock(np.array([0.0, 0.1]), norm, 0.1)
+    assert c.shape == (2, 2)
+    assert abs(c[1, 1] - c[0, 1]) > 5 * abs(c[1, 0] - c[0, 0])  # the first tick: far apart on the log clock
+    pol = FinetunedPolicy.load(run["run_dir"])
+    assert pol.actor.decoder.state.in_features == 17  # 14 arm joints, the pelvis height, two clock columns
+    seen: list[torch.Tensor] = []
+    pol.actor.decoder.state.register_forward_pre_hook(lambda m, a: seen.append(a[0].detach().clone()))
+    pol.reset(EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
+                           np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64))  # fmt: skip
+    n = len(pol.robot.actuated_joints)
+    proprio = Proprioception(np.zeros(n), np.zeros(n), np.array([1.0, 0, 0, 0]), 0.7)
+    demos = load([str(demo_store)])
+    t = 3 / demos.fps[0]
+    pol.predict(RobotObservation(t, np.full((64, 64, 3), 90, np.uint8), proprio, "push the cart"))
+    enc = Encoded(demos, norm, pol.tokenizer, 2, time_state=True, time_log=0.1)
+    state = enc(np.array([[0, 3]]), "cpu")[2]
+    assert torch.allclose(seen[0][0, -2:], state[0, -2:], atol=1e-6)
+    assert np.allclose(state[0, -2:].numpy(), clock(np.array([t]), norm, 0.1)[0], atol=1e-6)
+    for bad in (["--time-log", "0.1"], ["--time-state", "--time-log", "-1"]):
+        root = tmp_path / "bad"
+        p = run_cli_here("finetune", "--runs-root", str(root), "--steps", "2", "--vla", "none", "--data",
+                         str(demo_store), *bad)  # fmt: skip
+        assert_one_line_error(p, "--time-log")
+        assert not root.exists()
+
+
 def test_the_conv_stem_gives_the_patch_grid_and_one_images_tokens_do_not_depend_on_the_batch():
     """--stem conv: log2(patch) stride-2 convolutions reach the patch embedding's token grid; GroupNorm, not
     BatchNorm, so a 10 Hz tick of one image gets exactly its row of a training batch; bad stems are refused."""

@@ -48,6 +48,11 @@ finetune = stage_command(
             "--time-state/--no-time-state",
             "s_t also holds the seconds since the instruction.",
         ),
+        Option(
+            "time_log",
+            "--time-log",
+            "s_t also holds log(1 + t/S): the clock resolved in its first seconds (needs --time-state; 0: off).",
+        ),
         Option("chunk", "--chunk", "Actions predicted per 10 Hz tick (temporal ensembling at execution)."),
         Option(
             "ensemble",

@@ -20,6 +20,7 @@ class FinetuneConfig:
     use_state: bool = True  # the decoder reads the robot state s_t (--no-state: the ablation)
     gripper_state: bool = False  # s_t also holds the measured gripper joints (off: the decoder copies them)
     time_state: bool = False  # s_t also holds the seconds since the instruction (the robot's clock)
+    time_log: float = 0.0  # s_t also holds log(1 + t / this): the first seconds resolved (0: off)
     height_state: bool = True  # s_t holds the measured pelvis height (off: h* cannot copy it, data.py)
     height_classes: bool = False  # h* also classified over the demonstrations' stance levels, executed as one
     height_weight: float = 1.0  # weight of the h* level cross-entropy (--height-classes)
@@ -92,6 +93,8 @@ class FinetuneConfig:
             raise ConfigError(f"--grip-lead must lie in [0, 10] steps (got {self.grip_lead})")
         if self.time_state and not self.use_state:
             raise ConfigError("--time-state adds to s_t: it needs the state (drop --no-state)")
+        if self.time_log < 0 or (self.time_log > 0 and not self.time_state):
+            raise ConfigError(f"--time-log must be > 0 seconds with --time-state, or 0 (got {self.time_log})")
         if self.shift < 0:
             raise ConfigError(f"--shift must be >= 0 pixels (got {self.shift})")
         if not 0 <= self.color < 1:

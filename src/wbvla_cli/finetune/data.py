@@ -41,9 +41,23 @@ def state_columns(gripper_state: bool, height_state: bool = True) -> np.ndarray:
     return np.array([*cols, *([STATE_DIM - 1] if height_state else [])], dtype=np.int64)
 
 
-def state_dim(gripper_state: bool, time_state: bool, height_state: bool = True) -> int:
-    """Width of the decoder's s_t: the columns of :func:`state_columns`, and the clock with ``time_state``."""
-    return len(state_columns(gripper_state, height_state)) + int(time_state)
+def state_dim(gripper_state: bool, time_state: bool, height_state: bool = True, time_log: float = 0.0) -> int:
+    """Width of the decoder's s_t: the columns of :func:`state_columns`, and the clock with ``time_state``
+    (one column, two with ``time_log``: :func:`clock`)."""
+    return len(state_columns(gripper_state, height_state)) + int(time_state) + int(time_log > 0)
+
+
+def clock(t: np.ndarray, norm: dict[str, list[float]], time_log: float = 0.0) -> np.ndarray:
+    """(N, 1 or 2) float32: the seconds since the instruction ``t`` (N,) as s_t's clock columns, normalised
+    by the demonstrations' statistics: t itself, and with ``time_log`` > 0 log(1 + t / time_log). The linear
+    clock spends its resolution on the whole episode, so the first ticks (t = 0, 0.1, 0.2 s, where an
+    operator's first step or turn starts and stops) differ by a hundredth of its spread and a decoder cannot
+    tell them apart; the logarithmic one keeps them as far apart as seconds 1, 2 and 3 of the episode."""
+    t = np.asarray(t, np.float64)
+    cols = [(t - norm["time_mean"][0]) / norm["time_std"][0]]
+    if time_log > 0:
+        cols.append((np.log1p(t / time_log) - norm["timelog_mean"][0]) / norm["timelog_std"][0])
+    return np.stack(cols, -1).astype(np.float32)
 
 
 REG_DIM = ARM_DOF + 1  # regressed: arm targets, h*
@@ -242,8 +256,9 @@ def height_class(h: np.ndarray, levels: np.ndarray) -> np.ndarray:
     return np.abs(np.asarray(h, np.float64)[..., None] - levels).argmin(-1).astype(np.int64)
 
 
-def normalisation(d: Demos) -> dict[str, list[float]]:
-    """Mean and std of the state and the regressed actions over the training clips (saved with the model)."""
+def normalisation(d: Demos, time_log: float = 0.0) -> dict[str, list[float]]:
+    """Mean and std of the state, the regressed actions and the clock (:func:`clock`) over the training
+    clips (saved with the model)."""
     tr = d.train_clips()
     out = {}
     for key, arrs in (("state", d.state), ("reg", d.reg)):
@@ -255,4 +270,7 @@ def normalisation(d: Demos) -> dict[str, list[float]]:
         out["scene_mean"], out["scene_std"] = x.mean(0).tolist(), np.maximum(x.std(0), 1e-3).tolist()
     t = np.concatenate([np.arange(len(d.frames[i])) / d.fps[i] for i in tr])  # s since the instruction
     out["time_mean"], out["time_std"] = [float(t.mean())], [float(max(t.std(), 1e-3))]
+    if time_log > 0:
+        lt = np.log1p(t / time_log)
+        out["timelog_mean"], out["timelog_std"] = [float(lt.mean())], [float(max(lt.std(), 1e-3))]
     return out

@@ -24,7 +24,7 @@ from wbvla_cli.contracts import (
     WholeBodyAction,
 )
 from wbvla_cli.errors import ConfigError
-from wbvla_cli.finetune.data import state_columns
+from wbvla_cli.finetune.data import clock, state_columns
 
 Prediction = tuple[
     np.ndarray, ...
@@ -47,10 +47,8 @@ class FinetunedPolicy:
             bool(self.meta.get("gripper_state", False)), bool(self.meta.get("height_state", True))
         )
         self.time_state = bool(self.meta.get("time_state", False))
-        norm = self.meta["normalisation"]
-        self.t_mean, self.t_std = (
-            (float(norm[k][0]) for k in ("time_mean", "time_std")) if self.time_state else (0.0, 1.0)
-        )
+        self.time_log = float(self.meta.get("time_log", 0.0))
+        self.norm = norm = self.meta["normalisation"]
         self.s_mean, self.s_std, self.r_mean, self.r_std = (
             np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std", "reg_mean", "reg_std")
         )
@@ -92,7 +90,7 @@ class FinetunedPolicy:
         )
         s_t = ((state - self.s_mean) / self.s_std)[self.cols]
         if self.time_state:  # the robot's clock: seconds since the instruction, as in training
-            s_t = np.append(s_t, np.float32((obs.time - self.t_mean) / self.t_std))
+            s_t = np.append(s_t, clock(np.array([obs.time]), self.norm, self.time_log)[0])
         s = torch.from_numpy(s_t.astype(np.float32))[None].to(self.device)
         frame = np.array(obs.head_rgb, dtype=np.uint8)  # a writable copy (wire arrays are read-only)
         img = torch.from_numpy(frame)[None].to(self.device)
