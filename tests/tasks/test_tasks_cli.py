@@ -184,6 +184,9 @@ def test_loco_noise_pushes_one_flag_for_a_hold_and_only_while_walking():
     walking[0] = False
     assert all(np.array_equal(n(cmd), cmd) for _ in range(20))  # reaching or grasping: clean
     assert np.array_equal(cmd, [1.0, 0.0, 0.0, 0.7])  # the operator's command itself is not changed
+    yaw = LocoNoise(0.5, np.random.default_rng(1), lambda: True, axes=(2,))  # --loco-noise-axis yaw
+    changed = {int(i) for o in (yaw(cmd) for _ in range(80)) for i in np.flatnonzero(o != cmd)}
+    assert changed == {2}
 
 
 @pytest.mark.slow
@@ -203,9 +206,14 @@ def test_teleop_with_arm_noise_records_the_operators_corrections(tmp_path):
     # wrong flags executed on the walks: the operator steers back, so the recorded commands differ from the
     # clean run's (more of them, corrections), and the store says how it was collected
     clean = _json(run_cli(*args, "--runs-root", str(tmp_path / "clean")))
-    noisy = _json(run_cli(*args, "--loco-noise", "0.5", "--runs-root", str(tmp_path / "loco")))
+    noisy = _json(run_cli(*args, "--loco-noise", "0.5", "--loco-noise-axis", "x", "--loco-noise-axis", "yaw",
+                          "--runs-root", str(tmp_path / "loco")))  # fmt: skip
     with ClipStore(clean["store"]) as a, ClipStore(noisy["store"]) as b:
         assert float(b.segment_attrs(0)["loco_noise"]) == 0.5 and float(a.segment_attrs(0)["loco_noise"]) == 0
+        assert (
+            b.segment_attrs(0)["loco_noise_axes"] == "x,yaw"
+            and a.segment_attrs(0)["loco_noise_axes"] == "x,y,yaw"
+        )
         ca, cb = a.per_frame(0, "loco_command"), b.per_frame(0, "loco_command")
         assert len(ca) != len(cb) or not np.array_equal(ca, cb)
     p = run_cli_here(
@@ -220,6 +228,11 @@ def test_teleop_with_arm_noise_records_the_operators_corrections(tmp_path):
         "collect-ego", "--synthetic", "loco", "--loco-noise", "0.2", "--runs-root", str(tmp_path / "x")
     )
     assert_one_line_error(p, "--loco-noise")
+    p = run_cli_here(
+        *args[:5], "--loco-noise", "0.2", "--loco-noise-axis", "z", "--runs-root", str(tmp_path / "x")
+    )
+    assert_one_line_error(p, "--loco-noise-axis")
+    assert not (tmp_path / "x").exists()
 
 
 def test_bad_input(tmp_path, lmo_run):

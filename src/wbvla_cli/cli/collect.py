@@ -68,6 +68,11 @@ collect_ego = c.stage_command(
             "--synthetic teleop: chance per 0.8 s of a walk of a wrong flag executed, not recorded.",
         ),
         Option(
+            "loco_noise_axes",
+            "--loco-noise-axis",
+            "--synthetic teleop: a flag --loco-noise may push (x, y or yaw; default all). Repeatable.",
+        ),
+        Option(
             "dagger",
             "--dagger",
             "--synthetic teleop: a finetune run that drives while the operator labels (DAgger).",

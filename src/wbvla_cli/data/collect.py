@@ -48,6 +48,7 @@ class CollectConfig:
     loco_noise: float = (
         0.0  # teleop: chance per 0.8 s of a walk of a wrong flag executed, not recorded (DART)
     )
+    loco_noise_axes: tuple[str, ...] = ("x", "y", "yaw")  # teleop: the flags --loco-noise may push
     dagger: str | None = None  # teleop: a finetune run that drives while the operator labels (DAgger)
     dagger_beta: float = 0.5  # teleop with dagger: the share of blocks the operator drives
     dagger_block_s: float = 2.0  # teleop with dagger: one driver's block, s
@@ -82,6 +83,9 @@ class CollectConfig:
             raise ConfigError(f"--arm-noise must lie in [0, 0.5] rad (got {self.arm_noise})")
         if not 0.0 <= self.loco_noise <= 1.0:
             raise ConfigError(f"--loco-noise must lie in [0, 1] (got {self.loco_noise})")
+        bad = sorted(set(self.loco_noise_axes) - {"x", "y", "yaw"})
+        if bad or not self.loco_noise_axes:
+            raise ConfigError(f"--loco-noise-axis must be x, y or yaw (got {', '.join(bad) or 'none'})")
         if not 0.0 <= self.dagger_beta <= 1.0:
             raise ConfigError(f"--dagger-beta must lie in [0, 1] (got {self.dagger_beta})")
         if not 0.0 < self.dagger_block_s <= 60.0:
@@ -409,12 +413,12 @@ class CollectStage(Stage[CollectConfig]):
                      if x is not None), None)  # fmt: skip
         if episodes is not None and clips is not None:
             raise ConfigError("give --episodes (teleop) or --clips (loco, mani), not both")
-        teleop_keys = ("task", "variant", "executor", "arm_noise", "loco_noise", "dagger", "dagger_beta",
-                       "dagger_block_s")  # fmt: skip
+        teleop_keys = ("task", "variant", "executor", "arm_noise", "loco_noise", "loco_noise_axes", "dagger",
+                       "dagger_beta", "dagger_block_s")  # fmt: skip
         teleop_only = [g.get(k) for k in teleop_keys] + [episodes]
         if synthetic != "teleop" and any(x is not None for x in teleop_only):
             raise ConfigError(
-                "--task, --episodes, --variant, --executor, --arm-noise, --loco-noise and --dagger* go with --synthetic teleop"
+                "--task, --episodes, --variant, --executor, --arm-noise, --loco-noise* and --dagger* go with --synthetic teleop"
             )
         if g.get("dagger") is None and (
             g.get("dagger_beta") is not None or g.get("dagger_block_s") is not None

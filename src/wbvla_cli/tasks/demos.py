@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,6 +43,7 @@ from wbvla_cli.errors import ConfigError
 
 GENERATOR = "teleop"
 GENERATOR_VERSION = 1
+NOISE_AXES = ("x", "y", "yaw")  # the locomotion flags in command order, as --loco-noise-axis names them
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,7 @@ class TeleopConfig:
     size: int = 128
     arm_noise: float = 0.0  # rad: std of the arm-target noise executed (not recorded), DART
     loco_noise: float = 0.0  # chance per 0.8 s of a walk that a wrong flag is executed (not recorded), DART
+    loco_noise_axes: tuple[str, ...] = ("x", "y", "yaw")  # the flags loco_noise may push
     dagger: str = ""  # a finetune run that drives while the operator labels (DAgger, tasks/dagger.py)
     dagger_beta: float = 0.5  # with dagger: the share of blocks the operator drives
     dagger_block_s: float = 2.0  # with dagger: the length of one driver's block, s
@@ -84,13 +86,16 @@ class ArmNoise:
 class LocoNoise:
     """Wrong locomotion flags executed while the operator walks the robot (its :class:`~wbvla_cli.tasks.teleop.Walk`
     phases), never while it reaches or grasps: every ``hold`` policy steps, with chance ``rate``, one axis
-    (forward, lateral or yaw, drawn evenly) is pushed to a random -1 or +1 for the next ``hold`` steps. The
+    of ``axes`` (forward 0, lateral 1, yaw 2; drawn evenly) is pushed to a random -1 or +1 for the next
+    ``hold`` steps. The
     labels stay the operator's, who watches the robot and steers back (its kept heading and line), so the
     demonstrations show the way back from a wrong turn or step: what a policy needs once one of its own flags is
     wrong (docs/vla.md: the approach walks end turned away). DART, Laskey et al. 2017, on the base."""
 
-    def __init__(self, rate: float, rng: np.random.Generator, walking: Callable[[], bool], hold: int = 8):
+    def __init__(self, rate: float, rng: np.random.Generator, walking: Callable[[], bool], hold: int = 8,
+                 axes: Sequence[int] = (0, 1, 2)):  # fmt: skip
         self.rate, self.rng, self.walking, self.hold = float(rate), rng, walking, int(hold)
+        self.axes = tuple(int(a) for a in axes)
         self.k = 0
         self.push: tuple[int, float] | None = None  # (axis, flag) of the hold under way
 
@@ -101,7 +106,8 @@ class LocoNoise:
         if self.k % self.hold == 0:
             self.push = None
             if self.rng.random() < self.rate:
-                self.push = (int(self.rng.integers(0, 3)), float(self.rng.choice((-1.0, 1.0))))
+                axis = self.axes[int(self.rng.integers(0, len(self.axes)))]
+                self.push = (axis, float(self.rng.choice((-1.0, 1.0))))
         self.k += 1
         if self.push is None:
             return cmd
@@ -167,7 +173,12 @@ class TeleopGenerator:
             )
             op = ScriptedTeleop(task)
             loco = (
-                LocoNoise(cfg.loco_noise, np.random.default_rng([self.seed, episode, 2]), op.walking)
+                LocoNoise(
+                    cfg.loco_noise,
+                    np.random.default_rng([self.seed, episode, 2]),
+                    op.walking,
+                    axes=[NOISE_AXES.index(a) for a in cfg.loco_noise_axes],
+                )  # fmt: skip
                 if cfg.loco_noise
                 else None
             )
@@ -216,6 +227,7 @@ class TeleopGenerator:
                 "executor": cfg.executor,
                 "arm_noise": float(cfg.arm_noise),
                 "loco_noise": float(cfg.loco_noise),
+                "loco_noise_axes": ",".join(cfg.loco_noise_axes),
                 **dagger,
                 "episode": int(episode),
                 "success": bool(result.success),
@@ -261,6 +273,7 @@ def _generator(settings: dict[str, Any], seed: int) -> TeleopGenerator:
 def _settings(cfg) -> dict[str, Any]:
     return {"task": cfg.task, "variant": cfg.variant, "executor": cfg.executor, "robot": cfg.robot,
             "size": cfg.size, "arm_noise": cfg.arm_noise, "loco_noise": cfg.loco_noise,
+            "loco_noise_axes": tuple(cfg.loco_noise_axes),
             "dagger": str(cfg.dagger) if cfg.dagger else "", "dagger_beta": cfg.dagger_beta,
             "dagger_block_s": cfg.dagger_block_s}  # fmt: skip
 
