@@ -642,10 +642,13 @@ def test_two_serve_processes_survive_the_server_being_killed_and_restarted(lora_
     assert robot.returncode == 0, err
     res = json.loads(out.strip().splitlines()[-1])
     events = res["events"]
-    # on a loaded machine the watchdog may also stand the robot between slow replies before the kill: what
-    # must hold is a stand before the restarted server's reset, and fresh commands after it
+    # on a loaded machine the watchdog may also stand the robot between slow replies before the kill, and a
+    # server too slow to acknowledge the first reset stands it before any command arrived (no watchdog event:
+    # there was no command to go stale): what must hold is a stand before the restarted server's reset, and
+    # fresh commands after it
     again = next(i for i, e in enumerate(events) if "server restarted" in e)
-    assert any(e.startswith("watchdog") for e in events[:again]), events
+    stood = ("watchdog", "reset not acknowledged")
+    assert any(e.startswith(stood) for e in events[:again]), events
     assert any(e.startswith("fresh commands") for e in events[again:]), events
     assert res["replies"] > 20 and res["stand_ticks"] > 0 and not res["fell"], res
 
