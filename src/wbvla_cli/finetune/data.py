@@ -52,7 +52,8 @@ def clock(t: np.ndarray, norm: dict[str, list[float]], time_log: float = 0.0) ->
     by the demonstrations' statistics: t itself, and with ``time_log`` > 0 log(1 + t / time_log). The linear
     clock spends its resolution on the whole episode, so the first ticks (t = 0, 0.1, 0.2 s, where an
     operator's first step or turn starts and stops) differ by a hundredth of its spread and a decoder cannot
-    tell them apart; the logarithmic one keeps them as far apart as seconds 1, 2 and 3 of the episode."""
+    tell them apart; the logarithmic one (time_log = 0.1 s) keeps ticks 0 and 1 about 0.7 of its spread
+    apart."""
     t = np.asarray(t, np.float64)
     cols = [(t - norm["time_mean"][0]) / norm["time_std"][0]]
     if time_log > 0:
