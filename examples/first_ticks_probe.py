@@ -23,11 +23,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-AXES = ("x", "y", "yaw")
-
 
 def probe(run: str, stores: list[str], ticks: int, split: str, task: str | None) -> dict:
-    from wbvla_cli.contracts import EpisodeStart, Proprioception, RobotObservation
+    from wbvla_cli.contracts import FLAG_AXES, EpisodeStart, Proprioception, RobotObservation
     from wbvla_cli.data.store import ClipStore
     from wbvla_cli.errors import ConfigError
     from wbvla_cli.finetune.policy import FinetunedPolicy
@@ -41,8 +39,10 @@ def probe(run: str, stores: list[str], ticks: int, split: str, task: str | None)
     for path in stores:
         with ClipStore(path) as st:
             for ci, clip in enumerate(st.clips):
+                if clip.domain != "task" or clip.split != split:
+                    continue
                 attrs = st.segment_attrs(ci)
-                if clip.domain != "task" or clip.split != split or (task and attrs.get("task") != task):
+                if task and attrs.get("task") != task:
                     continue
                 arrays = {k: st.per_frame(ci, k) for k in ("joint_pos", "joint_vel", "base_quat",
                                                             "stance_height", "timestamps", "loco_command")}  # fmt: skip
@@ -76,7 +76,7 @@ def probe(run: str, stores: list[str], ticks: int, split: str, task: str | None)
     out = {"run": run, "clips": clips, "split": split, "ticks": []}
     for t in range(ticks):
         row = {}
-        for ax, name in enumerate(AXES):
+        for ax, name in enumerate(FLAG_AXES):
             k = given[t, ax]
             row[name] = {"operator_flag_share": round(k / clips, 3),
                          "p_operator_flag": round(p_sum[t, ax] / k, 3) if k else None,

@@ -28,6 +28,7 @@ import numpy as np
 ARM_DOF = 14  # two 7-joint arms, AgiBot World's order: left 0-6, right 7-13
 GRIPPERS = 2  # closures, 0 open .. 1 closed (left, right)
 COMMAND_DIM = 4  # the LMO interface u = (s_x, s_y, s_psi, h*)
+FLAG_AXES = ("x", "y", "yaw")  # the flags s_x, s_y, s_psi in command order, as options name them
 LMO_RATE_HZ = 50.0  # the lower-body controller's loop (paper App. C)
 CONTROL_DT = 1.0 / LMO_RATE_HZ
 VLA_RATE_HZ = 10.0  # the VLA's rate (paper App. C: "about 10 Hz")

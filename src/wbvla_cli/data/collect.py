@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from wbvla_cli.contracts import FLAG_AXES
 from wbvla_cli.data import egomotion as E
 from wbvla_cli.data import generators
 from wbvla_cli.data import primitives as P
@@ -48,7 +49,7 @@ class CollectConfig:
     loco_noise: float = (
         0.0  # teleop: chance per 0.8 s of a walk of a wrong flag executed, not recorded (DART)
     )
-    loco_noise_axes: tuple[str, ...] = ("x", "y", "yaw")  # teleop: the flags --loco-noise may push
+    loco_noise_axes: tuple[str, ...] = FLAG_AXES  # teleop: the flags --loco-noise may push
     dagger: str | None = None  # teleop: a finetune run that drives while the operator labels (DAgger)
     dagger_beta: float = 0.5  # teleop with dagger: the share of blocks the operator drives
     dagger_block_s: float = 2.0  # teleop with dagger: one driver's block, s
@@ -83,7 +84,7 @@ class CollectConfig:
             raise ConfigError(f"--arm-noise must lie in [0, 0.5] rad (got {self.arm_noise})")
         if not 0.0 <= self.loco_noise <= 1.0:
             raise ConfigError(f"--loco-noise must lie in [0, 1] (got {self.loco_noise})")
-        bad = sorted(set(self.loco_noise_axes) - {"x", "y", "yaw"})
+        bad = sorted(set(self.loco_noise_axes) - set(FLAG_AXES))
         if bad or not self.loco_noise_axes:
             raise ConfigError(f"--loco-noise-axis must be x, y or yaw (got {', '.join(bad) or 'none'})")
         if not 0.0 <= self.dagger_beta <= 1.0:

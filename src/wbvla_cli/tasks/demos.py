@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from wbvla_cli.contracts import FLAG_AXES
 from wbvla_cli.data import generators
 from wbvla_cli.data import primitives as P
 from wbvla_cli.data.store import SegmentData
@@ -43,7 +44,6 @@ from wbvla_cli.errors import ConfigError
 
 GENERATOR = "teleop"
 GENERATOR_VERSION = 1
-NOISE_AXES = ("x", "y", "yaw")  # the locomotion flags in command order, as --loco-noise-axis names them
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ class TeleopConfig:
     size: int = 128
     arm_noise: float = 0.0  # rad: std of the arm-target noise executed (not recorded), DART
     loco_noise: float = 0.0  # chance per 0.8 s of a walk that a wrong flag is executed (not recorded), DART
-    loco_noise_axes: tuple[str, ...] = ("x", "y", "yaw")  # the flags loco_noise may push
+    loco_noise_axes: tuple[str, ...] = FLAG_AXES  # the flags loco_noise may push
     dagger: str = ""  # a finetune run that drives while the operator labels (DAgger, tasks/dagger.py)
     dagger_beta: float = 0.5  # with dagger: the share of blocks the operator drives
     dagger_block_s: float = 2.0  # with dagger: the length of one driver's block, s
@@ -177,7 +177,7 @@ class TeleopGenerator:
                     cfg.loco_noise,
                     np.random.default_rng([self.seed, episode, 2]),
                     op.walking,
-                    axes=[NOISE_AXES.index(a) for a in cfg.loco_noise_axes],
+                    axes=[FLAG_AXES.index(a) for a in cfg.loco_noise_axes],
                 )  # fmt: skip
                 if cfg.loco_noise
                 else None
