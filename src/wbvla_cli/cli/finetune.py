@@ -90,6 +90,12 @@ finetune = stage_command(
             "--scene-input/--no-scene-input",
             "The decoder reads the scene head's own estimate beside s_t (needs --scene-weight).",
         ),
+        Option(
+            "scene_views",
+            "--scene-views",
+            "Render this many labelled views per task off the demos' paths for the scene head (0: off).",
+        ),
+        Option("views_seed", "--views-seed", "Layout seed of the scene views (held-out views: seed + 1)."),
         Option("steps", "--steps", "Optimiser steps."),
         Option("minutes", "--minutes", "Stop after this many minutes."),
         Option("batch_size", "--batch-size", "Global batch (all processes)."),

@@ -34,6 +34,8 @@ class FinetuneConfig:
     scene_weight: float = 0.0  # weight of the auxiliary scene-pose L1 (the stores' scene_pose; 0: off)
     keyframe_weight: float = 0.0  # the steps where the demo departs from what the robot does weigh 1 + this
     scene_input: bool = False  # the decoder reads the scene head's own (detached) estimate beside s_t
+    scene_views: int = 0  # labelled views per task, off the demos' paths, for the scene head (views.py)
+    views_seed: int = 300  # their layouts' seed (the held-out views: seed + 1); not the demos' nor eval's
     shift: int = 0  # training images shifted by up to this many pixels (finetune/augment.py; 0: off)
     color: float = 0.0  # training images' brightness and contrast jittered by up to this factor (0: off)
     grip_lead: int = (
@@ -109,6 +111,10 @@ class FinetuneConfig:
             raise ConfigError(f"--scene-weight must be >= 0 (got {self.scene_weight})")
         if self.keyframe_weight < 0:
             raise ConfigError(f"--keyframe-weight must be >= 0 (got {self.keyframe_weight})")
+        if self.scene_views < 0:
+            raise ConfigError(f"--scene-views must be >= 0 (got {self.scene_views})")
+        if self.scene_views > 0 and self.scene_weight <= 0:
+            raise ConfigError("--scene-views trains the scene head: it needs --scene-weight > 0")
         if self.scene_input and self.scene_weight <= 0:
             raise ConfigError("--scene-input reads the scene head's estimate: it needs --scene-weight > 0")
         if self.latent_weight > 0 and self.from_scratch:

@@ -103,11 +103,49 @@ class Encoded:
         }
 
 
+class EncodedViews:
+    """Scene views (finetune/views.py) as tensors: images, instruction ids, the scene pose normalised by the
+    demonstrations' statistics."""
+
+    def __init__(self, views, tokenizer: InstructionTokenizer, enc: Encoded):
+        self.images, self.text = views.images, tokenizer(views.instruction)
+        self.scene = ((views.scene - enc.sc_mean) / enc.sc_std).astype(np.float32)
+        self.sc_std = enc.sc_std
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def __call__(self, idx: np.ndarray, device: str):
+        to = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device)  # noqa: E731
+        return to(self.images[idx]), to(self.text[idx]), to(self.scene[idx])
+
+
+@torch.no_grad()
+def view_errors(actor: M.Actor, views: EncodedViews, device: str, batch: int = 64) -> dict[str, float]:
+    """The scene head's mean error on views (physical units): m for the object's x, y, rad for the yaw."""
+    actor.eval()
+    err = np.zeros(SCENE_DIM)
+    for i in range(0, len(views), batch):
+        images, text, target = views(np.arange(i, min(i + batch, len(views))), device)
+        zeros = images.new_zeros((len(images), actor.decoder.state.in_features), dtype=torch.float32) \
+            if actor.decoder.state is not None else None  # fmt: skip
+        _, extras = actor(images, text, zeros, scene=True)
+        err += ((extras["scene"] - target).abs().cpu().numpy() * views.sc_std).sum(0)
+    actor.train()
+    n = max(len(views), 1)
+    return {"view_xy_l1_m": float(err[:2].mean() / n), "view_yaw_l1_rad": float(err[2] / n)}
+
+
+VAL_VIEWS = 32  # held-out views per task (layouts of seed views_seed + 1)
+
+
 class FinetuneTask:
     def __init__(self, cfg: FinetuneConfig, actor: M.Actor, enc: Encoded, train_idx: np.ndarray,
-                 val_idx: np.ndarray, dist: DistContext):  # fmt: skip
+                 val_idx: np.ndarray, dist: DistContext, views: EncodedViews | None = None,
+                 val_views: EncodedViews | None = None):  # fmt: skip
         self.cfg, self.actor, self.enc, self.dist = cfg, actor, enc, dist
         self.train_idx, self.val_idx = train_idx, val_idx
+        self.views, self.val_views = views, val_views
         self.flag_classes = (torch.from_numpy(flag_class_weights(enc.d, cfg.flag_balance)).to(dist.device)
                              if cfg.flag_balance > 0 else None)  # fmt: skip
 
@@ -123,11 +161,23 @@ class FinetuneTask:
         images, text, state, reg_t, grip_t, flags_t, height_t = self.enc(idx, self.dist.device)
         images = augment(images, rng, self.cfg.shift, self.cfg.color)
         keep, scene = self.cfg.latent_weight > 0, self.cfg.scene_weight > 0
+        n, view_t = len(idx), None
+        if self.views is not None:  # views join the batch in one pass (DDP), for the scene loss alone
+            pick_v = rng.integers(0, len(self.views), max(1, self.cfg.batch_size // 2))
+            v_img, v_text, view_t = self.views(np.array_split(pick_v, self.dist.world)[self.dist.rank],
+                                               self.dist.device)  # fmt: skip
+            images = torch.cat([images, augment(v_img, rng, self.cfg.shift, self.cfg.color)])
+            text = torch.cat([text, v_text])
+            state = torch.cat([state, state.new_zeros(len(v_img), state.shape[1])])
         with autocast(self.cfg.amp, self.dist.device):
             out = module(images, text, state if self.cfg.use_state else None, latents=keep, scene=scene)
         extras: dict = {}
         if keep or scene:
             out, extras = out
+        if view_t is not None:  # the actions and latent codes are the demonstrations' alone
+            out = tuple(o[:n] for o in out)
+            if keep:
+                extras["codes"] = {h: v[:n] for h, v in extras["codes"].items()}
         sample_w = (self.enc.sample_weights(idx, self.cfg.keyframe_weight, self.dist.device)
                     if self.cfg.keyframe_weight > 0 else None)  # fmt: skip
         total, parts = M.loss(out, reg_t, grip_t, flags_t, height_t, self.cfg.flag_weight, self.cfg.grip_weight,
@@ -139,7 +189,11 @@ class FinetuneTask:
             total = total + self.cfg.latent_weight * lat
             parts["latent_ce"] = lat.detach()
         if scene:
-            sl = M.scene_loss(extras["scene"], self.enc.scene_targets(idx, self.dist.device))
+            target = self.enc.scene_targets(idx, self.dist.device)
+            if view_t is not None:
+                target = torch.cat([target, view_t])
+                parts["view_l1"] = M.scene_loss(extras["scene"][n:], view_t).detach()
+            sl = M.scene_loss(extras["scene"], target)
             total = total + self.cfg.scene_weight * sl
             parts["scene_l1"] = sl.detach()
         return StepOutput(total, len(share), parts)
@@ -151,10 +205,10 @@ class FinetuneTask:
         return {f"loss_{k}": float(v) for k, v in out.aux.items()}
 
     def validate(self, step: int) -> dict[str, float]:
-        return {
-            f"val_{k}": v
-            for k, v in evaluate(self.actor, self.enc, self.val_idx, self.cfg, self.dist.device).items()
-        }
+        val = evaluate(self.actor, self.enc, self.val_idx, self.cfg, self.dist.device)
+        if self.val_views is not None:
+            val.update(view_errors(self.actor, self.val_views, self.dist.device))
+        return {f"val_{k}": v for k, v in val.items()}
 
 
 @torch.no_grad()
@@ -291,21 +345,34 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
     if len(val_all) == 0:  # no held-out clip: score on training steps, said in val.json
         val_all = train_idx
     val_idx = val_all[np.linspace(0, len(val_all) - 1, min(cfg.val_limit, len(val_all))).astype(int)]
+    views = val_views = None
+    if cfg.scene_views > 0:  # labelled views off the demonstrations' paths, for the scene head (views.py)
+        from wbvla_cli.finetune.views import render_views
+
+        n_tasks = len({demos.task[c] for c in demos.train_clips()})
+        with ui.progress("scene views", (cfg.scene_views + VAL_VIEWS) * n_tasks) as advance:
+            views = EncodedViews(render_views(demos, cfg.scene_views, cfg.views_seed, advance=advance),
+                                 tokenizer, enc)  # fmt: skip
+            val_views = EncodedViews(render_views(demos, VAL_VIEWS, cfg.views_seed + 1, advance=advance),
+                                     tokenizer, enc)  # fmt: skip
     loop = cfg.loop()
     opt = adamw(actor, loop, no_decay=lambda n, p: "pos" in n or "query" in n or "embed" in n or "text" in n)
-    task = FinetuneTask(cfg, actor, enc, train_idx, val_idx, dist)
+    task = FinetuneTask(cfg, actor, enc, train_idx, val_idx, dist, views, val_views)
     fitted = fit(task, opt, loop, run=run, run_path=run_path, resumed=resumed, dist=dist,
                  progress=ui.progress, description="finetune")  # fmt: skip
     if not dist.is_main:
         return {}
     val = evaluate(actor, enc, val_idx, cfg, dist.device)
+    if val_views is not None:
+        val.update(view_errors(actor, val_views, dist.device))
     trainable = sum(p.numel() for p in actor.parameters() if p.requires_grad)
     total = sum(p.numel() for p in actor.parameters())
     write_artifacts(run, cfg, actor, peft_model, arch, meta, norm, demos, val, fitted.steps, levels)
     return {"steps": fitted.steps, "val": val, "seconds": fitted.seconds, "parameters": total,
             "trainable_parameters": trainable, "train_steps": int(len(train_idx)), "val_steps": int(len(val_idx)),
             "demos": len(demos.frames), "failed_demos_left_out": demos.failed,
-            "dagger_episodes": demos.dagger, "tasks": sorted(set(demos.task))}  # fmt: skip
+            "dagger_episodes": demos.dagger, "tasks": sorted(set(demos.task)),
+            "scene_views": len(views) if views is not None else 0}  # fmt: skip
 
 
 def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: VlaArch, meta, norm,
@@ -364,7 +431,7 @@ def _curves(run) -> None:
     from wbvla_cli.plotting import loss_and_val_curves
 
     loss_and_val_curves(run, "finetune", ["loss_l1", "loss_grip_bce", "loss_flag_ce", "loss_height_ce",
-                                          "loss_latent_ce", "loss_scene_l1"],
+                                          "loss_latent_ce", "loss_scene_l1", "loss_view_l1"],
                         ["val_arm_l1_rad", "val_gripper_accuracy", "val_flag_accuracy", "val_latent_top1_mani",
                          "val_latent_top1_loco"],
                         ("loss", "held-out"), label=lambda k: k.split("_", 1)[1])  # fmt: skip

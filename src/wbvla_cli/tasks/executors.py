@@ -74,6 +74,18 @@ class KinematicExecutor:
         world.data.qvel[:] = 0.0
         mujoco.mj_forward(world.model, world.data)
 
+    def place(self, x: float, y: float, yaw: float, h: float) -> None:
+        """Put the robot at rest at (x, y, yaw) with the pelvis at ``h`` (clipped to the squat range); the
+        reference shaper restarts there. Rendering a pose (finetune/views.py), not a walk."""
+        w = self.world
+        self.x, self.y, self.yaw = float(x), float(y), float(yaw)
+        self.h_ref = float(np.clip(h, w.h_nom - MAX_DROP, w.h_nom))
+        self.shaper.reset(np.array([0]), np.array([self.h_ref]))
+        self.v_ref = np.zeros(3)
+        self._write(self._legs_at(self.h_ref), np.zeros(3), 0.0, np.zeros(self.poses.shape[1]))
+        w.data.qvel[:] = 0.0
+        mujoco.mj_forward(w.model, w.data)
+
     def _legs_at(self, h: float) -> np.ndarray:
         drop = float(np.clip(self.world.h_nom - h, 0.0, MAX_DROP))
         return np.array([np.interp(drop, self.drops, self.poses[:, j]) for j in range(self.poses.shape[1])])
