@@ -107,10 +107,10 @@ class EncodedViews:
     """Scene views (finetune/views.py) as tensors: images, instruction ids, the scene pose normalised by the
     demonstrations' statistics."""
 
-    def __init__(self, views, tokenizer: InstructionTokenizer, enc: Encoded):
+    def __init__(self, views, tokenizer: InstructionTokenizer, norm: dict[str, list[float]]):
+        self.sc_mean, self.sc_std = (np.asarray(norm[k], np.float32) for k in ("scene_mean", "scene_std"))
         self.images, self.text = views.images, tokenizer(views.instruction)
-        self.scene = ((views.scene - enc.sc_mean) / enc.sc_std).astype(np.float32)
-        self.sc_std = enc.sc_std
+        self.scene = ((views.scene - self.sc_mean) / self.sc_std).astype(np.float32)
 
     def __len__(self) -> int:
         return len(self.images)
@@ -352,9 +352,9 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
         n_tasks = len({demos.task[c] for c in demos.train_clips()})
         with ui.progress("scene views", (cfg.scene_views + VAL_VIEWS) * n_tasks) as advance:
             views = EncodedViews(render_views(demos, cfg.scene_views, cfg.views_seed, advance=advance),
-                                 tokenizer, enc)  # fmt: skip
+                                 tokenizer, norm)  # fmt: skip
             val_views = EncodedViews(render_views(demos, VAL_VIEWS, cfg.views_seed + 1, advance=advance),
-                                     tokenizer, enc)  # fmt: skip
+                                     tokenizer, norm)  # fmt: skip
     loop = cfg.loop()
     opt = adamw(actor, loop, no_decay=lambda n, p: "pos" in n or "query" in n or "embed" in n or "text" in n)
     task = FinetuneTask(cfg, actor, enc, train_idx, val_idx, dist, views, val_views)

@@ -46,6 +46,11 @@ class Views:
     def __len__(self) -> int:
         return len(self.images)
 
+    def of_task(self, name: str) -> Views:
+        """The views of one task."""
+        ix = [i for i, t in enumerate(self.task) if t == name]
+        return Views(self.images[ix], [self.instruction[i] for i in ix], self.scene[ix], [name] * len(ix))
+
 
 def _pregrasp(demos: Demos, clips: list[int]) -> list[tuple[int, int]]:
     """(clip, t) of every step before the clip's first gripper closing."""
