@@ -1,11 +1,16 @@
 """What a finetuned policy's auxiliary scene head reads from the view, against what the simulator recorded.
 
     python examples/scene_head_figure.py RUN OUT.png STORE [STORE ...] [--split val]
+    python examples/scene_head_figure.py RUN OUT.png --episode pick-place:2 [--episode TASK:EP ...]
 
 For a policy trained with ``--scene-weight`` (docs/vla.md, "An auxiliary scene pose"): on the first clip of
 each task in ``--split`` (held-out by default), the head's estimate of the scene pose from each frame (the
 task's object ahead and to the left of the pelvis, the pelvis yaw) beside the recorded ``scene_pose``, one row
-of three panels per task. Prints one JSON object: per task the mean absolute errors over that clip.
+of three panels per task. With ``--episode TASK:EP`` instead, the policy drives episode EP of the task suite
+(evaluation seed ``--seed``, 0; the kinematic executor, as ``eval-sim --metric tasks``) and each row is its
+head's estimate at every 10 Hz tick beside what the simulator measures then: what the head reads where the
+policy's own states leave the demonstrations' paths ("Scene views" in docs/vla.md). Prints one JSON object:
+per row the mean absolute errors.
 """
 
 from __future__ import annotations
@@ -56,17 +61,81 @@ def estimates(run: str, stores: list[str], split: str) -> dict[str, dict]:
     return out
 
 
+def closed_loop(run: str, specs: list[str], seed: int) -> dict[str, dict]:
+    """ "TASK:EP" -> {"t", "recorded", "estimated"} per 10 Hz tick of the policy driving that episode."""
+    from wbvla_cli import tasks
+    from wbvla_cli.errors import ConfigError
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+    from wbvla_cli.tasks import executors
+    from wbvla_cli.tasks.episode import run_episode
+    from wbvla_cli.tasks.world import TaskWorld
+
+    pol = FinetunedPolicy.load(run)
+    if not pol.meta.get("scene_dim"):
+        raise ConfigError(f"{run} has no scene head (finetune it with --scene-weight)")
+    import torch
+
+    norm = pol.meta["normalisation"]
+    mean, std = np.asarray(norm["scene_mean"]), np.asarray(norm["scene_std"])
+    dec = pol.actor.decoder
+
+    @torch.no_grad()
+    def estimate(obs) -> np.ndarray:  # the head reads the view and the instruction alone (no s_t)
+        img = torch.from_numpy(np.array(obs.head_rgb, dtype=np.uint8))[None]
+        states = pol.actor.vla.action_states(img, pol.text)
+        return dec._scene(dec.proj(states))[0].numpy() * std + mean
+
+    out: dict[str, dict] = {}
+    for spec in specs:
+        name, _, ep = spec.partition(":")
+        if not ep.isdigit():
+            raise ConfigError(f"--episode {spec!r}: give TASK:EPISODE, an episode number after the colon")
+        task, k = tasks.get(name), int(ep)
+        world = TaskWorld(pol.robot, task.layout(np.random.default_rng([seed, k]), "default", k))
+        target = next(iter(world.layout.grasp_points))
+        rows: list[tuple] = []
+
+        class Logged:
+            needs_image, privileged = True, False
+
+            def reset(self, start):
+                pol.reset(start)
+
+            def act(self, obs, world=world, target=target, rows=rows):
+                rel = world.to_base(world.body_pos(target))
+                rows.append((world.time, (rel[0], rel[1], world.base_yaw), estimate(obs)))
+                return pol.act(obs)
+
+        try:
+            res = run_episode(task, world, Logged(), executors.make("kinematic", pol.robot), variant="default",
+                              seed=seed, episode=k, image_size=pol.image_size)  # fmt: skip
+        finally:
+            world.close()
+        if res.reason.startswith("the policy raised"):
+            raise ConfigError(f"{spec}: {res.reason}")
+        out[spec] = {"t": np.array([r[0] for r in rows]), "recorded": np.array([r[1] for r in rows]),
+                     "estimated": np.array([r[2] for r in rows])}  # fmt: skip
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run")
     ap.add_argument("out", type=Path)
-    ap.add_argument("stores", nargs="+")
+    ap.add_argument("stores", nargs="*")
     ap.add_argument("--split", default="val", choices=("train", "val"))
-    a = ap.parse_args(argv)
+    ap.add_argument(
+        "--episode", action="append", default=[], help="TASK:EP: a closed-loop episode, not clips"
+    )
+    ap.add_argument("--seed", type=int, default=0, help="the evaluation seed of --episode")
+    a = ap.parse_intermixed_args(argv)  # stores may follow --episode: refused below, in one line
     from wbvla_cli.errors import WbvlaError
 
+    if bool(a.stores) == bool(a.episode):
+        print("error: give demonstration STOREs or --episode TASK:EP, one of the two", file=sys.stderr)
+        return 2
     try:
-        rows = estimates(a.run, a.stores, a.split)
+        rows = closed_loop(a.run, a.episode, a.seed) if a.episode else estimates(a.run, a.stores, a.split)
     except WbvlaError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -82,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     for r, (task, d) in enumerate(sorted(rows.items())):
         for k, (name, j) in enumerate(PANELS):
             ax = axes[r, k]
-            ax.plot(d["t"], d["recorded"][:, j], label="recorded")
+            ax.plot(d["t"], d["recorded"][:, j], label="measured" if a.episode else "recorded")
             ax.plot(d["t"], d["estimated"][:, j], label="estimated from the view")
             ax.set_title(f"{task}: {name}", fontsize=9)
         axes[r, 0].legend(fontsize=7)
@@ -94,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     fig.savefig(tmp, dpi=100)
     tmp.replace(a.out)  # a complete figure or none
     err = {task: np.abs(d["estimated"] - d["recorded"]).mean(0) for task, d in rows.items()}
-    print(json.dumps({"run": a.run, "split": a.split, "tasks": {
+    print(json.dumps({"run": a.run, "split": "closed loop" if a.episode else a.split, "tasks": {
         t: {"x_m": round(float(e[0]), 4), "y_m": round(float(e[1]), 4), "yaw_rad": round(float(e[2]), 4)}
         for t, e in err.items()}}))  # fmt: skip
     return 0
