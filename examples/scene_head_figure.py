@@ -17,12 +17,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+os.environ.setdefault(
+    "MUJOCO_GL", "egl"
+)  # offscreen rendering, before anything loads mujoco (as the CLI does)
 
 PANELS = (("object ahead (m)", 0), ("object to the left (m)", 1), ("pelvis yaw (rad)", 2))
 

@@ -14,12 +14,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+os.environ.setdefault(
+    "MUJOCO_GL", "egl"
+)  # offscreen rendering, before anything loads mujoco (as the CLI does)
 
 
 def probe(run: str, stores: list[str], n: int, seed: int, sheet: str | None = None) -> dict:

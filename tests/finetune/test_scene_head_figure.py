@@ -4,6 +4,7 @@ per task, as a PNG and a JSON line; a policy without the head is one line and ex
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -40,8 +41,9 @@ def test_the_closed_loop_rows_follow_the_policy_through_an_episode(demo_store, t
     run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
                        "--heads", "2", "--scene-weight", "1")  # fmt: skip
     out = tmp_path / "loop.png"
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}  # the script picks offscreen GL itself
     p = subprocess.run([sys.executable, str(SCRIPT), run["run_dir"], str(out), "--episode", "cart-pushing:0"],
-                       capture_output=True, text=True, timeout=600)  # fmt: skip
+                       capture_output=True, text=True, timeout=600, env=env)  # fmt: skip
     assert p.returncode == 0, p.stderr
     res = json.loads(p.stdout)
     assert res["split"] == "closed loop" and set(res["tasks"]) == {"cart-pushing:0"}
