@@ -8,7 +8,8 @@ Run directory (``runs/finetune/<stamp>-<name>/``)::
     lora.safetensors     --export adapter: the LoRA weights alone (peft's layout), applied at load
     tokenizer.json       the instruction tokenizer (the pretrained VLA's, or one trained on the demos)
     val.json             held-out L1 (rad) of the arm targets, h* error, gripper and flag accuracy (and with
-                         --scene-weight the auxiliary scene pose's errors, m and rad)
+                         --scene-weight the auxiliary scene pose's errors, m and rad; with --scene-views its
+                         errors on held-out views, view_xy_l1_m and view_yaw_l1_rad)
     curves.png           the training losses and held-out errors
 """
 
