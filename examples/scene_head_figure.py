@@ -81,13 +81,11 @@ def closed_loop(run: str, specs: list[str], seed: int) -> dict[str, dict]:
 
     norm = pol.meta["normalisation"]
     mean, std = np.asarray(norm["scene_mean"]), np.asarray(norm["scene_std"])
-    dec = pol.actor.decoder
 
     @torch.no_grad()
     def estimate(obs) -> np.ndarray:  # the head reads the view and the instruction alone (no s_t)
         img = torch.from_numpy(np.array(obs.head_rgb, dtype=np.uint8))[None]
-        states = pol.actor.vla.action_states(img, pol.text)
-        return dec._scene(dec.proj(states))[0].numpy() * std + mean
+        return pol.actor.scene(img, pol.text)[0].numpy() * std + mean
 
     out: dict[str, dict] = {}
     for spec in specs:

@@ -99,6 +99,11 @@ class Actor(nn.Module):
         self.vla: Any = vla  # a LatentVLA (LoRA layers injected in place, or merged)
         self.decoder = decoder
 
+    def scene(self, images: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+        """The scene head's estimate alone (B, scene_dim), normalised: it reads the view and the instruction,
+        never s_t, so nothing of the action pass is needed."""
+        return self.decoder._scene(self.decoder.proj(self.vla.action_states(images, text)))
+
     def forward(self, images: torch.Tensor, text: torch.Tensor, s_t: torch.Tensor | None, latents: bool = False,
                 scene: bool = False):  # fmt: skip
         """The decoder's outputs; with ``latents`` or ``scene`` the pair (outputs, extras), extras holding

@@ -128,10 +128,7 @@ def view_errors(actor: M.Actor, views: EncodedViews, device: str, batch: int = 6
     err = np.zeros(SCENE_DIM)
     for i in range(0, len(views), batch):
         images, text, target = views(np.arange(i, min(i + batch, len(views))), device)
-        zeros = images.new_zeros((len(images), actor.decoder.state.in_features), dtype=torch.float32) \
-            if actor.decoder.state is not None else None  # fmt: skip
-        _, extras = actor(images, text, zeros, scene=True)
-        err += ((extras["scene"] - target).abs().cpu().numpy() * views.sc_std).sum(0)
+        err += ((actor.scene(images, text) - target).abs().cpu().numpy() * views.sc_std).sum(0)
     actor.train()
     n = max(len(views), 1)
     return {"view_xy_l1_m": float(err[:2].mean() / n), "view_yaw_l1_rad": float(err[2] / n)}

@@ -30,6 +30,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco loads: offscreen rend
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from wbvla_cli.contracts import ARM_DOF  # noqa: E402
 from wbvla_cli.errors import ConfigError  # noqa: E402
 from wbvla_cli.finetune.data import Demos  # noqa: E402
 
@@ -110,7 +111,7 @@ def render_views(demos: Demos, per_task: int, seed: int, pos_noise: float = POS_
                     pose[:2] += rng.normal(0.0, pos_noise, 2)
                     pose[2] = math.remainder(pose[2] + rng.normal(0.0, yaw_noise), math.tau)
                     st = demos.state[c][t]
-                    place(world, ex, pose, target, st[: world.arms.stop - world.arms.start], float(st[-1]))
+                    place(world, ex, pose, target, st[:ARM_DOF], float(st[-1]))  # arm joints, height
                     images.append(world.head_frame(demos.image_size))
                     rel = world.to_base(world.body_pos(target))
                     scene.append([rel[0], rel[1], world.base_yaw])

@@ -57,9 +57,6 @@ class KinematicExecutor:
         self.world = world
         self.decimation = max(1, int(round(CONTROL_DT / world.dt)))
         self.shaper = ReferenceShaper(1, self.shaping, self.decimation * world.dt)
-        self.shaper.reset(np.array([0]), np.array([world.h_nom]))
-        p = world.base_pos
-        self.x, self.y, self.yaw = float(p[0]), float(p[1]), world.base_yaw
         self.drops, self.poses = _squat_table(world)
         self.legs = world.robot.group_slice("legs")
         m = world.model
@@ -68,15 +65,13 @@ class KinematicExecutor:
             if int(m.geom_bodyid[g]) in lower:
                 m.geom_contype[g] = 0
                 m.geom_conaffinity[g] = 0
-        self.h_ref = world.h_nom
-        self.v_ref = np.zeros(3)
-        self._write(self._legs_at(self.h_ref), np.zeros(3), 0.0, np.zeros(self.poses.shape[1]))
-        world.data.qvel[:] = 0.0
-        mujoco.mj_forward(world.model, world.data)
+        p = world.base_pos
+        self.place(float(p[0]), float(p[1]), world.base_yaw, world.h_nom)
 
     def place(self, x: float, y: float, yaw: float, h: float) -> None:
         """Put the robot at rest at (x, y, yaw) with the pelvis at ``h`` (clipped to the squat range); the
-        reference shaper restarts there. Rendering a pose (finetune/views.py), not a walk."""
+        reference shaper restarts there. The episode's start (reset), or a pose to render (finetune/views.py):
+        not a walk."""
         w = self.world
         self.x, self.y, self.yaw = float(x), float(y), float(yaw)
         self.h_ref = float(np.clip(h, w.h_nom - MAX_DROP, w.h_nom))
