@@ -216,6 +216,30 @@ def test_the_flags_can_be_ensembled_with_their_own_decay(lora_run):
     assert lagging.arm[0] == pytest.approx(prompt.arm[0]) == pytest.approx((w[0] + 2 * w[1]) / w.sum())
 
 
+def test_a_flag_bias_takes_a_move_once_its_odds_against_standing_exceed_exp_minus_b(lora_run):
+    """flag_bias (examples/flag_bias_probe.py B): stand 0.75, forward 0.24, back 0.01 stands at B = 0 (the
+    argmax), walks forward at B = log 4 (0.24 > 0.75 / 4) and still stands at B = log 3 (0.24 < 0.25); the
+    other axes (stand 1.0) never move."""
+    from wbvla_cli.contracts import EpisodeStart
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+
+    pol = FinetunedPolicy.load(lora_run["run_dir"])
+    assert pol.flag_bias == 0.0  # as shipped: the argmax
+    start = EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
+                         np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64)  # fmt: skip
+    p = np.zeros((3, 3))
+    p[:, 1] = 1.0
+    p[0] = (0.01, 0.75, 0.24)
+    pol.reset(start)
+    r = np.zeros(15)
+    r[14] = 0.6
+    flags = {}
+    for b in (0.0, np.log(3.0), np.log(4.0)):
+        pol.flag_bias = float(b)
+        flags[round(float(b), 3)] = pol._action(r, np.zeros(2), p).command[:3].tolist()
+    assert list(flags.values()) == [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
+
+
 def test_the_policy_drives_a_task_episode_from_robot_observations(lora_run):
     """A short episode through the task suite's loop: the finetuned policy sees images and proprioception
     only, and its actions pass the episode's action checks (or it fails with a recorded reason)."""

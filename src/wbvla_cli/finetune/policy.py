@@ -30,6 +30,8 @@ Prediction = tuple[
     np.ndarray, ...
 ]  # regression, gripper probabilities, flag probabilities[, h* level probabilities]
 
+_MOVING = np.array([1.0, 0.0, 1.0])  # the flag classes -1, 0, 1: the two that move
+
 
 class FinetunedPolicy:
     needs_image = True
@@ -54,6 +56,7 @@ class FinetunedPolicy:
         )
         self.chunk, self.m = int(self.meta["chunk"]), float(self.meta["ensemble"])
         self.m_flags = self.m  # the flags' own decay: m unless a probe sets it (examples/ensemble_probe.py)
+        self.flag_bias = 0.0  # log-odds added to a move on each axis, unless a probe sets it: 0
         self.image_size = int(self.meta["image_size"])
         self.levels = np.asarray(self.meta.get("height_levels") or [], np.float64)  # h* classified over these
 
@@ -106,7 +109,8 @@ class FinetunedPolicy:
                 ) -> WholeBodyAction:  # fmt: skip
         arm = np.clip(r[:ARM_DOF], self.lo, self.hi)
         grip = (pg >= 0.5).astype(np.float64)
-        flags = np.argmax(pr, -1).astype(np.float64) - 1.0  # classes 0, 1, 2 -> -1, 0, 1
+        score = np.log(np.maximum(pr, 1e-12)) + self.flag_bias * _MOVING  # bias 0: the argmax of pr
+        flags = np.argmax(score, -1).astype(np.float64) - 1.0  # classes 0, 1, 2 -> -1, 0, 1
         h = float(self.levels[int(np.argmax(ph))] if ph is not None else r[ARM_DOF])
         h = float(np.clip(h, self.h_lo, self.h_hi))
         return WholeBodyAction(arm, grip, np.concatenate([flags, [h]]))
