@@ -57,6 +57,7 @@ class FinetunedPolicy:
         self.chunk, self.m = int(self.meta["chunk"]), float(self.meta["ensemble"])
         self.m_flags = self.m  # the flags' own decay: m unless a probe sets it (examples/ensemble_probe.py)
         self.flag_bias = 0.0  # log-odds added to a move on each axis, unless a probe sets it: 0
+        self.flag_bias_onset = False  # True: the bias only where an axis stands (starts a move, holds none)
         self.image_size = int(self.meta["image_size"])
         self.levels = np.asarray(self.meta.get("height_levels") or [], np.float64)  # h* classified over these
 
@@ -77,6 +78,7 @@ class FinetunedPolicy:
         self.start = start
         self.text = torch.from_numpy(self.tokenizer([start.instruction])).to(self.device)
         self.pending: deque[list[Prediction]] = deque()  # per future tick: the predictions made for it
+        self.moving = np.zeros(3, dtype=bool)  # per axis: the last executed flag moved
         self.lo, self.hi = np.asarray(start.arm_lower), np.asarray(start.arm_upper)
         self.h_lo, self.h_hi = start.stance_height - MAX_SQUAT_DROP, start.stance_height
 
@@ -105,11 +107,17 @@ class FinetunedPolicy:
     def act(self, obs: RobotObservation) -> WholeBodyAction:
         return self.act_chunk(obs)[0]
 
+    def _bias(self) -> np.ndarray:
+        """(3, 3) log-odds added to the flag classes: ``flag_bias`` on the moving ones, with
+        ``flag_bias_onset`` only on the axes whose last executed flag stood."""
+        b = np.where(self.moving, 0.0, self.flag_bias) if self.flag_bias_onset else np.full(3, self.flag_bias)
+        return b[:, None] * _MOVING
+
     def _action(self, r: np.ndarray, pg: np.ndarray, pr: np.ndarray, ph: np.ndarray | None = None
                 ) -> WholeBodyAction:  # fmt: skip
         arm = np.clip(r[:ARM_DOF], self.lo, self.hi)
         grip = (pg >= 0.5).astype(np.float64)
-        score = np.log(np.maximum(pr, 1e-12)) + self.flag_bias * _MOVING  # bias 0: the argmax of pr
+        score = np.log(np.maximum(pr, 1e-12)) + self._bias()  # bias 0: the argmax of pr
         flags = np.argmax(score, -1).astype(np.float64) - 1.0  # classes 0, 1, 2 -> -1, 0, 1
         h = float(self.levels[int(np.argmax(ph))] if ph is not None else r[ARM_DOF])
         h = float(np.clip(h, self.h_lo, self.h_hi))
@@ -127,4 +135,7 @@ class FinetunedPolicy:
         w, w_flags = w / w.sum(), w_flags / w_flags.sum()  # k = 2, the flag probabilities: their own decay
         avg = [np.asarray(sum(wi * p[k] for wi, p in zip(w_flags if k == 2 else w, preds, strict=True)))
                for k in range(len(out))]  # fmt: skip
-        return self._action(*avg), [self._action(*(o[i] for o in out)) for i in range(self.chunk)]
+        act = self._action(*avg)
+        chunk = [self._action(*(o[i] for o in out)) for i in range(self.chunk)]
+        self.moving = act.command[:3] != 0.0
+        return act, chunk
