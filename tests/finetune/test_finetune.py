@@ -217,9 +217,10 @@ def test_the_flags_can_be_ensembled_with_their_own_decay(lora_run):
 
 
 def test_a_flag_bias_takes_a_move_once_its_odds_against_standing_exceed_exp_minus_b(lora_run):
-    """flag_bias (examples/flag_bias_probe.py B[:onset]): stand 0.75, forward 0.24, back 0.01 stands at B = 0
-    (the argmax), walks forward at B = log 4 (0.24 > 0.75 / 4) and still stands at B = log 3 (0.24 < 0.25); the
-    other axes (stand 1.0) never move. With onset the bias applies only to an axis that stood."""
+    """flag_bias (examples/flag_bias_probe.py B[:onset|:first]): stand 0.75, forward 0.24, back 0.01 stands at B = 0
+        (the argmax), walks forward at B = log 4 (0.24 > 0.75 / 4) and still stands at B = log 3 (0.24 < 0.25); the
+        other axes (stand 1.0) never move. With onset the bias applies only to an axis that stood, with first only
+    before the episode's first executed move."""
     from wbvla_cli.contracts import EpisodeStart
     from wbvla_cli.finetune.policy import FinetunedPolicy
 
@@ -239,13 +240,19 @@ def test_a_flag_bias_takes_a_move_once_its_odds_against_standing_exceed_exp_minu
         flags[round(float(b), 3)] = pol._action(r, np.zeros(2), p).command[:3].tolist()
     assert list(flags.values()) == [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
     # onset mode: the bias starts a move on a standing axis; an axis that moves keeps the argmax (here: stops)
-    pol.flag_bias, pol.flag_bias_onset = float(np.log(4.0)), True
+    pol.flag_bias, pol.flag_bias_mode = float(np.log(4.0)), "onset"
     pol.moving = np.array([False, False, False])
     assert pol._action(r, np.zeros(2), p).command[0] == 1.0
     pol.moving = np.array([True, False, False])
     assert pol._action(r, np.zeros(2), p).command[0] == 0.0
     pol.reset(start)
-    assert not pol.moving.any()  # every episode starts standing
+    assert not pol.moving.any() and not pol.moved  # every episode starts standing
+    # first mode: biased until the episode's first executed move (on any axis), the argmax after it
+    pol.flag_bias_mode = "first"
+    pol.moving = np.array([False, True, False])  # moving sideways, x standing: onset would bias x
+    assert pol._action(r, np.zeros(2), p).command[0] == 1.0  # nothing has moved yet in this episode
+    pol.moved = True
+    assert pol._action(r, np.zeros(2), p).command[0] == 0.0
 
 
 def test_the_policy_drives_a_task_episode_from_robot_observations(lora_run):

@@ -57,7 +57,7 @@ class FinetunedPolicy:
         self.chunk, self.m = int(self.meta["chunk"]), float(self.meta["ensemble"])
         self.m_flags = self.m  # the flags' own decay: m unless a probe sets it (examples/ensemble_probe.py)
         self.flag_bias = 0.0  # log-odds added to a move on each axis, unless a probe sets it: 0
-        self.flag_bias_onset = False  # True: the bias only where an axis stands (starts a move, holds none)
+        self.flag_bias_mode = "always"  # "onset": only on an axis that stands; "first": until the first move
         self.image_size = int(self.meta["image_size"])
         self.levels = np.asarray(self.meta.get("height_levels") or [], np.float64)  # h* classified over these
 
@@ -79,6 +79,7 @@ class FinetunedPolicy:
         self.text = torch.from_numpy(self.tokenizer([start.instruction])).to(self.device)
         self.pending: deque[list[Prediction]] = deque()  # per future tick: the predictions made for it
         self.moving = np.zeros(3, dtype=bool)  # per axis: the last executed flag moved
+        self.moved = False  # any executed flag has moved in this episode
         self.lo, self.hi = np.asarray(start.arm_lower), np.asarray(start.arm_upper)
         self.h_lo, self.h_hi = start.stance_height - MAX_SQUAT_DROP, start.stance_height
 
@@ -108,9 +109,13 @@ class FinetunedPolicy:
         return self.act_chunk(obs)[0]
 
     def _bias(self) -> np.ndarray:
-        """(3, 3) log-odds added to the flag classes: ``flag_bias`` on the moving ones, with
-        ``flag_bias_onset`` only on the axes whose last executed flag stood."""
-        b = np.where(self.moving, 0.0, self.flag_bias) if self.flag_bias_onset else np.full(3, self.flag_bias)
+        """(3, 3) log-odds added to the flag classes: ``flag_bias`` on the moving ones; with mode "onset" only on
+        the axes whose last executed flag stood, with "first" only until the episode's first executed move."""
+        b = np.full(3, self.flag_bias)
+        if self.flag_bias_mode == "onset":
+            b[self.moving] = 0.0
+        elif self.flag_bias_mode == "first" and self.moved:
+            b[:] = 0.0
         return b[:, None] * _MOVING
 
     def _action(self, r: np.ndarray, pg: np.ndarray, pr: np.ndarray, ph: np.ndarray | None = None
@@ -138,4 +143,5 @@ class FinetunedPolicy:
         act = self._action(*avg)
         chunk = [self._action(*(o[i] for o in out)) for i in range(self.chunk)]
         self.moving = act.command[:3] != 0.0
+        self.moved = self.moved or bool(self.moving.any())
         return act, chunk
