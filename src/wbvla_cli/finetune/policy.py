@@ -6,6 +6,7 @@ temporal ensemble of every prediction made for t so far (ACT): weights exp(-m * 
 prediction, regression outputs averaged, gripper and flag probabilities averaged then the most likely class
 taken (a gripper closes at an ensembled probability of at least 0.5; with ``--height-classes`` h* is the
 most likely stance level). Arm targets are clipped to the joint limits, h* to the stance-height range.
+``flag_bias`` (0 as loaded) moves the flags' decision toward moving (examples/flag_bias_probe.py).
 """
 
 from __future__ import annotations
