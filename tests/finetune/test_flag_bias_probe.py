@@ -13,7 +13,7 @@ SCRIPT = Path(__file__).resolve().parents[2] / "examples" / "flag_bias_probe.py"
 
 
 @pytest.mark.parametrize(("arg", "message"), [("high", "B must be a number (got 'high')"),
-                                              ("1.4:always", "the modes are ':onset' and ':first' (got 'always')")])  # fmt: skip
+                                              ("1.4:late", "the modes are ':onset' and ':first' (got 'late')")])  # fmt: skip
 def test_a_bad_bias_is_one_line_and_a_non_zero_exit(arg, message, tmp_path):
     p = subprocess.run([sys.executable, str(SCRIPT), arg, "eval-sim", "--metric", "tasks", "--runs-root", str(tmp_path)],
                        capture_output=True, text=True, timeout=120)  # fmt: skip
