@@ -123,7 +123,7 @@ class FinetunedPolicy:
                 ) -> WholeBodyAction:  # fmt: skip
         arm = np.clip(r[:ARM_DOF], self.lo, self.hi)
         grip = (pg >= 0.5).astype(np.float64)
-        score = np.log(np.maximum(pr, 1e-12)) + self._bias() if self.flag_bias else pr  # 0: the plain argmax
+        score = (np.log(np.maximum(pr, 1e-12)) + self._bias()) if self.flag_bias else pr  # 0: plain argmax
         flags = np.argmax(score, -1).astype(np.float64) - 1.0  # classes 0, 1, 2 -> -1, 0, 1
         h = float(self.levels[int(np.argmax(ph))] if ph is not None else r[ARM_DOF])
         h = float(np.clip(h, self.h_lo, self.h_hi))
