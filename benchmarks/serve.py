@@ -61,6 +61,14 @@ def _obs(size: int, joints: int, t: float = 0.0) -> dict:
             "instruction": "pick up the snack bag"}  # fmt: skip
 
 
+def _robot_obs(obs: dict):
+    """The observation as the robot loop holds it (it sends ``wire.observation_message`` of it every tick)."""
+    from wbvla_cli.contracts import Proprioception, RobotObservation
+
+    p = Proprioception(obs["joint_pos"], obs["joint_vel"], obs["base_quat"], obs["stance_height"])
+    return RobotObservation(obs["time"], obs["image"], p, obs["instruction"])
+
+
 def _start() -> dict:
     return {"instruction": "x", "robot": "x2", "arm_default": np.zeros(14), "arm_lower": -np.ones(14),
             "arm_upper": np.ones(14), "stance_height": 0.7}  # fmt: skip
@@ -120,7 +128,7 @@ def minimal_request(sock, obs: dict, rid: int) -> None:
     img = {"__nd__": ["|u1", list(obs["image"].shape), 1]}
     m = {"kind": "act", "id": rid, "obs": {**nd, "image": img, "stance_height": obs["stance_height"],
                                            "time": obs["time"], "instruction": obs["instruction"]}}  # fmt: skip
-    sock.send_multipart([msgpack.packb(m), obs["image"]], copy=False)
+    sock.send_multipart([msgpack.packb(m), obs["image"]])
     r = msgpack.unpackb(sock.recv(), raw=False)
     np.frombuffer(r["action"]["__nd__"][2], np.float64), np.frombuffer(r["chunk"]["__nd__"][2], np.float32)
 
@@ -133,13 +141,17 @@ def protocol_cpu_us(obs: dict, joints: int, n: int = 2000) -> dict[str, float]:
 
     srv = PolicyServer(FixedPolicy(SIZE), "tcp://127.0.0.1:0")
     srv.handle(wire.encode({"kind": "reset", "start": _start()}))
-    msg = {"kind": "act", "id": 1, "obs": obs}
-    frames = wire.encode(msg)
+    robs, enc = _robot_obs(obs), wire.Encoder()  # each side keeps one encoder, as client and server do
+    frames = enc({**wire.observation_message(robs), "id": 1})
+    writer = wire.TickWriter.learn(frames)  # the client writes every later tick in this layout
+    srv.handle(frames)  # the general path, which learns the layout the server reads the next ones in
     reply = srv.handle(frames)
-    assert reply["ok"], reply
-    rf = wire.encode(reply)
-    parts = {"encode_request": lambda: wire.encode(msg), "server_handle": lambda: srv.handle(frames),
-             "encode_reply": lambda: wire.encode(reply), "decode_reply": lambda: wire.decode_flat(rf)}  # fmt: skip
+    assert reply["ok"] and writer is not None and srv.tick is not None, reply
+    rf = srv.encode(reply)
+    replies = wire.ReplyReader.learn(rf)  # and the client reads the replies in theirs
+    assert replies is not None
+    parts = {"encode_request": lambda: writer.write(robs, 7), "server_handle": lambda: srv.handle(frames),
+             "encode_reply": lambda: srv.encode(reply), "decode_reply": lambda: replies.read(rf)}  # fmt: skip
     out: dict[str, float] = {}
     for name, f in parts.items():
         for _ in range(200):
@@ -192,14 +204,17 @@ def main(argv: list[str] | None = None) -> int:
     min_p.start()
     m = zmq.Context.instance().socket(zmq.DEALER)
     m.connect(q.get(timeout=60))
-    frames = wire.encode({"kind": "act", "id": 1, "obs": obs})
+    robs = _robot_obs(obs)
+    frames = wire.encode({**wire.observation_message(robs), "id": 1})
+    same = wire.encode({"kind": "act", "obs": obs, "id": 1})  # the robot's message is the plain map's bytes
+    assert [bytes(memoryview(f)) for f in frames] == [bytes(memoryview(f)) for f in same]
     raw, ours, floor = [], [], []
     for i in range(args.requests + 200):  # alternating; the first 200 of each warm up
         t0 = time.perf_counter()
-        d.send_multipart(frames, copy=False)
+        d.send_multipart(frames)  # copied, as PolicyClient sends
         d.recv()
         t1 = time.perf_counter()
-        c.request({"kind": "act", "obs": obs})
+        c.act(robs)  # what the robot loop sends every tick
         t2 = time.perf_counter()
         minimal_request(m, obs, i)
         t3 = time.perf_counter()

@@ -20,6 +20,13 @@ def test_stacked_wire_rows_are_each_actions_wire_form():
     assert rows.shape == (5, C.WIRE_DIM) and rows.dtype == np.float32
     np.testing.assert_array_equal(rows, np.array([a.to_wire() for a in acts], np.float32))
     assert C.WholeBodyAction.stack_wire([]).shape == (0, C.WIRE_DIM)
+    short = C.WholeBodyAction(
+        np.zeros(C.ARM_DOF - 1), np.zeros(3), np.zeros(4)
+    )  # the right total, wrong fields
+    with pytest.raises(ValueError, match="shapes"):
+        C.WholeBodyAction.stack_wire([*acts, short])
+    with pytest.raises(ValueError, match="shapes"):
+        short.to_wire()
 
 
 def test_action_round_trips_through_its_wire_form_and_refuses_bad_arrays():

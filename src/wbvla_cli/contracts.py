@@ -142,23 +142,22 @@ class WholeBodyAction:
 
     def to_wire(self) -> np.ndarray:
         """(WIRE_DIM,) float64, the fields one after another in :attr:`FIELDS` order (arm | gripper | command)."""
-        out = np.empty(WIRE_DIM)
-        out[:ARM_DOF], out[ARM_DOF : ARM_DOF + GRIPPERS], out[ARM_DOF + GRIPPERS :] = (
-            self.arm,
-            self.gripper,
-            self.command,
-        )
-        return out
+        return WholeBodyAction.stack_wire((self,))[0]
 
     @staticmethod
     def stack_wire(actions: Sequence[WholeBodyAction], dtype: Any = np.float64) -> np.ndarray:
-        """(len(actions), WIRE_DIM): each action's :meth:`to_wire` as one row, in one pass per field."""
-        out = np.empty((len(actions), WIRE_DIM), dtype)
-        if len(actions):
-            out[:, :ARM_DOF] = [a.arm for a in actions]
-            out[:, ARM_DOF : ARM_DOF + GRIPPERS] = [a.gripper for a in actions]
-            out[:, ARM_DOF + GRIPPERS :] = [a.command for a in actions]
-        return out
+        """(len(actions), WIRE_DIM): each action's :meth:`to_wire` as one row, in one numpy call (a server
+        builds them for every reply, where each numpy call shows on the round trip)."""
+        parts = [x for a in actions for x in (a.arm, a.gripper, a.command)]
+        if [x.shape for x in parts] != _FIELD_SHAPES * len(actions):
+            bad = next(
+                a for a in actions if (a.arm.shape, a.gripper.shape, a.command.shape) != tuple(_FIELD_SHAPES)
+            )
+            raise ValueError(f"action fields have shapes {bad.arm.shape}, {bad.gripper.shape}, {bad.command.shape}; "
+                             f"expected ({ARM_DOF},), ({GRIPPERS},), ({COMMAND_DIM},)")  # fmt: skip
+        if not parts:
+            return np.empty((0, WIRE_DIM), dtype)
+        return np.concatenate(parts, dtype=dtype, casting="unsafe").reshape(len(actions), WIRE_DIM)
 
     @classmethod
     def from_wire(cls, v: Any) -> WholeBodyAction:
@@ -172,6 +171,7 @@ class WholeBodyAction:
 
 
 WIRE_DIM = ARM_DOF + GRIPPERS + COMMAND_DIM  # an action on the wire: arm targets | grippers | command
+_FIELD_SHAPES = [(ARM_DOF,), (GRIPPERS,), (COMMAND_DIM,)]
 
 
 # ---------------------------------------------------------------------------- the three interfaces

@@ -100,54 +100,145 @@ def test_wire_round_trips_arrays_and_refuses_bad_ones():
     assert not wire.decode([msgpack.packb({"a": {"__nd__": ["<f4", [3], b"\0" * 12]}})])["a"].flags.writeable
 
 
-def test_the_every_tick_fast_path_reads_what_the_general_path_reads():
-    """fast_act (the server's one-pass reading of the client's act request) gives the observation the general
-    decode and check give, and hands everything else to the general path, which then names the problem."""
+def test_a_layout_reads_and_writes_the_bytes_msgpack_does():
+    from wbvla_cli.serve.layout import Layout
+
+    msg = {"kind": "act", "x": {"a": {"__nd__": ["<f8", [3], np.arange(3.0).tobytes()]}, "t": 0.5}, "s": "abc",
+           "id": 1}  # fmt: skip
+    lay = Layout.learn(msgpack.packb(msg), [("x", "t"), ("x", "a")])  # any order: values come in this one
+    assert lay is not None
+    for rid in (0, 5, 200, 70_000, 2**40):  # the id's width varies: it is the tail
+        values = [float(rid) / 3, np.full(3, rid / 7).tobytes()]
+        want = {**msg, "x": {"a": {"__nd__": ["<f8", [3], values[1]]}, "t": values[0]}, "id": rid}
+        head = lay.write(values, rid)
+        assert head == msgpack.packb(want)
+        assert lay.read(head) == (rid, values)
+    head = lay.write([0.25, b"\1" * 24], 9)
+    assert lay.write([1, b"\1" * 24], 9) is None and lay.write([0.5, b"\1" * 16], 9) is None  # do not fit
+    for other in (
+        head.replace(b"abc", b"abd"),  # a constant byte
+        head[:-1] + msgpack.packb("x"),  # an id that is not an int
+        head + b"\x00",  # a longer tail
+        msgpack.packb({**msg, "s": "abcd"}),  # another length
+    ):
+        assert lay.read(other) is None
+    refused = {
+        "id not last": ({"id": 1, "t": 0.5}, [("t",)]),
+        "a float32": ({"t": 0.5, "id": 1}, [("t",)], lambda m: msgpack.packb(m, use_single_float=True)),
+        "a short array": ({"a": {"__nd__": ["<f4", [1], b"\0" * 4]}, "id": 1}, [("a",)]),
+        "a missing path": ({"t": 0.5, "id": 1}, [("u",)]),
+        "not a float": ({"t": 1, "id": 1}, [("t",)]),
+        "the same payload twice": ({"a": {"__nd__": ["<f8", [1], b"\0" * 8]}, "t": 0.5, "id": 1}, [("a",), ("a",)]),
+    }  # fmt: skip
+    for name, (m, paths, *pack) in refused.items():
+        assert Layout.learn((pack[0] if pack else msgpack.packb)(m), paths) is None, name
+
+
+def _tick(obs, rid=4):
+    """The frames PolicyClient sends for an observation map (the robot's layout: kind, obs, then the id)."""
+    from wbvla_cli.contracts import Proprioception, RobotObservation
+
+    p = Proprioception(obs["joint_pos"], obs["joint_vel"], obs["base_quat"], obs["stance_height"])
+    ro = RobotObservation(obs["time"], obs["image"], p, obs["instruction"])
+    return wire.Encoder()({**wire.observation_message(ro), "id": rid}), ro
+
+
+def test_the_every_tick_reader_reads_what_the_general_path_reads():
+    """TickReader (the server's layout reading of the client's act request) gives the observation the general
+    decode and check give, and hands everything else to the general path, which then names the problem:
+    the listed cases, and 3,000 messages of the layout with random bytes changed."""
     meta, rng = {"image_size": 48, "joints": 5}, np.random.default_rng(1)  # 48 px: the image in its own frame
 
-    def both(frames):
-        fast = wire.fast_act(frames, 48, 5)
+    def general(frames):  # what the server's general path accepts: an act request, an int id, the observation
         try:
-            slow = wire.check_observation(wire.decode(frames)["obs"], 48, 5)
+            m = wire.decode(frames)
+            if m.get("kind") != "act" or type(m.get("id")) is not int:
+                return "not an act request with an int id"
+            return m["id"], wire.check_observation(m.get("obs"), 48, 5)
         except wire.WireError as e:
-            slow = str(e)
-        return fast, slow
+            return str(e)
 
-    enc = wire.Encoder()
-    obs = _obs(meta, rng, joint_vel=rng.normal(size=5), time=1.5)
-    fast, slow = both(enc({"kind": "act", "id": 4, "obs": obs}))
-    assert fast is not None and fast[0] == 4 and fast[1].keys() == slow.keys()
-    for k, v in slow.items():
-        assert np.array_equal(fast[1][k], v) if isinstance(v, np.ndarray) else fast[1][k] == v, k
-    assert not fast[1]["joint_vel"].flags.writeable  # views of the received bytes
-    huge = both(enc({"kind": "act", "id": 5, "obs": _obs(meta, rng, joint_pos=np.full(5, 1e200))}))
-    assert huge[0] is not None and np.array_equal(
-        huge[0][1]["joint_pos"], huge[1]["joint_pos"]
-    )  # finite: taken
-    others = {  # not the client's every-tick form: the general path decides
+    frames, _ = _tick(_obs(meta, rng, joint_vel=rng.normal(size=5), time=1.5))
+    reader = wire.TickReader.learn(frames, 48, 5)
+    assert reader is not None and wire.TickReader.learn(wire.encode({"kind": "act", "id": 4, "obs": _obs(meta, rng)}),
+                                                       48, 5) is None  # fmt: skip  # the id not last
+    checked = 0
+    for k in range(3001):
+        o = _obs(meta, rng, joint_vel=rng.normal(size=5) * 10.0 ** rng.integers(-3, 200), time=float(k))
+        f, _ = _tick(o, rid=int(rng.integers(0, 2**33)))
+        head = bytearray(f[0])
+        if k:  # mutated: a byte anywhere, or a NaN or inf into a number's payload
+            i = int(rng.integers(0, len(head)))
+            head[i] = int(rng.integers(0, 256))
+            if k % 3 == 0:
+                a, b, _ = reader.layout.slots[int(rng.integers(0, 5))]
+                head[a : a + 8] = np.array([np.nan, np.inf, -np.inf][k % 3], ">f8").tobytes()
+        f = [bytes(head), f[1]]
+        fast, slow = reader.read(f), general(f)
+        if fast is None:
+            continue
+        assert isinstance(slow, tuple) and fast[0] == slow[0] and fast[1].keys() == slow[1].keys(), slow
+        for key, v in slow[1].items():
+            assert np.array_equal(fast[1][key], v) if isinstance(v, np.ndarray) else fast[1][key] == v, key
+        checked += 1
+    assert checked > 1000  # most mutations only change a number: read, and read as the general path reads
+    fast = reader.read(frames)[1]
+    assert not fast["joint_vel"].flags.writeable  # views of the received bytes
+    huge = reader.read(_tick(_obs(meta, rng, joint_pos=np.full(5, 1e200)))[0])
+    assert huge is not None and huge[1]["joint_pos"][0] == 1e200  # finite: taken
+    others = {  # not of the layout: the general path decides
         "float32 joints": (_obs(meta, rng, joint_pos=np.zeros(5, np.float32)), None),
-        "an int time": (_obs(meta, rng, time=2), None),
         "a NaN": (_obs(meta, rng, joint_vel=np.full(5, np.nan)), "holds NaN"),
         "an inf quaternion": (_obs(meta, rng, base_quat=np.array([np.inf, 0, 0, 0])), "holds NaN"),
         "a short image": (_obs(meta, rng, image=np.zeros((40, 48, 3), np.uint8)), "shape"),
-        "a missing key": ({k: v for k, v in _obs(meta, rng).items() if k != "joint_pos"}, "no 'joint_pos'"),
-        "an extra key": (_obs(meta, rng, extra=1), None),
+        "another instruction": (_obs(meta, rng, instruction="open the door"), None),
         "an empty instruction": (_obs(meta, rng, instruction=""), "instruction"),
     }
     for name, (o, error) in others.items():
-        fast, slow = both(wire.encode({"kind": "act", "id": 6, "obs": o}))
-        assert fast is None, name
-        assert isinstance(slow, dict) if error is None else error in slow, (name, slow)
-    assert wire.fast_act([b"\xc1", b"x"], 48, 5) is None and wire.fast_act([b"x"], 48, 5) is None
+        f = _tick(o)[0] if name != "float32 joints" else wire.encode({"kind": "act", "obs": o, "id": 6})
+        assert reader.read(f) is None, name
+        slow = general(f)
+        assert isinstance(slow, tuple) if error is None else error in slow, (name, slow)
+    assert reader.read([frames[0]]) is None and reader.read([b"\xc1", frames[1]]) is None
+    assert reader.read([frames[0], bytes(frames[1])[:-1]]) is None
+
+
+def test_the_every_tick_writer_writes_the_encoders_bytes():
+    meta, rng = {"image_size": 48, "joints": 5}, np.random.default_rng(2)
+    frames, ro = _tick(_obs(meta, rng))
+    writer = wire.TickWriter.learn(frames)
+    assert writer is not None
+    for rid in (3, 300, 2**35):
+        want, ro = _tick(
+            _obs(meta, rng, joint_vel=rng.normal(size=5), time=rid / 10, stance_height=0.61), rid
+        )
+        got = writer.write(ro, rid)
+        assert got is not None and got[0] == want[0] and got[1] is ro.head_rgb
+    for name, over in {"another instruction": {"instruction": "open the door"},
+                       "another image size": {"image": np.zeros((40, 40, 3), np.uint8)},
+                       "more joints": {"joint_pos": np.zeros(6)}}.items():  # fmt: skip
+        assert writer.write(_tick(_obs(meta, rng, **over))[1], 5) is None, name
+    strided = _tick(_obs(meta, rng, image=np.zeros((48, 96, 3), np.uint8)[:, ::2]))[1]
+    got = writer.write(strided, 5)
+    assert got is not None and got[1].flags.c_contiguous and np.array_equal(got[1], strided.head_rgb)
 
 
 def test_flat_replies_decode_as_the_general_decoder_does():
-    reply = {"ok": True, "id": 3, "t_obs": 0.5, "action": np.arange(20.0), "chunk": np.ones((5, 20), np.float32),
-             "timing": {"queue_ms": 0.1, "infer_ms": 2.0}}  # fmt: skip
+    reply = {"ok": True, "t_obs": 0.5, "action": np.arange(20.0), "chunk": np.ones((5, 20), np.float32),
+             "timing": {"queue_ms": 0.1, "infer_ms": 2.0}, "id": 3}  # fmt: skip
     frames = [bytes(f) for f in wire.encode(reply)]
     flat, full = wire.decode_flat(frames), wire.decode(frames)
     assert flat is not None and flat.keys() == full.keys() and flat["timing"] == full["timing"]
     assert np.array_equal(flat["chunk"], full["chunk"]) and flat["chunk"].dtype == np.float32
+    replies = wire.ReplyReader.learn(frames)  # and the client's layout reading of the next ones
+    assert replies is not None
+    nxt = {**reply, "t_obs": 0.6, "chunk": np.full((5, 20), -1, np.float32), "id": 70_000}
+    cut, full = replies.read([bytes(f) for f in wire.encode(nxt)]), wire.decode(wire.encode(nxt))
+    assert cut is not None and cut.keys() == full.keys() and cut["id"] == 70_000 and cut["t_obs"] == 0.6
+    assert np.array_equal(cut["chunk"], full["chunk"]) and cut["chunk"].dtype == np.float32
+    assert replies.read(wire.encode({"ok": False, "error": "x", "id": 4})) is None
+    assert replies.read(wire.encode({**nxt, "chunk": np.ones((4, 20), np.float32)})) is None
+    assert wire.ReplyReader.learn(wire.encode({"ok": True, "meta": {}, "id": 1})) is None
     assert (
         wire.decode_flat(wire.encode({"ok": True, "meta": {"a": [1, 2]}})) is None
     )  # nested: the general path
@@ -184,6 +275,17 @@ def test_the_server_survives_hostile_messages_and_counts_them(policy):
     assert not srv.handle(good)["ok"]  # act before reset is refused
     assert srv.handle(wire.encode({"kind": "reset", "id": 2, "start": _start(policy)}))["ok"]
     head, image = good[0], bytes(good[1])
+    tick, _ = _tick(
+        _obs(meta, rng)
+    )  # the robot's layout: learnt, so that the bad ones below meet the reader too
+    assert srv.handle(tick)["ok"] and srv.tick is not None
+    nan_at = [a for a, _, is_float in srv.tick.layout.slots if is_float]
+
+    def nan_tick():
+        h = bytearray(tick[0])
+        a = nan_at[int(rng.integers(0, len(nan_at)))]
+        h[a : a + 8] = np.array(np.nan, ">f8").tobytes()
+        return [bytes(h), tick[1]]
 
     def act(**over):
         return wire.encode({"kind": "act", "id": 3, "obs": _obs(meta, rng, **over)})
@@ -191,6 +293,9 @@ def test_the_server_survives_hostile_messages_and_counts_them(policy):
     variants = [
         lambda: [head[: int(rng.integers(0, len(head)))], image],  # truncated map
         lambda: [head, image[: int(rng.integers(0, len(image)))]],  # truncated image
+        nan_tick,  # a NaN where the layout has a number
+        lambda: [tick[0][: int(rng.integers(0, len(tick[0])))], tick[1]],  # a truncated tick
+        lambda: _tick(_obs(meta, rng, joint_vel=np.full(meta["joints"], np.inf)))[0],
         lambda: [bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8))],  # garbage
         lambda: [head, image, b"extra"],  # a frame no array owns
         lambda: [head] * int(rng.integers(9, 20)),  # too many frames
@@ -217,7 +322,7 @@ def test_the_server_survives_hostile_messages_and_counts_them(policy):
     tracemalloc.stop()
     assert grown < 2 << 20, grown  # bounded: no per-message growth
     assert sum(srv.counts.values()) >= 10_000
-    ok = srv.handle(wire.encode({"kind": "act", "id": 10, "obs": _obs(meta, rng)}))
+    ok = wire.decode(wire.encode(srv.handle(wire.encode({"kind": "act", "id": 10, "obs": _obs(meta, rng)}))))
     assert (
         ok["ok"]
         and ok["chunk"].shape == (meta["chunk"], 20)

@@ -47,6 +47,8 @@ class PolicyClient:
         self.sock: zmq.Socket | None = None
         self.ids = itertools.count(1)
         self.encode = wire.Encoder()
+        self.writer: wire.TickWriter | None = None  # writes act requests in the layout of the last one
+        self.replies: wire.ReplyReader | None = None  # reads act replies of the layout of the last one read
         self.reconnects = 0
         self._open()
 
@@ -70,8 +72,21 @@ class PolicyClient:
 
         The send has the same timeout: a DEALER with no connection to send on (a CURVE handshake the server
         refused, torn down between retries) blocks in send, which would wedge the link for ever."""
-        assert self.sock is not None
         rid = next(self.ids)
+        return self._exchange(self.encode({**msg, "id": rid}), rid, timeout_ms)
+
+    def act(self, obs: Any, timeout_ms: int | None = None) -> dict[str, Any]:
+        """``request(wire.observation_message(obs))`` for a :class:`~wbvla_cli.contracts.RobotObservation`,
+        the same bytes, written in the layout of the last act request when it fits (``wire.TickWriter``)."""
+        rid = next(self.ids)
+        frames = self.writer.write(obs, rid) if self.writer is not None else None
+        if frames is None:
+            frames = self.encode({**wire.observation_message(obs), "id": rid})
+            self.writer = wire.TickWriter.learn(frames)
+        return self._exchange(frames, rid, timeout_ms)
+
+    def _exchange(self, frames: list[Any], rid: int, timeout_ms: int | None) -> dict[str, Any]:
+        assert self.sock is not None
         limit_ms = wait_ms = self.timeout_ms if timeout_ms is None else int(timeout_ms)
         t0 = time.monotonic()
         deadline = t0 + wait_ms / 1e3
@@ -79,7 +94,9 @@ class PolicyClient:
             self.sock.setsockopt(zmq.SNDTIMEO, wait_ms)
             self._sndtimeo = wait_ms
         try:
-            self.sock.send_multipart(wire.sign(self.encode({**msg, "id": rid}), self.secret), copy=False)
+            # copied into zmq's message: for a 150 KB image a copy is faster than zero-copy, whose release
+            # wakes pyzmq's garbage-collector thread once per message (benchmarks/serve.py, docs/serve.md)
+            self.sock.send_multipart(wire.sign(frames, self.secret))
         except zmq.Again:
             self.reconnects += 1
             self._open()
@@ -100,8 +117,12 @@ class PolicyClient:
                 raise TimeoutError(f"no reply from {self.connect} within {limit_ms} ms") from None
             wait_ms = max(1, int((deadline - time.monotonic()) * 1e3))  # what is left, if this one was not it
             try:
-                frames = wire.verify(parts, self.secret)
-                reply = wire.decode_flat(frames, self.max_bytes) or wire.decode(frames, self.max_bytes)
+                got = wire.verify(parts, self.secret)
+                reply = self.replies.read(got) if self.replies is not None else None
+                if reply is None:  # not of the last act reply's layout: read in full, and learn its layout
+                    reply = wire.decode_flat(got, self.max_bytes) or wire.decode(got, self.max_bytes)
+                    if reply.get("ok") is True and "chunk" in reply:
+                        self.replies = wire.ReplyReader.learn(got)
             except wire.WireError:
                 continue  # not a reply of this server: dropped
             if reply.get("id") != rid:

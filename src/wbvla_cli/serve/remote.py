@@ -26,6 +26,6 @@ class RemotePolicy:
         self.client.request(wire.start_message(start))
 
     def act(self, obs: RobotObservation) -> WholeBodyAction:
-        reply = self.client.request(wire.observation_message(obs))
+        reply = self.client.act(obs)
         self.timing.append(reply.get("timing", {}))
         return WholeBodyAction.from_wire(reply["action"])

@@ -137,7 +137,7 @@ class Link(threading.Thread):
             except queue.Empty:
                 continue
             try:
-                reply = self.client.request(wire.observation_message(obs))
+                reply = self.client.act(obs)
                 self.latest.put(Chunk(float(reply["t_obs"]), time.monotonic(), _actions(reply["chunk"])))
                 self.stats.replies += 1
                 backoff = 0.05

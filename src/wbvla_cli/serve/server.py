@@ -57,6 +57,7 @@ class PolicyServer:
         self.started = time.monotonic()
         self.last_infer_ms: float | None = None
         self.session = False
+        self.tick: wire.TickReader | None = None  # reads act requests of the layout the last accepted one had
         self.ctx: zmq.Context = zmq.Context.instance()
         self.curve = None
         if curve is not None:
@@ -80,11 +81,11 @@ class PolicyServer:
     def handle(self, frames: wire.Frames, t_recv: float | None = None) -> dict[str, Any]:
         """The reply map to one message's frames (never raises on bad input)."""
         t_recv = time.perf_counter() if t_recv is None else t_recv
-        if self.session:  # the every-tick request in the client's own form: one pass, no general decoding
-            fast = wire.fast_act(frames, self.image_size, self.joints, self.max_bytes)
+        if self.tick is not None:  # the every-tick request in the layout of the last one accepted
+            fast = self.tick.read(frames)
             if fast is not None:
                 self.served += 1
-                return {"ok": True, "id": fast[0], **self._infer(fast[1], t_recv)}
+                return {"ok": True, **self._infer(fast[1], t_recv), "id": fast[0]}  # the id last: a layout
         rid = None
         try:
             msg = wire.decode(frames, self.max_bytes)
@@ -102,6 +103,8 @@ class PolicyServer:
                 out = {}
             elif kind == "act":
                 out = self._act(msg.get("obs"), t_recv)
+                # the layout this client sends its ticks in, read without the general path from now on
+                self.tick = wire.TickReader.learn(frames, self.image_size, self.joints)
             else:
                 raise wire.WireError(f"unknown request kind {str(kind)[:40]!r} (hello, health, reset, act)")
         except wire.WireError as e:
@@ -109,7 +112,7 @@ class PolicyServer:
             self.counts[_reason_key(reason)] += 1
             return {"ok": False, "id": rid, "error": reason}
         self.served += 1
-        return {"ok": True, "id": rid, **out}
+        return {"ok": True, **out, "id": rid}  # the id last, where a layout (serve/layout.py) expects it
 
     def _reset(self, start: Any) -> None:
         if not isinstance(start, dict):
@@ -129,7 +132,7 @@ class PolicyServer:
                                            wire.finite_float(start, "stance_height"), int(self.meta["image_size"])))  # fmt: skip
         except Exception as e:  # the policy's own refusal (ConfigError) is the client's error
             raise wire.WireError(f"reset refused: {e}") from None
-        self.session = True
+        self.session, self.tick = True, None
 
     def _act(self, obs: Any, t_recv: float) -> dict[str, Any]:
         if not self.session:
@@ -143,10 +146,11 @@ class PolicyServer:
         action, chunk = self.policy.act_chunk(ro)
         t1 = time.perf_counter()
         self.last_infer_ms = (t1 - t0) * 1e3
+        rows = WholeBodyAction.stack_wire([action, *chunk])  # the tick's action and its chunk in one call
         return {
             "t_obs": o["time"],
-            "action": action.to_wire(),
-            "chunk": WholeBodyAction.stack_wire(chunk, np.float32),
+            "action": wire.inline(rows[0]),
+            "chunk": wire.inline(rows[1:].astype(np.float32)),
             "timing": {"queue_ms": (t0 - t_recv) * 1e3, "infer_ms": self.last_infer_ms},
         }  # fmt: skip
 

@@ -24,11 +24,15 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from wbvla_cli.serve.layout import Layout
+
 VERSION = 2
 DTYPES = {"|u1": np.uint8, "<f4": np.float32, "<f8": np.float64, "<i4": np.int32, "<i8": np.int64}
 MAX_BYTES = 4 << 20  # a 224x224x3 frame is 150 KB; 4 MiB leaves room and bounds memory
 MAX_FRAMES = 8
 INLINE_BYTES = 4096  # arrays larger than this get their own frame
+# numpy dtype -> its wire name (a dtype's .str is built anew on every call)
+_DTYPE_NAMES = {np.dtype(k): k for k in DTYPES}
 
 Frames = Sequence[Any]  # bytes or anything with a contiguous buffer: memoryviews, arrays, zmq Frames
 
@@ -47,16 +51,16 @@ class Encoder:
 
     def _default(self, o: Any) -> Any:
         if isinstance(o, np.ndarray):
-            a = o if o.flags.c_contiguous else np.ascontiguousarray(o)
-            ds = a.dtype.str
-            if ds not in DTYPES:
+            a, ds = o, _DTYPE_NAMES.get(o.dtype)
+            if ds is None:
                 a = a.astype(np.float32 if a.dtype.kind == "f" else np.int64)
                 ds = a.dtype.str
             extra = self._extra
             if a.nbytes > INLINE_BYTES and len(extra) < MAX_FRAMES - 1:
-                extra.append(a)
+                # its own frame: its own memory, in C order
+                extra.append(a if a.flags.c_contiguous else np.ascontiguousarray(a))
                 return {"__nd__": [ds, list(a.shape), len(extra)]}
-            return {"__nd__": [ds, list(a.shape), a.tobytes()]}
+            return {"__nd__": [ds, list(a.shape), a.tobytes()]}  # tobytes copies in C order
         if isinstance(o, np.generic):
             return o.item()
         raise TypeError(f"cannot send a {type(o).__name__}")
@@ -72,6 +76,16 @@ class Encoder:
         return [head, *extra]
 
 
+def inline(a: np.ndarray) -> Any:
+    """The map :class:`Encoder` writes for a small array, built here so that packing it needs no callback
+    (a message built every tick saves one per array); an array the encoder would send otherwise (its own
+    frame, a cast) is returned as it is, for the encoder."""
+    ds = _DTYPE_NAMES.get(a.dtype)
+    if ds is None or a.nbytes > INLINE_BYTES:
+        return a
+    return {"__nd__": [ds, list(a.shape), a.tobytes()]}  # tobytes: C order, as the encoder's contiguous copy
+
+
 def encode(obj: Any) -> list[Any]:
     """The frames of a message: its msgpack map, then each large array's own memory (not copied)."""
     return Encoder()(obj)
@@ -79,6 +93,7 @@ def encode(obj: Any) -> list[Any]:
 
 _ITEMSIZE = {k: np.dtype(v).itemsize for k, v in DTYPES.items()}
 _NP_DTYPE = {k: np.dtype(v) for k, v in DTYPES.items()}
+_F8 = _NP_DTYPE["<f8"]
 # (dtype, shape) pairs already checked -> (numpy dtype, byte length): a robot sends the same few every tick,
 # so the per-array checks run once per layout; bounded, so hostile layouts cannot grow it
 _LAYOUTS: dict[tuple[Any, ...], tuple[np.dtype, int]] = {}
@@ -191,8 +206,8 @@ def observation_message(obs) -> dict[str, Any]:
     """The ``act`` request of a :class:`~wbvla_cli.contracts.RobotObservation` (float64 on the wire: exact)."""
     p = obs.proprio
     return {"kind": "act", "obs": {
-        "image": obs.head_rgb, "joint_pos": np.asarray(p.joint_pos, np.float64),
-        "joint_vel": np.asarray(p.joint_vel, np.float64), "base_quat": np.asarray(p.base_quat, np.float64),
+        "image": obs.head_rgb, "joint_pos": inline(np.asarray(p.joint_pos, np.float64)),
+        "joint_vel": inline(np.asarray(p.joint_vel, np.float64)), "base_quat": inline(np.asarray(p.base_quat, np.float64)),
         "stance_height": float(p.stance_height), "time": float(obs.time), "instruction": obs.instruction}}  # fmt: skip
 
 
@@ -244,64 +259,162 @@ def check_observation(obs: Any, image_size: int, joints: int) -> dict[str, Any]:
     return out
 
 
-_ACT_KEYS = frozenset({"kind", "id", "obs"})
-_OBS_KEYS = frozenset(
-    {"image", "joint_pos", "joint_vel", "base_quat", "stance_height", "time", "instruction"}
-)
+def _head(f: Any) -> bytes:
+    return f if type(f) is bytes else bytes(memoryview(f))
 
 
-def fast_act(
-    frames: Frames, image_size: int, joints: int, max_bytes: int = MAX_BYTES
-) -> tuple[int, dict] | None:
-    """``(id, observation)`` of an ``act`` request in the exact form :class:`~wbvla_cli.serve.client.PolicyClient`
-    sends every tick (two frames, the image in the second, float64 proprioception), checked as
-    :func:`decode` and :func:`check_observation` check it, in one pass with the three proprioception arrays as
-    views of one buffer; ``None`` for any other message, which then takes the general path (and gets its
-    one-line error there). Never raises."""
-    try:
+_TICK_PATHS = tuple(("obs", k) for k in ("joint_pos", "joint_vel", "base_quat", "stance_height", "time"))
+
+
+class TickReader:
+    """The server's reading of the every-tick ``act`` request: a :class:`~wbvla_cli.serve.layout.Layout`
+    learnt from the client's last request that the general path (:func:`decode`, :func:`check_observation`)
+    accepted, so that the same keys, dtypes, shapes and instruction need no checking again. Per request:
+    the layout's bytes compared, the image frame's length, the numbers finite, and the three
+    proprioception arrays as views of one buffer. Every call here shows on the round trip."""
+
+    def __init__(self, layout: Layout, image_size: int, joints: int, instruction: str):
+        self.layout, self.image_size, self.joints, self.instruction = layout, image_size, joints, instruction
+        self.image_bytes = image_size * image_size * 3
+
+    @classmethod
+    def learn(cls, frames: Frames, image_size: int, joints: int) -> TickReader | None:
+        """The reader of requests laid out as ``frames`` (an act request the general path accepted), when
+        its image travels in frame 1 and its proprioception as inline float64 (else None: no fast path)."""
         if len(frames) != 2:
             return None
-        head, img = memoryview(frames[0]), memoryview(frames[1])
-        if head.nbytes + img.nbytes > max_bytes or img.nbytes != image_size * image_size * 3:
-            return None
-        m = _unpack(head, max_bytes)
-        if type(m) is not dict or m.keys() != _ACT_KEYS or m["kind"] != "act" or type(m["id"]) is not int:
-            return None
-        o = m["obs"]
-        if type(o) is not dict or o.keys() != _OBS_KEYS:
-            return None
-        spec = o["image"]
-        if (
-            type(spec) is not dict
-            or len(spec) != 1
-            or spec.get("__nd__") != ["|u1", [image_size, image_size, 3], 1]
-        ):
-            return None
-        raw = []
-        for key, n in (("joint_pos", joints), ("joint_vel", joints), ("base_quat", 4)):
-            spec = o[key]
-            if type(spec) is not dict or len(spec) != 1:
+        head = _head(frames[0])
+        try:
+            o = msgpack.unpackb(head, raw=False)["obs"]
+            specs = [o[k]["__nd__"][:2] for k in ("image", "joint_pos", "joint_vel", "base_quat")]
+            if specs != [
+                ["|u1", [image_size, image_size, 3]],
+                ["<f8", [joints]],
+                ["<f8", [joints]],
+                ["<f8", [4]],
+            ]:
                 return None
-            a = spec.get("__nd__")
-            if type(a) is not list or len(a) != 3 or a[0] != "<f8" or a[1] != [n]:
+            if o["image"]["__nd__"][2] != 1 or type(o["instruction"]) is not str:
                 return None
-            if type(a[2]) is not bytes or len(a[2]) != 8 * n:
+        except Exception:
+            return None
+        layout = Layout.learn(head, _TICK_PATHS)
+        return None if layout is None else cls(layout, image_size, joints, o["instruction"])
+
+    def read(self, frames: Frames) -> tuple[int, dict[str, Any]] | None:
+        """``(id, observation)`` of a request of this layout, checked; None for any other (the general path
+        then decides, and names the problem). Never raises."""
+        try:
+            if len(frames) != 2:
                 return None
-            raw.append(a[2])
-        v = np.frombuffer(b"".join(raw), np.float64)
-        if not np.isfinite(v).all():
+            img = memoryview(frames[1])
+            if img.nbytes != self.image_bytes:
+                return None
+            r = self.layout.read(_head(frames[0]))
+            if r is None:
+                return None
+            rid, (jp, jv, bq, sh, t) = r
+            if not (math.isfinite(sh) and math.isfinite(t)):
+                return None
+            v = np.frombuffer(jp + jv + bq, _F8)
+            if not np.isfinite(v).all():
+                return None
+            j, s = self.joints, self.image_size
+            return rid, {"image": np.ndarray((s, s, 3), np.uint8, img), "joint_pos": v[:j], "joint_vel": v[j : 2 * j],
+                         "base_quat": v[2 * j :], "stance_height": sh, "time": t, "instruction": self.instruction}  # fmt: skip
+        except Exception:
             return None
-        sh, t, instr = o["stance_height"], o["time"], o["instruction"]
-        if type(sh) is not float or type(t) is not float or not math.isfinite(sh) or not math.isfinite(t):
+
+
+class TickWriter:
+    """The client's writing of its every-tick ``act`` request: the :class:`~wbvla_cli.serve.layout.Layout`
+    of the last one the general :class:`Encoder` wrote, filled with the new numbers (byte for byte what the
+    encoder writes for them), while the instruction, the image size and the joint count stay the same."""
+
+    def __init__(self, layout: Layout, image_size: int, joints: int, instruction: str):
+        self.layout, self.joints, self.instruction = layout, joints, instruction
+        self.image_shape = (image_size, image_size, 3)
+
+    @classmethod
+    def learn(cls, frames: Frames) -> TickWriter | None:
+        """The writer of requests laid out as ``frames`` (an act request's frames, its id last), or None."""
+        r = TickReader.learn(frames, *_tick_sizes(frames))
+        return None if r is None else cls(r.layout, r.image_size, r.joints, r.instruction)
+
+    def write(self, obs: Any, rid: int) -> list[Any] | None:
+        """The frames of the request of the :class:`~wbvla_cli.contracts.RobotObservation` ``obs``; None
+        when it does not fit this layout (the encoder then writes it, and a new layout is learnt)."""
+        image, p = obs.head_rgb, obs.proprio
+        if obs.instruction != self.instruction or type(image) is not np.ndarray or image.dtype != np.uint8:
             return None
-        if type(instr) is not str or not 0 < len(instr) <= 512:
+        if image.shape != self.image_shape:
             return None
-        j2 = 2 * joints
-        return m["id"], {"image": np.ndarray((image_size, image_size, 3), np.uint8, img), "joint_pos": v[:joints],
-                         "joint_vel": v[joints:j2], "base_quat": v[j2:], "stance_height": sh, "time": t,
-                         "instruction": instr}  # fmt: skip
-    except Exception:  # anything odd: the general path decides and names the problem
-        return None
+        values = [np.asarray(p.joint_pos, _F8).tobytes(), np.asarray(p.joint_vel, _F8).tobytes(),
+                  np.asarray(p.base_quat, _F8).tobytes(), float(p.stance_height), float(obs.time)]  # fmt: skip
+        head = self.layout.write(values, rid)  # None where an array's length differs
+        if head is None:
+            return None
+        return [head, image if image.flags.c_contiguous else np.ascontiguousarray(image)]
+
+
+def _tick_sizes(frames: Frames) -> tuple[int, int]:
+    """(image size, joints) as an act request's frames give them (0, 0 where they do not)."""
+    try:
+        o = msgpack.unpackb(_head(frames[0]), raw=False)["obs"]
+        return int(o["image"]["__nd__"][1][0]), int(o["joint_pos"]["__nd__"][1][0])
+    except Exception:
+        return 0, 0
+
+
+_REPLY_PATHS = (("t_obs",), ("action",), ("chunk",), ("timing", "queue_ms"), ("timing", "infer_ms"))
+_REPLY_KEYS = {"ok", "t_obs", "action", "chunk", "timing", "id"}
+
+
+class ReplyReader:
+    """The client's reading of the server's ``act`` replies: a :class:`~wbvla_cli.serve.layout.Layout` learnt
+    from a reply the general decoder read, so that the next ones of the same layout are cut, not parsed."""
+
+    def __init__(self, layout: Layout, arrays: list[tuple[np.dtype, tuple[int, ...]]]):
+        self.layout, self.arrays = layout, arrays
+
+    @classmethod
+    def learn(cls, frames: Frames) -> ReplyReader | None:
+        """The reader of replies laid out as ``frames`` (an ok act reply :func:`decode` accepted), or None."""
+        if len(frames) != 1:
+            return None
+        head = _head(frames[0])
+        try:
+            raw = msgpack.unpackb(head, raw=False)
+            timing = raw["timing"]
+            if (
+                raw.keys() != _REPLY_KEYS
+                or raw["ok"] is not True
+                or timing.keys() != {"queue_ms", "infer_ms"}
+            ):
+                return None
+            arrays = []
+            for k in ("action", "chunk"):
+                dtype, shape, data = raw[k]["__nd__"]
+                np_dtype, n = _layout(dtype, shape)
+                if type(data) is not bytes or len(data) != n:
+                    return None
+                arrays.append((np_dtype, tuple(shape)))
+        except Exception:
+            return None
+        layout = Layout.learn(head, _REPLY_PATHS)
+        return None if layout is None else cls(layout, arrays)
+
+    def read(self, frames: Frames) -> dict[str, Any] | None:
+        """The reply map (as :func:`decode` gives it) of a reply of this layout; None for any other."""
+        if len(frames) != 1:
+            return None
+        r = self.layout.read(_head(frames[0]))
+        if r is None:
+            return None
+        rid, (t, a, c, q, i) = r
+        (da, sa), (dc, sc) = self.arrays
+        return {"ok": True, "t_obs": t, "action": np.ndarray(sa, da, a), "chunk": np.ndarray(sc, dc, c),
+                "timing": {"queue_ms": q, "infer_ms": i}, "id": rid}  # fmt: skip
 
 
 def decode_flat(frames: Frames, max_bytes: int = MAX_BYTES) -> dict[str, Any] | None:
@@ -325,9 +438,19 @@ def decode_flat(frames: Frames, max_bytes: int = MAX_BYTES) -> dict[str, Any] | 
             if "__nd__" in v:
                 if len(v) != 1:
                     raise WireError("an array map has the single key __nd__")
-                m[k] = _array(v["__nd__"], (), set())
-            elif any(type(x) in (dict, list) for x in v.values()):
-                return None
+                spec = v["__nd__"]
+                if (
+                    type(spec) is list and len(spec) == 3 and type(spec[2]) is bytes
+                ):  # inline: _array unrolled
+                    np_dtype, want = _layout(spec[0], spec[1])
+                    if len(spec[2]) == want:
+                        m[k] = np.ndarray(spec[1], np_dtype, spec[2])
+                        continue
+                m[k] = _array(spec, (), set())  # names the problem
+            else:
+                for x in v.values():
+                    if type(x) is dict or type(x) is list:
+                        return None
         elif tv is list:
             return None
     return m
