@@ -65,9 +65,9 @@ class Layout:
     @classmethod
     def learn(cls, head: bytes, paths: Sequence[Path]) -> Layout | None:
         """The layout of the message ``head`` (the bytes of a msgpack map whose last key is ``"id"``, an int)
-        whose slots are the values at ``paths``: floats, and inline arrays (their data; read and write take
-        and give the values in the order of ``paths``);
-        None where such a layout cannot be told apart safely (see the module's text)."""
+        whose slots are the values at ``paths``: floats, and inline arrays (their data). :meth:`read` and
+        :meth:`write` give and take the values in the order of ``paths``. None where such a layout cannot be
+        told apart safely (see the module's text)."""
         try:
             raw = msgpack.unpackb(head, raw=False)
             if type(raw) is not dict or not raw or next(reversed(raw)) != "id" or type(raw["id"]) is not int:
@@ -108,16 +108,12 @@ class Layout:
             return None
         slots = [(a, b, f) for a, b, f, _ in found]
         order = [i for _, _, _, i in found]  # order[k]: the path of the k-th slot in the message
-        return cls(
-            head,
-            slots,
-            prefix,
-            None if order == sorted(order) else [order.index(i) for i in range(len(order))],
-        )
+        perm = None if order == sorted(order) else [order.index(i) for i in range(len(order))]
+        return cls(head, slots, prefix, perm)
 
     def read(self, head: bytes) -> tuple[int, list[Any]] | None:
-        """``(id, values)`` of a message of this layout (floats as floats, array data as bytes, in slot
-        order); None for any other message."""
+        """``(id, values)`` of a message of this layout (floats as floats, array data as bytes, in the order
+        of the paths it was learnt with); None for any other message."""
         if not self.prefix < len(head) <= self.prefix + 9:  # an int is 1 to 9 bytes
             return None
         for a, b, seg in self.segments:
