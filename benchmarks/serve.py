@@ -5,9 +5,9 @@
 Both servers run in their own process, as on a robot (the VLA on its workstation, the loop onboard).
 
 - raw: a DEALER sends the frames of a 224x224x3 observation message (the bytes ours sends) to a ROUTER process
-  that answers with as many bytes as our reply; ours: the same observation through PolicyClient and
+  that answers with as many bytes as our reply; ours: the same observation through PolicyClient.act and
   PolicyServer (encoding, validation against the metadata, the reply with its chunk) with a policy that answers
-  a fixed chunk (inference excluded). The two alternate request by request, so machine noise falls on both
+  a fixed chunk (inference excluded). All clients send copied frames, as PolicyClient does. The two alternate request by request, so machine noise falls on both
   alike. ``overhead_ratio`` = our p50 / raw p50 (target <= 1.3); ``rtt_p99_ms`` ours (target <= 2 ms).
 - ``minimal_codec_ratio``: the same exchange with the least a msgpack protocol does in Python (pack and unpack
   the maps, view the arrays, a finiteness check; no validation, no policy), in a third process, alternating
