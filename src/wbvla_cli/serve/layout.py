@@ -63,13 +63,13 @@ class Layout:
         self.pieces = [s for _, _, s in self.segments]
 
     @classmethod
-    def learn(cls, head: bytes, paths: Sequence[Path]) -> Layout | None:
+    def learn(cls, head: bytes, paths: Sequence[Path], decoded: Any = None) -> Layout | None:
         """The layout of the message ``head`` (the bytes of a msgpack map whose last key is ``"id"``, an int)
         whose slots are the values at ``paths``: floats, and inline arrays (their data). :meth:`read` and
         :meth:`write` give and take the values in the order of ``paths``. None where such a layout cannot be
-        told apart safely (see the module's text)."""
+        told apart safely (see the module's text). ``decoded``: ``head`` unpacked, where the caller has it."""
         try:
-            raw = msgpack.unpackb(head, raw=False)
+            raw = msgpack.unpackb(head, raw=False) if decoded is None else decoded
             if type(raw) is not dict or not raw or next(reversed(raw)) != "id" or type(raw["id"]) is not int:
                 return None
             if msgpack.packb(raw, use_bin_type=True) != head:

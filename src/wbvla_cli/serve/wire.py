@@ -78,7 +78,7 @@ class Encoder:
 
 def inline(a: np.ndarray) -> Any:
     """The map :class:`Encoder` writes for a small array, built here so that packing it needs no callback
-    (a message built every tick saves one per array); an array the encoder would send otherwise (its own
+    (the server's every reply saves one per array); an array the encoder would send otherwise (its own
     frame, a cast) is returned as it is, for the encoder."""
     ds = _DTYPE_NAMES.get(a.dtype)
     if ds is None or a.nbytes > INLINE_BYTES:
@@ -206,8 +206,8 @@ def observation_message(obs) -> dict[str, Any]:
     """The ``act`` request of a :class:`~wbvla_cli.contracts.RobotObservation` (float64 on the wire: exact)."""
     p = obs.proprio
     return {"kind": "act", "obs": {
-        "image": obs.head_rgb, "joint_pos": inline(np.asarray(p.joint_pos, np.float64)),
-        "joint_vel": inline(np.asarray(p.joint_vel, np.float64)), "base_quat": inline(np.asarray(p.base_quat, np.float64)),
+        "image": obs.head_rgb, "joint_pos": np.asarray(p.joint_pos, np.float64),
+        "joint_vel": np.asarray(p.joint_vel, np.float64), "base_quat": np.asarray(p.base_quat, np.float64),
         "stance_height": float(p.stance_height), "time": float(obs.time), "instruction": obs.instruction}}  # fmt: skip
 
 
@@ -278,27 +278,27 @@ class TickReader:
         self.image_bytes = image_size * image_size * 3
 
     @classmethod
-    def learn(cls, frames: Frames, image_size: int, joints: int) -> TickReader | None:
+    def learn(
+        cls, frames: Frames, image_size: int | None = None, joints: int | None = None
+    ) -> TickReader | None:
         """The reader of requests laid out as ``frames`` (an act request the general path accepted), when
-        its image travels in frame 1 and its proprioception as inline float64 (else None: no fast path)."""
+        its image travels in frame 1 and its proprioception as inline float64 (else None: no fast path).
+        ``image_size``, ``joints``: what the policy expects (the server's); None: the request's own."""
         if len(frames) != 2:
             return None
         head = _head(frames[0])
         try:
-            o = msgpack.unpackb(head, raw=False)["obs"]
+            raw = msgpack.unpackb(head, raw=False)
+            o = raw["obs"]
+            if image_size is None or joints is None:  # the client's own request: its sizes
+                image_size, joints = int(o["image"]["__nd__"][1][0]), int(o["joint_pos"]["__nd__"][1][0])
             specs = [o[k]["__nd__"][:2] for k in ("image", "joint_pos", "joint_vel", "base_quat")]
-            if specs != [
-                ["|u1", [image_size, image_size, 3]],
-                ["<f8", [joints]],
-                ["<f8", [joints]],
-                ["<f8", [4]],
-            ]:
-                return None
-            if o["image"]["__nd__"][2] != 1 or type(o["instruction"]) is not str:
+            want = [["|u1", [image_size, image_size, 3]], ["<f8", [joints]], ["<f8", [joints]], ["<f8", [4]]]
+            if specs != want or o["image"]["__nd__"][2] != 1 or type(o["instruction"]) is not str:
                 return None
         except Exception:
             return None
-        layout = Layout.learn(head, _TICK_PATHS)
+        layout = Layout.learn(head, _TICK_PATHS, raw)
         return None if layout is None else cls(layout, image_size, joints, o["instruction"])
 
     def read(self, frames: Frames) -> tuple[int, dict[str, Any]] | None:
@@ -338,7 +338,7 @@ class TickWriter:
     @classmethod
     def learn(cls, frames: Frames) -> TickWriter | None:
         """The writer of requests laid out as ``frames`` (an act request's frames, its id last), or None."""
-        r = TickReader.learn(frames, *_tick_sizes(frames))
+        r = TickReader.learn(frames)
         return None if r is None else cls(r.layout, r.image_size, r.joints, r.instruction)
 
     def write(self, obs: Any, rid: int) -> list[Any] | None:
@@ -357,17 +357,9 @@ class TickWriter:
         return [head, image if image.flags.c_contiguous else np.ascontiguousarray(image)]
 
 
-def _tick_sizes(frames: Frames) -> tuple[int, int]:
-    """(image size, joints) as an act request's frames give them (0, 0 where they do not)."""
-    try:
-        o = msgpack.unpackb(_head(frames[0]), raw=False)["obs"]
-        return int(o["image"]["__nd__"][1][0]), int(o["joint_pos"]["__nd__"][1][0])
-    except Exception:
-        return 0, 0
-
-
 _REPLY_PATHS = (("t_obs",), ("action",), ("chunk",), ("timing", "queue_ms"), ("timing", "infer_ms"))
 _REPLY_KEYS = {"ok", "t_obs", "action", "chunk", "timing", "id"}
+_TIMING_KEYS = {"queue_ms", "infer_ms"}
 
 
 class ReplyReader:
@@ -385,12 +377,7 @@ class ReplyReader:
         head = _head(frames[0])
         try:
             raw = msgpack.unpackb(head, raw=False)
-            timing = raw["timing"]
-            if (
-                raw.keys() != _REPLY_KEYS
-                or raw["ok"] is not True
-                or timing.keys() != {"queue_ms", "infer_ms"}
-            ):
+            if raw.keys() != _REPLY_KEYS or raw["ok"] is not True or raw["timing"].keys() != _TIMING_KEYS:
                 return None
             arrays = []
             for k in ("action", "chunk"):
@@ -401,7 +388,7 @@ class ReplyReader:
                 arrays.append((np_dtype, tuple(shape)))
         except Exception:
             return None
-        layout = Layout.learn(head, _REPLY_PATHS)
+        layout = Layout.learn(head, _REPLY_PATHS, raw)
         return None if layout is None else cls(layout, arrays)
 
     def read(self, frames: Frames) -> dict[str, Any] | None:
@@ -438,19 +425,9 @@ def decode_flat(frames: Frames, max_bytes: int = MAX_BYTES) -> dict[str, Any] | 
             if "__nd__" in v:
                 if len(v) != 1:
                     raise WireError("an array map has the single key __nd__")
-                spec = v["__nd__"]
-                if (
-                    type(spec) is list and len(spec) == 3 and type(spec[2]) is bytes
-                ):  # inline: _array unrolled
-                    np_dtype, want = _layout(spec[0], spec[1])
-                    if len(spec[2]) == want:
-                        m[k] = np.ndarray(spec[1], np_dtype, spec[2])
-                        continue
-                m[k] = _array(spec, (), set())  # names the problem
-            else:
-                for x in v.values():
-                    if type(x) is dict or type(x) is list:
-                        return None
+                m[k] = _array(v["__nd__"], (), set())
+            elif any(type(x) in (dict, list) for x in v.values()):
+                return None
         elif tv is list:
             return None
     return m
