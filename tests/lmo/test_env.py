@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 
+from wbvla_cli.errors import ConfigError, RunError
 from wbvla_cli.lmo.config import TrainLmoConfig
 from wbvla_cli.lmo.env import LmoEnv
 from wbvla_cli.lmo.rewards import TERMS
@@ -745,3 +747,97 @@ def test_anchor_integrates_the_reference_and_holds_the_spot_at_a_zero_command():
     for _ in range(50):
         calm.step(torch.zeros(4, calm.num_actions))
     assert np.linalg.norm(calm.anchor_xy - calm.sim.qpos[:, :2], axis=1).max() < 0.05
+
+
+def _station_env(n=3, **over):
+    cmds = {"p_still": 0.5, "move_s": [0.3, 0.8], "still_s": [0.3, 0.8], "p_squat": 0.0}
+    return make_env(stage=2, n=n, observe_anchor=True, dr={"enabled": False}, arms={"mode": "default"},
+                    commands=cmds, gait_period_s=0.8, gait_reference_rad=0.6, **over)  # fmt: skip
+
+
+def test_station_offset_the_runtime_rebuilds_from_odometry_matches_the_training_env(tmp_path):
+    """observe_anchor: the env appends (anchor - base) in the heading frame to the actor's input while the
+    command is still, zeros while moving; the robot side rebuilds it from the command and odometry alone."""
+    from wbvla_cli.lmo.config import PPOConfig
+    from wbvla_cli.lmo.export import ExportedPolicy, export_policy
+    from wbvla_cli.lmo.runtime import PolicyRunner, RobotState
+    from wbvla_cli.lmo.train import make_runner
+
+    env = _station_env()
+    H, F = env.cfg.history, env.frame_dim
+    obs = env.get_observations()
+    assert obs["policy"].shape == (3, H * F + 3) and obs["privileged"].shape == (3, 23)
+    runner, _ = make_runner(env, PPOConfig(), tmp_path / "tb", lambda *a: None, "cpu")
+    export_policy(runner, env, tmp_path / "exp", "lmo", 2)
+    pol = ExportedPolicy(tmp_path / "exp")
+    assert pol.obs_dim == H * F + 3 and pol.meta["observation"]["extra"][0]["name"] == "station_offset"
+    rt = PolicyRunner(pol, env.robot, 3)
+    with pytest.raises(ConfigError, match="needs odometry"):
+        state = RobotState.from_sim(env.sim)
+        state.odometry = None
+        rt.observe(state, env.commands.observation)
+    rt.reset()
+    rng = np.random.default_rng(0)
+    seen_still = seen_moving = 0
+    for step in range(150):
+        rt.phase[:] = (env.phase - env.dt / env.cfg.gait_period_s) % 1.0  # the env draws its clock's start
+        rt_obs = rt.observe(RobotState.from_sim(env.sim), env.commands.observation)
+        np.testing.assert_allclose(rt_obs, obs["policy"].numpy(), atol=2e-5, err_msg=f"step {step}")
+        still = np.abs(env.commands.observation[:, :3]).max(axis=1) < 0.5
+        block = obs["policy"].numpy()[:, H * F :]
+        assert not block[~still].any()  # zeros while the command asks for motion
+        seen_still += int((np.abs(block[still]).sum(axis=1) > 1e-3).sum())
+        seen_moving += int((~still).sum())
+        a = torch.as_tensor(rng.normal(0, 0.3, (3, 12)), dtype=torch.float32)
+        obs, _, done, _ = env.step(a)
+        rt.prev_action[:] = a.numpy()
+        rt.reset(np.flatnonzero(done.numpy()))  # a fall: both start the episode afresh where it stands
+    assert seen_still > 20 and seen_moving > 20  # both kinds of segment, offsets away from zero while still
+    np.testing.assert_allclose(obs["privileged"].numpy()[:, 20:], env.anchor_offset, atol=1e-6)
+
+
+def test_station_offset_mirrors_with_the_lateral_and_heading_signs_flipped():
+    env = _station_env(n=2)
+    m = env.mirror
+    H, F = env.cfg.history, env.frame_dim
+    assert list(m.policy_perm[H * F :]) == [H * F, H * F + 1, H * F + 2]
+    assert list(m.policy_sign[H * F :]) == [1.0, -1.0, -1.0]
+    assert len(m.policy_perm) == H * F + 3 and sorted(m.policy_perm) == list(range(H * F + 3))
+    assert list(m.privileged_sign[20:]) == [1.0, -1.0, -1.0] and sorted(m.privileged_perm) == list(range(23))
+
+
+def test_an_init_without_the_station_offset_is_widened_and_acts_as_before(tmp_path):
+    """--init from a policy trained without observe_anchor: zero weights for the new inputs, so the widened
+    actor gives the old actor's actions whatever the offset, and the critic the old values."""
+    from wbvla_cli.lmo.config import PPOConfig
+    from wbvla_cli.lmo.train import load_weights, make_runner, save_runner
+
+    plain = make_env(stage=2, n=2, dr={"enabled": False}, gait_period_s=0.8, gait_reference_rad=0.6)
+    r0, _ = make_runner(plain, PPOConfig(), tmp_path / "tb0", lambda *a: None, "cpu")
+    with torch.no_grad():  # a normaliser that is not the identity, so the columns' alignment matters
+        r0.alg.actor.obs_normalizer._mean.uniform_(-1, 1)
+        r0.alg.critic.obs_normalizer._mean.uniform_(-1, 1)
+    save_runner(r0, tmp_path / "plain.pt", 10)
+    env = _station_env(n=2)
+    r1, _ = make_runner(env, PPOConfig(), tmp_path / "tb1", lambda *a: None, "cpu")
+    load_weights(r1, tmp_path / "plain.pt", full=False)
+    obs = env.get_observations()
+    for r in (r0, r1):
+        r.alg.actor.eval()
+        r.alg.critic.eval()
+    wide = obs["policy"].clone()
+    wide[:, -3:] = torch.tensor([0.7, -0.4, 0.3])
+    narrow = TensorDict({"policy": wide[:, :-3], "privileged": obs["privileged"][:, :20]}, batch_size=[2])
+    with torch.no_grad():
+        a0 = r0.alg.actor(narrow, stochastic_output=False)
+        a1 = r1.alg.actor(TensorDict({"policy": wide, "privileged": obs["privileged"]}, batch_size=[2]),
+                          stochastic_output=False)  # fmt: skip
+        v0 = r0.alg.critic(narrow)
+        v1 = r1.alg.critic(TensorDict({"policy": wide, "privileged": obs["privileged"]}, batch_size=[2]))
+    torch.testing.assert_close(a1, a0)
+    torch.testing.assert_close(v1, v0)
+    with pytest.raises(RunError, match="does not fit"):  # a checkpoint of another network still does not
+        other = make_env(stage=1, n=2, dr={"enabled": False})
+        r2, _ = make_runner(other, PPOConfig(), tmp_path / "tb2", lambda *a: None, "cpu")
+        save_runner(r2, tmp_path / "other.pt", 1)
+        load_weights(r1, tmp_path / "other.pt", full=False)

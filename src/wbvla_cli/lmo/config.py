@@ -193,6 +193,11 @@ class LmoEnvConfig:
     # hysteresis: once tripped, the latch stays on while the tilt is above recovery_release_tilt (below
     # recovery_tilt), so a recovery is not cut off while the robot still leans. 0: recovery_tilt
     recovery_release_tilt: float = 0.0
+    # the station offset in the actor's observation (lmo/runtime.py StationOffset): where the shaped reference,
+    # integrated from the last reset, puts the base against where odometry has it, in the base's heading frame,
+    # appended after the history while the command is still (zeros while it asks for motion), and to the
+    # critic's always; a robot then needs odometry. Needs discrete commands with a fixed goal speed
+    observe_anchor: bool = False
     ang_vel_scale: float = 0.25
     joint_vel_scale: float = 0.05
     qd_limit: float = 20.0
@@ -265,6 +270,10 @@ class LmoEnvConfig:
                 and any(self.gait_sweep_rad)
             ),
             "recovery_capture must be >= 0 and needs recovery stepping (recovery_tilt or recovery_rate) and a sweep",
+        )
+        require(
+            not self.observe_anchor or (self.commands.mode == "discrete" and self.commands.goal == "fixed"),
+            "observe_anchor needs discrete commands with a fixed goal speed (commands.mode, commands.goal)",
         )
         for k in self.reward_weights:
             if k not in TERMS:

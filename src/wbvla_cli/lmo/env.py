@@ -37,9 +37,16 @@ from wbvla_cli.lmo.arm_motion import (
     generate_library,
     read_clip_file,
 )
-from wbvla_cli.lmo.commands import CommandSampler, ReferenceShaper, SegmentTracker, wrap_angle
+from wbvla_cli.lmo.commands import CommandSampler, ReferenceShaper, SegmentTracker
 from wbvla_cli.lmo.config import LmoEnvConfig
-from wbvla_cli.lmo.runtime import GaitReference, RecoveryLatch
+from wbvla_cli.lmo.runtime import (
+    STATION_LEASH,
+    STATION_SCALE,
+    GaitReference,
+    RecoveryLatch,
+    advance_anchor,
+    moving,
+)
 from wbvla_cli.lmo.symmetry import Mirror, joint_mirror
 from wbvla_cli.robots import registry
 from wbvla_cli.robots.posture import squat_pose
@@ -59,8 +66,7 @@ def default_clip_library(robot: RobotSpec, model: mujoco.MjModel, seed: int = 0)
     return generate_library(default, rng[:, 0], rng[:, 1], seed=seed)
 
 
-ANCHOR_LEASH_M = 0.5  # the anchor stays within this of the base: an error beyond it earns nothing anyway
-ANCHOR_LEASH_RAD = 0.6
+ANCHOR_LEASH_M, ANCHOR_LEASH_RAD = STATION_LEASH  # the anchor stays within this of the base (lmo/runtime.py)
 
 
 class _Constants:
@@ -85,6 +91,7 @@ class _Constants:
         self.obs_joints = i(env.obs_joints)
         self.foot_corners = f(env.foot_corners)
         self.stand = f(env.sim.standing_qpos())
+        self.station_scale = f(np.asarray(STATION_SCALE, dtype=np.float64))
 
 
 class LmoEnv(VecEnv):
@@ -230,9 +237,12 @@ class LmoEnv(VecEnv):
         self.h_ref = A.full(self.num_envs, self.h_nom)
         # the anchor: where the shaped reference, integrated from the last reset, puts the base (world xy and
         # heading), kept within a leash of the base; read by the stop-and-settle terms when they are weighted
-        self.anchor_on = bool({"track_position", "track_heading"} & set(self.weights))
+        self.anchor_on = bool({"track_position", "track_heading"} & set(self.weights)) or cfg.observe_anchor
         self.anchor_xy = A.zeros((self.num_envs, 2))
         self.anchor_yaw = A.zeros(self.num_envs)
+        # observe_anchor: (anchor - base) in the heading frame and the heading offset, scaled (N, 3)
+        self.anchor_offset = A.zeros((self.num_envs, 3))
+        self.extra_dim = 3 if cfg.observe_anchor else 0
         self.gait_on = cfg.gait_period_s > 0
         self.phase = A.uniform(0.0, 1.0, self.num_envs)  # gait clock, strides
         self.stance_ref = A.ones_bool((self.num_envs, 2))
@@ -431,21 +441,14 @@ class LmoEnv(VecEnv):
     # ------------------------------------------------------------------ pieces
     def _advance_anchor(self, st: dict[str, Any], v_ref) -> tuple[Any, Any]:
         """Integrate the reference one step (planar velocity in the reference's own heading frame) and return
-        (anchor - base) in the base's heading frame (N, 2) and the heading offset (N,), each within its leash."""
+        (anchor - base) in the base's heading frame (N, 2) and the heading offset (N,), each within its leash
+        (lmo/runtime.py advance_anchor, which the robot side's StationOffset runs on odometry)."""
         xp = self.A.xp
-        self.anchor_yaw += v_ref[:, 2] * self.dt
-        c, s_ = xp.cos(self.anchor_yaw), xp.sin(self.anchor_yaw)
-        self.anchor_xy[:, 0] += (c * v_ref[:, 0] - s_ * v_ref[:, 1]) * self.dt
-        self.anchor_xy[:, 1] += (s_ * v_ref[:, 0] + c * v_ref[:, 1]) * self.dt
-        base, yaw = st["base_pos"][:, :2], st["yaw"]
-        d = self.anchor_xy - base
-        leash = ANCHOR_LEASH_M / xp.clip(xp.linalg.vector_norm(d, axis=1), min=ANCHOR_LEASH_M)
-        d = d * leash[:, None]
-        self.anchor_xy = base + d
-        dyaw = xp.clip(wrap_angle(self.anchor_yaw - yaw), min=-ANCHOR_LEASH_RAD, max=ANCHOR_LEASH_RAD)
-        self.anchor_yaw = yaw + dyaw
-        cy, sy = xp.cos(yaw), xp.sin(yaw)
-        local = xp.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1]], axis=1)
+        self.anchor_xy, self.anchor_yaw, local, dyaw = advance_anchor(
+            self.anchor_xy, self.anchor_yaw, v_ref, st["base_pos"][:, :2], st["yaw"], self.dt
+        )
+        if self.extra_dim:
+            self.anchor_offset = xp.concat([local, dyaw[:, None]], axis=1) * self.k.station_scale
         return local, dyaw
 
     def _push_wrenches(self, ep, done) -> None:
@@ -631,6 +634,7 @@ class LmoEnv(VecEnv):
             Rb = quat_to_mat(qpos[ids, b + 3 : b + 7])
             self.anchor_xy[ids] = qpos[ids, b : b + 2]
             self.anchor_yaw[ids] = xp.atan2(Rb[:, 1, 0], Rb[:, 0, 0])
+            self.anchor_offset[ids] = 0.0
 
     def _readings(self, ids=None, st: dict[str, Any] | None = None) -> dict[str, Any]:
         """Unlagged sensor readings for the envs ``ids`` (all if None), from ``st`` when given, else the sim."""
@@ -687,7 +691,7 @@ class LmoEnv(VecEnv):
         if len(rid):
             self.obs_hist[rid] = xp.astype(frame[rid][:, None, :], self.obs_hist.dtype)
         n = self.num_envs
-        priv = A.zeros((n, 20), dtype=xp.float32)
+        priv = A.zeros((n, 20 + self.extra_dim), dtype=xp.float32)
         priv[:, 0:3] = r["lin_vel"] * 2.0
         priv[:, 3] = r["height"] - self.h_nom
         priv[:, 4:6] = xp.astype(r["contact"], priv.dtype)
@@ -697,6 +701,10 @@ class LmoEnv(VecEnv):
         priv[:, 16:19] = self.priv_params
         priv[:, 19] = self.action_lag / 8.0
         policy = xp.reshape(self.obs_hist, (n, -1))
+        if self.extra_dim:  # the station offset: the critic's always, the actor's while the command is still
+            priv[:, 20:] = self.anchor_offset
+            still = ~moving(self.commands.observation, self.cfg.commands.mode)
+            policy = xp.concat([policy, xp.astype(self.anchor_offset * still[:, None], policy.dtype)], axis=1)
         if A.is_numpy:
             policy, priv = torch.from_numpy(policy.copy()), torch.from_numpy(priv)
         else:
@@ -796,6 +804,11 @@ class LmoEnv(VecEnv):
         # privileged: lin(3) dh(1) contacts(2) vref(3) dhref(1) w(3) g(3) friction payload kp lag
         vperm = [0, 1, 2, 3, 5, 4, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]
         vsign = [1, -1, 1, 1, 1, 1, 1, -1, -1, 1, -1, 1, -1, 1, -1, 1, 1, 1, 1, 1]
+        if self.extra_dim:  # the station offset (x, y, yaw) after the history and after the privileged terms
+            pperm = np.concatenate([pperm, H * F + np.arange(3)])
+            psign = np.concatenate([psign, [1.0, -1.0, -1.0]])
+            vperm += [20, 21, 22]
+            vsign += [1, -1, -1]
         return Mirror(pperm, psign, np.array(vperm), np.array(vsign, dtype=float), ap, asg)
 
     # ------------------------------------------------------------------ layout (for the sidecar)
@@ -827,6 +840,14 @@ class LmoEnv(VecEnv):
             {"name": "joint_vel", "size": Jo, "scale": self.cfg.joint_vel_scale},
             {"name": "previous_action", "size": self.num_actions, "scale": 1.0},
         ]
+
+    def observation_extras(self) -> list[dict[str, Any]]:
+        """The sidecar's ``observation.extra``: blocks appended once after the history."""
+        if not self.extra_dim:
+            return []
+        return [{"name": "station_offset", "size": 3, "fields": ["x", "y", "yaw"], "frame": "heading",
+                 "scale": list(STATION_SCALE), "leash_m": ANCHOR_LEASH_M, "leash_rad": ANCHOR_LEASH_RAD,
+                 "zero_when_moving": True, "needs": "odometry"}]  # fmt: skip
 
     def close(self) -> None:
         pass

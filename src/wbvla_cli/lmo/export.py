@@ -45,11 +45,12 @@ def sidecar(env, controller: str, stage: int) -> dict[str, Any]:
         "robot": robot.name,
         "command_space": command,
         "observation": {
-            "dim": int(env.frame_dim * cfg.history),
+            "dim": int(env.frame_dim * cfg.history + env.extra_dim),
             "frame_dim": int(env.frame_dim),
             "history": int(cfg.history),
             "history_order": "newest first",
             "frame": layout,
+            **({"extra": env.observation_extras()} if env.extra_dim else {}),
             "observed_joints": list(robot.actuated_joints[: len(env.obs_joints)]),
         },
         "action": {

@@ -18,7 +18,7 @@ from array_api_compat import device as array_device
 from wbvla_cli.arrays import Arrays, namespace
 from wbvla_cli.contracts import CRUISE_SPEED
 from wbvla_cli.errors import ConfigError
-from wbvla_cli.lmo.commands import wrap_angle
+from wbvla_cli.lmo.commands import ReferenceShaper, ShapingConfig, wrap_angle
 
 # where the recovery latch measures its tilt from the baseline: in "any" posture, or only in a "squat"
 BASELINE_POSTURES = ("any", "squat")
@@ -35,6 +35,70 @@ def moving(command, mode: str):
     velocity above 1e-3."""
     xp = namespace(command)
     return xp.any(xp.abs(command[:, :3]) > _still(mode), axis=1)
+
+
+# the station offset's leash (m, rad: the anchor is dragged along beyond it; an error beyond it earns the
+# stop-and-settle terms nothing anyway) and its observation scale (x, y, yaw), shared by the training env
+STATION_LEASH = (0.5, 0.6)
+STATION_SCALE = (4.0, 4.0, 2.0)
+
+
+def advance_anchor(anchor_xy, anchor_yaw, v_ref, base_xy, yaw, dt: float, leash=STATION_LEASH):
+    """One control step of the anchor (numpy or torch): the shaped reference v_ref (N, 3, in the reference's
+    own heading frame) integrated, then the anchor kept within ``leash`` of the base. Returns (anchor_xy,
+    anchor_yaw, (anchor - base) in the base's heading frame (N, 2), heading offset (N,))."""
+    xp = namespace(anchor_xy)
+    anchor_yaw = anchor_yaw + v_ref[:, 2] * dt
+    c, s = xp.cos(anchor_yaw), xp.sin(anchor_yaw)
+    step = xp.stack([c * v_ref[:, 0] - s * v_ref[:, 1], s * v_ref[:, 0] + c * v_ref[:, 1]], axis=1) * dt
+    d = anchor_xy + step - base_xy
+    d = d * (leash[0] / xp.clip(xp.linalg.vector_norm(d, axis=1), min=leash[0]))[:, None]
+    dyaw = xp.clip(wrap_angle(anchor_yaw - yaw), min=-leash[1], max=leash[1])
+    cy, sy = xp.cos(yaw), xp.sin(yaw)
+    local = xp.stack([cy * d[:, 0] + sy * d[:, 1], -sy * d[:, 0] + cy * d[:, 1]], axis=1)
+    return base_xy + d, yaw + dyaw, local, dyaw
+
+
+class StationOffset:
+    """The policy's observed station offset (sidecar ``observation.extra`` entry ``station_offset``): the
+    training env's anchor rebuilt from odometry. The shaped reference of the operator's command (the sidecar's
+    shaping at the fixed goal speed) is integrated from the last reset and kept within a leash of the base;
+    the observation is (anchor - base) in the base's heading frame and the heading offset, scaled, while the
+    command is still, and zeros while it asks for motion."""
+
+    def __init__(self, n: int, spec: dict, command_space: dict, control_dt: float):
+        shaping = dict(command_space.get("shaping") or {})
+        if command_space.get("mode") != "discrete" or command_space.get("goal") != "fixed" or not shaping:
+            raise ConfigError("a station_offset observation needs discrete commands with a fixed goal speed")
+        self.scale = np.asarray(spec["scale"], dtype=np.float64)
+        self.leash = (float(spec["leash_m"]), float(spec["leash_rad"]))
+        self.shaper = ReferenceShaper(n, ShapingConfig(**shaping), control_dt)
+        self.v_goal = np.broadcast_to(np.asarray(command_space["cruise"], dtype=np.float64), (n, 3))
+        self.dt = control_dt
+        self.mode = "discrete"
+        self.anchor_xy = np.zeros((n, 2))
+        self.anchor_yaw = np.zeros(n)
+        self.fresh = np.ones(n, dtype=bool)
+
+    def reset(self, ids: np.ndarray) -> None:
+        self.fresh[ids] = True
+
+    def __call__(self, command: np.ndarray, odometry: np.ndarray) -> np.ndarray:
+        """(N, 4) operator command and (N, 3) odometry -> the (N, 3) observation block. A robot just reset
+        anchors where it stands (offset zero, as the env's first observation of an episode)."""
+        old = ~self.fresh
+        v_ref, _ = self.shaper.step(np.asarray(command[:, :3], dtype=np.float64), self.v_goal,
+                                    np.asarray(command[:, 3], dtype=np.float64))  # fmt: skip
+        xy, yaw, local, dyaw = advance_anchor(self.anchor_xy, self.anchor_yaw, v_ref, odometry[:, :2],
+                                              odometry[:, 2], self.dt, self.leash)  # fmt: skip
+        self.anchor_xy = np.where(old[:, None], xy, odometry[:, :2])
+        self.anchor_yaw = np.where(old, yaw, odometry[:, 2])
+        block = np.concatenate([local, dyaw[:, None]], axis=1) * old[:, None]
+        if self.fresh.any():
+            ids = np.flatnonzero(self.fresh)
+            self.shaper.reset(ids, np.asarray(command[ids, 3], dtype=np.float64))
+            self.fresh[:] = False
+        return block * self.scale * ~moving(command, self.mode)[:, None]
 
 
 class RecoveryLatch:
@@ -535,6 +599,18 @@ class PolicyRunner:
             )
         self.mode = meta["command_space"]["mode"]
         self.n = num_envs
+        self.station_offset: StationOffset | None = None
+        for block in obs.get("extra", []):
+            if block.get("name") != "station_offset":
+                raise ConfigError(
+                    f"policy sidecar {policy.dir}: unknown observation block '{block.get('name')}'"
+                )
+            self.station_offset = StationOffset(num_envs, block, meta["command_space"], self.control_dt)
+        extra = 3 if self.station_offset is not None else 0
+        if self.history * self.frame_dim + extra != int(obs["dim"]):
+            raise ConfigError(
+                f"policy sidecar {policy.dir}: observation blocks do not add up to {obs['dim']}"
+            )
         self.prev_action = np.zeros((num_envs, len(self.act_idx)))
         self.phase = np.zeros(num_envs)
         self.hist = np.zeros((num_envs, self.history, self.frame_dim), dtype=np.float32)
@@ -546,7 +622,7 @@ class PolicyRunner:
         self.phase[ids] = 0.0
         self._fresh[ids] = True
         self.recovery.reset(ids)
-        for keeper in (self.station, self.course):
+        for keeper in (self.station, self.course, self.station_offset):
             if keeper is not None:
                 keeper.reset(ids)
         self.stepping[ids] = False
@@ -570,7 +646,18 @@ class PolicyRunner:
             axis=1,
         ).astype(np.float32)
 
-    def observe(self, state: RobotState, command: np.ndarray) -> np.ndarray:
+    def observe(self, state: RobotState, command: np.ndarray, given: np.ndarray | None = None) -> np.ndarray:
+        """The policy's input (n, dim) for ``command`` (the one executed); ``given`` is the operator's, before
+        station or course keeping changed it (the station offset's reference), ``command`` when None."""
+        extra = None
+        if self.station_offset is not None:
+            if state.odometry is None:
+                raise ConfigError(
+                    f"policy {self.policy.dir} observes its station offset: the robot state needs odometry"
+                )
+            extra = self.station_offset(
+                command if given is None else given, np.asarray(state.odometry, dtype=np.float64)
+            )
         if self.gait_period > 0:
             self.phase = (self.phase + self.control_dt / self.gait_period) % 1.0
             self.stepping = moving(command, self.mode) | self.recovery.update(
@@ -582,7 +669,8 @@ class PolicyRunner:
         if self._fresh.any():
             self.hist[self._fresh] = f[self._fresh][:, None, :]
             self._fresh[:] = False
-        return self.hist.reshape(self.n, -1)
+        flat = self.hist.reshape(self.n, -1)
+        return flat if extra is None else np.concatenate([flat, extra.astype(np.float32)], axis=1)
 
     def act(
         self, state: RobotState, command: np.ndarray, targets: np.ndarray
@@ -590,15 +678,15 @@ class PolicyRunner:
         """Write leg targets into ``targets`` (n, J); returns (targets, finite (n,) bool per env). With odometry
         in ``state``, the sidecar's station keeping walks a zero command back to its anchor and its course
         keeping steers a moving one."""
+        given = command
         if state.odometry is not None and (self.station is not None or self.course is not None):
             odometry = np.asarray(state.odometry, dtype=np.float64)
-            given = command
             if self.course is not None:  # a moving command steered; a zero one passes through
                 command = self.course.update(given, odometry)
             if self.station is not None:  # a zero command walked back; a moving one passes through
                 command = np.where(moving(given, self.mode)[:, None], command,
                                    self.station.update(given, odometry, np.asarray(self.recovery.left) > 0))  # fmt: skip
-        obs = self.observe(state, command)
+        obs = self.observe(state, command, given)
         a = np.asarray(self.policy.act(obs), dtype=np.float64)
         ok: np.ndarray = np.asarray(np.isfinite(a).all(axis=1))
         a = np.where(ok[:, None], a, 0.0)

@@ -139,12 +139,16 @@ def save_runner(runner, path: Path, iterations_done: int) -> None:
 
 def load_weights(runner, path: Path, full: bool) -> int:
     """Load a checkpoint: everything including the curriculum (resume) or the actor and critic alone (init).
-    Returns its iteration."""
+    An init whose observation lacks blocks this env appends (``env.extra_dim``: after the history, and after
+    the privileged terms) is widened by zero weights for them (:func:`widen_inputs`). Returns its iteration."""
     try:
         d = torch.load(path, weights_only=True, map_location="cpu")  # tensors and plain containers only
     except Exception as e:
         raise RunError(f"checkpoint {path} cannot be read: {str(e).splitlines()[0]}") from None
     load_cfg = None if full else {"actor": True, "critic": True}
+    extra = int(getattr(runner.env, "extra_dim", 0))
+    if not full and extra:
+        d = widen_inputs(d, runner, extra)
     try:
         runner.alg.load(d, load_cfg, strict=True)
     except RuntimeError as e:
@@ -153,6 +157,38 @@ def load_weights(runner, path: Path, full: bool) -> int:
     if full:
         runner.env.load_curriculum_state((d.get("infos") or {}).get("curriculum", {}))
     return int(d.get("iter", 0))
+
+
+def widen_inputs(d: dict, runner, extra: int) -> dict:
+    """A checkpoint trained without the env's ``extra`` appended inputs, made to fit: the actor's input is
+    [history | extra], the critic's [history | extra | privileged | extra]; the new inputs get zero weights in
+    the first layer (the policy starts as it was) and a unit normaliser. A checkpoint that already fits, or
+    that differs otherwise, is returned as is (and the strict load says why it does not fit)."""
+    actor_in = runner.alg.actor.state_dict()["mlp.0.weight"].shape[1]
+    critic_in = runner.alg.critic.state_dict()["mlp.0.weight"].shape[1]
+    a_old = d["actor_state_dict"]["mlp.0.weight"].shape[1]
+    c_old = d["critic_state_dict"]["mlp.0.weight"].shape[1]
+    if (a_old, c_old) != (actor_in - extra, critic_in - 2 * extra):
+        return d
+    hist, priv = a_old, c_old - a_old
+    maps = {
+        "actor_state_dict": torch.arange(a_old),
+        "critic_state_dict": torch.cat([torch.arange(hist), hist + extra + torch.arange(priv)]),
+    }
+    sizes = {"actor_state_dict": actor_in, "critic_state_dict": critic_in}
+    out = dict(d)
+    for key, cols in maps.items():
+        sd = dict(d[key])
+        for name, fill in (("mlp.0.weight", 0.0), ("obs_normalizer._mean", 0.0),
+                           ("obs_normalizer._var", 1.0), ("obs_normalizer._std", 1.0)):  # fmt: skip
+            if name not in sd:
+                continue
+            t = sd[name]
+            wide = torch.full((t.shape[0], sizes[key]), fill, dtype=t.dtype)
+            wide[:, cols] = t
+            sd[name] = wide
+        out[key] = sd
+    return out
 
 
 def check_init(info: RunInfo, cfg: TrainLmoConfig) -> Path:
