@@ -749,21 +749,26 @@ def test_anchor_integrates_the_reference_and_holds_the_spot_at_a_zero_command():
     assert np.linalg.norm(calm.anchor_xy - calm.sim.qpos[:, :2], axis=1).max() < 0.05
 
 
-def _station_env(n=3, **over):
+def _station_env(n=3, controller="lmo", **over):
     cmds = {"p_still": 0.5, "move_s": [0.3, 0.8], "still_s": [0.3, 0.8], "p_squat": 0.0}
-    return make_env(stage=2, n=n, observe_anchor=True, dr={"enabled": False}, arms={"mode": "default"},
-                    commands=cmds, gait_period_s=0.8, gait_reference_rad=0.6, **over)  # fmt: skip
+    stage2 = {"observe_anchor": True, "dr": {"enabled": False}, "arms": {"mode": "default"}, "commands": cmds,
+              "gait_period_s": 0.8, "gait_reference_rad": 0.6, **over}  # fmt: skip
+    cfg = TrainLmoConfig(num_envs=n, threads=1, stages=(1, 2), controller=controller, stage2=stage2)
+    return LmoEnv(cfg.env_config(2))
 
 
-def test_station_offset_the_runtime_rebuilds_from_odometry_matches_the_training_env(tmp_path):
+@pytest.mark.parametrize("controller", ["lmo", "velocity"])
+def test_station_offset_the_runtime_rebuilds_from_odometry_matches_the_training_env(tmp_path, controller):
     """observe_anchor: the env appends (anchor - base) in the heading frame to the actor's input while the
-    command is still, zeros while moving; the robot side rebuilds it from the command and odometry alone."""
+    command is still, zeros while moving; the robot side rebuilds it from the command and odometry alone
+    (discrete flags shaped at the cruise speed, or velocities as they are)."""
     from wbvla_cli.lmo.config import PPOConfig
     from wbvla_cli.lmo.export import ExportedPolicy, export_policy
     from wbvla_cli.lmo.runtime import PolicyRunner, RobotState
     from wbvla_cli.lmo.train import make_runner
 
-    env = _station_env()
+    env = _station_env(controller=controller)
+    assert env.cfg.commands.mode == ("discrete" if controller == "lmo" else "velocity")
     H, F = env.cfg.history, env.frame_dim
     obs = env.get_observations()
     assert obs["policy"].shape == (3, H * F + 3) and obs["privileged"].shape == (3, 23)
@@ -783,7 +788,7 @@ def test_station_offset_the_runtime_rebuilds_from_odometry_matches_the_training_
         rt.phase[:] = (env.phase - env.dt / env.cfg.gait_period_s) % 1.0  # the env draws its clock's start
         rt_obs = rt.observe(RobotState.from_sim(env.sim), env.commands.observation)
         np.testing.assert_allclose(rt_obs, obs["policy"].numpy(), atol=2e-5, err_msg=f"step {step}")
-        still = np.abs(env.commands.observation[:, :3]).max(axis=1) < 0.5
+        still = np.abs(env.commands.observation[:, :3]).max(axis=1) < (0.5 if controller == "lmo" else 1e-3)
         block = obs["policy"].numpy()[:, H * F :]
         assert not block[~still].any()  # zeros while the command asks for motion
         seen_still += int((np.abs(block[still]).sum(axis=1) > 1e-3).sum())
@@ -841,3 +846,8 @@ def test_an_init_without_the_station_offset_is_widened_and_acts_as_before(tmp_pa
         r2, _ = make_runner(other, PPOConfig(), tmp_path / "tb2", lambda *a: None, "cpu")
         save_runner(r2, tmp_path / "other.pt", 1)
         load_weights(r1, tmp_path / "other.pt", full=False)
+
+
+def test_station_offset_refuses_a_drawn_goal_speed_a_robot_could_not_rebuild():
+    with pytest.raises(ConfigError, match="fixed goal speed"):
+        make_env(stage=2, n=1, observe_anchor=True, commands={"goal": "uniform"})

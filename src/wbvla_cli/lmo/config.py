@@ -196,7 +196,8 @@ class LmoEnvConfig:
     # the station offset in the actor's observation (lmo/runtime.py StationOffset): where the shaped reference,
     # integrated from the last reset, puts the base against where odometry has it, in the base's heading frame,
     # appended after the history while the command is still (zeros while it asks for motion), and to the
-    # critic's always; a robot then needs odometry. Needs discrete commands with a fixed goal speed
+    # critic's always; a robot then needs odometry. Discrete commands need a fixed goal speed (a drawn one is
+    # not observed, so a robot could not rebuild the reference)
     observe_anchor: bool = False
     ang_vel_scale: float = 0.25
     joint_vel_scale: float = 0.05
@@ -272,8 +273,8 @@ class LmoEnvConfig:
             "recovery_capture must be >= 0 and needs recovery stepping (recovery_tilt or recovery_rate) and a sweep",
         )
         require(
-            not self.observe_anchor or (self.commands.mode == "discrete" and self.commands.goal == "fixed"),
-            "observe_anchor needs discrete commands with a fixed goal speed (commands.mode, commands.goal)",
+            not self.observe_anchor or self.commands.mode == "velocity" or self.commands.goal == "fixed",
+            "observe_anchor needs velocity commands, or discrete ones with a fixed goal speed (commands.goal)",
         )
         for k in self.reward_weights:
             if k not in TERMS:

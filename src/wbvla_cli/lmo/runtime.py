@@ -61,21 +61,27 @@ def advance_anchor(anchor_xy, anchor_yaw, v_ref, base_xy, yaw, dt: float, leash=
 
 class StationOffset:
     """The policy's observed station offset (sidecar ``observation.extra`` entry ``station_offset``): the
-    training env's anchor rebuilt from odometry. The shaped reference of the operator's command (the sidecar's
-    shaping at the fixed goal speed) is integrated from the last reset and kept within a leash of the base;
+    training env's anchor rebuilt from odometry. The reference of the operator's command (discrete: the
+    sidecar's shaping at the fixed goal speed; velocity: the command itself) is integrated from the last reset and kept within a leash of the base;
     the observation is (anchor - base) in the base's heading frame and the heading offset, scaled, while the
     command is still, and zeros while it asks for motion."""
 
     def __init__(self, n: int, spec: dict, command_space: dict, control_dt: float):
+        self.mode = str(command_space.get("mode"))
         shaping = dict(command_space.get("shaping") or {})
-        if command_space.get("mode") != "discrete" or command_space.get("goal") != "fixed" or not shaping:
-            raise ConfigError("a station_offset observation needs discrete commands with a fixed goal speed")
+        if self.mode == "discrete" and (command_space.get("goal") != "fixed" or not shaping):
+            raise ConfigError("a station_offset observation needs velocity commands, or discrete ones with a "
+                              "fixed goal speed")  # fmt: skip
         self.scale = np.asarray(spec["scale"], dtype=np.float64)
         self.leash = (float(spec["leash_m"]), float(spec["leash_rad"]))
-        self.shaper = ReferenceShaper(n, ShapingConfig(**shaping), control_dt)
-        self.v_goal = np.broadcast_to(np.asarray(command_space["cruise"], dtype=np.float64), (n, 3))
+        # discrete: the flags shaped at the cruise speed; velocity: the command is the reference itself
+        self.shaper = (
+            ReferenceShaper(n, ShapingConfig(**shaping), control_dt) if self.mode == "discrete" else None
+        )
+        self.v_goal = np.broadcast_to(
+            np.asarray(command_space.get("cruise", (0, 0, 0)), dtype=np.float64), (n, 3)
+        )
         self.dt = control_dt
-        self.mode = "discrete"
         self.anchor_xy = np.zeros((n, 2))
         self.anchor_yaw = np.zeros(n)
         self.fresh = np.ones(n, dtype=bool)
@@ -87,8 +93,8 @@ class StationOffset:
         """(N, 4) operator command and (N, 3) odometry -> the (N, 3) observation block. A robot just reset
         anchors where it stands (offset zero, as the env's first observation of an episode)."""
         old = ~self.fresh
-        v_ref, _ = self.shaper.step(np.asarray(command[:, :3], dtype=np.float64), self.v_goal,
-                                    np.asarray(command[:, 3], dtype=np.float64))  # fmt: skip
+        u = np.asarray(command, dtype=np.float64)
+        v_ref = u[:, :3] if self.shaper is None else self.shaper.step(u[:, :3], self.v_goal, u[:, 3])[0]
         xy, yaw, local, dyaw = advance_anchor(self.anchor_xy, self.anchor_yaw, v_ref, odometry[:, :2],
                                               odometry[:, 2], self.dt, self.leash)  # fmt: skip
         self.anchor_xy = np.where(old[:, None], xy, odometry[:, :2])
@@ -96,7 +102,8 @@ class StationOffset:
         block = np.concatenate([local, dyaw[:, None]], axis=1) * old[:, None]
         if self.fresh.any():
             ids = np.flatnonzero(self.fresh)
-            self.shaper.reset(ids, np.asarray(command[ids, 3], dtype=np.float64))
+            if self.shaper is not None:
+                self.shaper.reset(ids, u[ids, 3])
             self.fresh[:] = False
         return block * self.scale * ~moving(command, self.mode)[:, None]
 
