@@ -39,15 +39,14 @@ STATION_KEEPING = {
 }
 
 
-def apply_run_time(sidecar: Path) -> dict:
-    """Write RUN_TIME into the sidecar's recovery latch (if it has one); the record for training.json."""
-    meta = json.loads(sidecar.read_text())
+def apply_run_time(meta: dict) -> dict:
+    """Write RUN_TIME into a sidecar's recovery latch (if it has one) and station keeping, in place; the
+    record for training.json."""
     clock = next((f for f in meta["observation"]["frame"] if f["name"] == "gait_clock"), None)
     if clock is None or not clock.get("recovery"):
         return {}
     clock["recovery"].update(RUN_TIME)
     meta["command_space"]["station_keeping"] = dict(STATION_KEEPING)
-    sidecar.write_text(json.dumps(meta, indent=2) + "\n")
     return {f"gait_clock.recovery.{k}": v for k, v in RUN_TIME.items()} | {
         "command_space.station_keeping": dict(STATION_KEEPING),
         "why": "docs/model_card_x2.md, The recovery latch from a baseline; Station keeping",
@@ -105,7 +104,9 @@ def main() -> None:
     for f in ("policy.onnx", "policy.pt", "policy.json"):
         shutil.copy2(export / f, dst / f)
     rec = record(run)
-    run_time = apply_run_time(dst / "policy.json")
+    meta = json.loads((dst / "policy.json").read_text())
+    run_time = apply_run_time(meta)
+    (dst / "policy.json").write_text(json.dumps(meta, indent=2) + "\n")
     if run_time:
         rec["run_time"] = run_time
     ref = REPO / "reference" / "train-lmo" / (sys.argv[3] if len(sys.argv) > 3 else name)

@@ -13,7 +13,10 @@ stepping reference's trained sweep (``gait_clock.sweep_rad``; the trained value 
 ("Course keeping"): the heading of a walk held within 0.1 rad once the command has been held 1 s, and on the
 discrete controller the sweep at 0.7 of the trained one; ``--preset course-late`` the same heading with the
 sweep at 0.7 only once the keeper is engaged (``engaged_sweep``); ``--preset off`` (or ``--course-keeping
-'{}'``) no course keeping. The variant is checked by loading it as the runtime
+'{}'``) no course keeping. ``--station-anchor stop`` re-anchors an observed station offset where the robot is
+when a command drops (lmo/runtime.py StationOffset; "reference", as trained, is the default); ``--run-time``
+writes what examples/ship_reference_policy.py writes into a shipped sidecar (the recovery latch's baseline
+and release, station keeping), so that a run's export is measured as it would ship. The variant is checked by loading it as the runtime
 does; what was changed is recorded in its training.json under ``variant``.
 """
 
@@ -68,6 +71,8 @@ def main() -> None:
     ap.add_argument("--course-keeping")
     ap.add_argument("--station-keeping")
     ap.add_argument("--sweep-scale", type=float, nargs=3, metavar=("X", "Y", "YAW"))
+    ap.add_argument("--station-anchor", choices=["reference", "stop"])
+    ap.add_argument("--run-time", action="store_true")
     args = ap.parse_args()
 
     from wbvla_cli import reference_controllers
@@ -90,8 +95,17 @@ def main() -> None:
         if min(args.sweep_scale) < 0:
             fail(f"--sweep-scale {' '.join(f'{x:g}' for x in args.sweep_scale)}: factors of 0 or more")
         change["sweep_scale"] = list(args.sweep_scale)
+    if args.station_anchor:
+        change["station_anchor"] = args.station_anchor
+    if args.run_time:
+        from ship_reference_policy import apply_run_time
+
+        if not (rec := apply_run_time(meta)):
+            fail(f"{args.src}: no recovery latch in its stepping reference to set")
+        change["run_time"] = rec
     if not change:
-        fail("nothing to change: give --preset, --course-keeping, --station-keeping or --sweep-scale")
+        fail("nothing to change: give --preset, --course-keeping, --station-keeping, --sweep-scale, "
+             "--station-anchor or --run-time")  # fmt: skip
 
     if "course_keeping" in change:  # an empty one: none
         if change["course_keeping"]:
@@ -110,6 +124,12 @@ def main() -> None:
         clock["sweep_rad"] = [
             round(a * float(f), 6) for a, f in zip(trained, change["sweep_scale"], strict=True)
         ]
+
+    if "station_anchor" in change:
+        block = next((b for b in meta["observation"].get("extra", []) if b["name"] == "station_offset"), None)
+        if block is None:
+            fail(f"{args.src}: no observed station offset to re-anchor")
+        block["anchor"] = change["station_anchor"]
 
     tmp = args.dst.with_name(args.dst.name + ".tmp")
     if tmp.exists():

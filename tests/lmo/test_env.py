@@ -851,3 +851,62 @@ def test_an_init_without_the_station_offset_is_widened_and_acts_as_before(tmp_pa
 def test_station_offset_refuses_a_drawn_goal_speed_a_robot_could_not_rebuild():
     with pytest.raises(ConfigError, match="fixed goal speed"):
         make_env(stage=2, n=1, observe_anchor=True, commands={"goal": "uniform"})
+
+
+def test_station_offset_anchor_stop_re_anchors_where_the_robot_is_when_the_command_drops():
+    """A robot that stood still through a 1 s walk command: the trained anchor ("reference") tells it to cover
+    the walk (the offset ahead, up to the leash); "stop" re-anchors where it stands when the command drops, so
+    only the coasting reference is left; both agree while the command asks for motion (zeros)."""
+    from wbvla_cli.lmo.runtime import StationOffset
+
+    spec = {"name": "station_offset", "scale": [4.0, 4.0, 2.0], "leash_m": 0.5, "leash_rad": 0.6}
+    space = {"mode": "velocity"}
+    ref = StationOffset(1, spec, space, 0.02)
+    stop = StationOffset(1, {**spec, "anchor": "stop"}, space, 0.02)
+    still = np.zeros((1, 3))  # odometry: the robot does not move at all
+    walk, halt = np.array([[0.3, 0.0, 0.0, 0.0]]), np.zeros((1, 4))
+    for sk in (ref, stop):
+        assert not sk(halt, still).any()  # a fresh start anchors where it stands
+    for _ in range(50):
+        for sk in (ref, stop):
+            assert not sk(walk, still).any()
+    a, b = ref(halt, still), stop(halt, still)
+    assert a[0, 0] == pytest.approx(4.0 * 0.3, abs=0.02)  # the walk's 0.3 m still to cover (scaled by 4)
+    assert abs(b[0, 0]) < 1e-9 and not b[0, 1:].any()  # velocity: no coast, the robot is where it stopped
+    for _ in range(10):  # the re-anchored spot holds while the command stays at zero
+        assert abs(stop(halt, still)[0, 0]) < 1e-9
+    with pytest.raises(ConfigError, match="anchor must be reference or stop"):
+        StationOffset(1, {**spec, "anchor": "drop"}, space, 0.02)
+
+
+def test_sidecar_variant_sets_the_station_anchor_and_the_shipped_run_time(tmp_path):
+    """examples/sidecar_variant.py on a run's export: ``--station-anchor stop`` and ``--run-time`` (what
+    examples/ship_reference_policy.py writes into a shipped sidecar) load as the runtime loads them; a sidecar
+    without the observed offset is refused in one line, and no directory is left."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from wbvla_cli.lmo.config import PPOConfig
+    from wbvla_cli.lmo.export import ExportedPolicy, export_policy
+    from wbvla_cli.lmo.runtime import PolicyRunner
+    from wbvla_cli.lmo.train import make_runner
+
+    env = _station_env(n=1, recovery_tilt=0.2, recovery_rate=2.0, recovery_hold_s=0.8)
+    runner, _ = make_runner(env, PPOConfig(), tmp_path / "tb", lambda *a: None, "cpu")
+    export_policy(runner, env, tmp_path / "exp", "lmo", 2)
+    script = Path(__file__).resolve().parents[2] / "examples" / "sidecar_variant.py"
+    var = tmp_path / "var"
+    p = subprocess.run([sys.executable, str(script), str(tmp_path / "exp"), str(var), "--station-anchor", "stop",
+                        "--run-time"], capture_output=True, text=True)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    rt = PolicyRunner(ExportedPolicy(var), env.robot, 1)
+    assert rt.station_offset is not None and rt.station_offset.anchor == "stop"
+    assert rt.recovery.baseline_steps == 100 and rt.recovery.release == pytest.approx(0.1)
+    assert rt.station is not None  # station keeping, as shipped
+    assert PolicyRunner(ExportedPolicy(tmp_path / "exp"), env.robot, 1).station_offset.anchor == "reference"
+    bad = subprocess.run([sys.executable, str(script), "x2-lmo", str(tmp_path / "bad"), "--station-anchor", "stop"],
+                         capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 2 and "no observed station offset" in bad.stderr
+    assert "Traceback" not in bad.stderr
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "bad.tmp").exists()

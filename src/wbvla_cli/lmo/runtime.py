@@ -64,7 +64,12 @@ class StationOffset:
     training env's anchor rebuilt from odometry. The reference of the operator's command (discrete: the
     sidecar's shaping at the fixed goal speed; velocity: the command itself) is integrated from the last reset and kept within a leash of the base;
     the observation is (anchor - base) in the base's heading frame and the heading offset, scaled, while the
-    command is still, and zeros while it asks for motion."""
+    command is still, and zeros while it asks for motion.
+
+    ``anchor`` (a run-time setting of the block): "reference" (default, as trained) keeps the reference's
+    anchor, so a robot that fell short of a walk is told to cover the rest after the command drops (what the
+    accuracy protocol scores); "stop" re-anchors where the robot is when a command drops to zero (the coasting
+    reference still integrated from there), so an operator who stops the robot where it should be is obeyed."""
 
     def __init__(self, n: int, spec: dict, command_space: dict, control_dt: float):
         self.mode = str(command_space.get("mode"))
@@ -74,6 +79,9 @@ class StationOffset:
                               "fixed goal speed")  # fmt: skip
         self.scale = np.asarray(spec["scale"], dtype=np.float64)
         self.leash = (float(spec["leash_m"]), float(spec["leash_rad"]))
+        self.anchor = str(spec.get("anchor", "reference"))
+        if self.anchor not in ("reference", "stop"):
+            raise ConfigError(f"station_offset anchor must be reference or stop (got {self.anchor!r})")
         # discrete: the flags shaped at the cruise speed; velocity: the command is the reference itself
         self.shaper = (
             ReferenceShaper(n, ShapingConfig(**shaping), control_dt) if self.mode == "discrete" else None
@@ -85,15 +93,23 @@ class StationOffset:
         self.anchor_xy = np.zeros((n, 2))
         self.anchor_yaw = np.zeros(n)
         self.fresh = np.ones(n, dtype=bool)
+        self.was_moving = np.zeros(n, dtype=bool)
 
     def reset(self, ids: np.ndarray) -> None:
         self.fresh[ids] = True
+        self.was_moving[ids] = False
 
     def __call__(self, command: np.ndarray, odometry: np.ndarray) -> np.ndarray:
         """(N, 4) operator command and (N, 3) odometry -> the (N, 3) observation block. A robot just reset
         anchors where it stands (offset zero, as the env's first observation of an episode)."""
         old = ~self.fresh
         u = np.asarray(command, dtype=np.float64)
+        now = moving(u, self.mode)
+        if self.anchor == "stop":  # a command just dropped: the anchor starts again where the robot is
+            drop = self.was_moving & ~now
+            self.anchor_xy = np.where(drop[:, None], odometry[:, :2], self.anchor_xy)
+            self.anchor_yaw = np.where(drop, odometry[:, 2], self.anchor_yaw)
+        self.was_moving = now
         v_ref = u[:, :3] if self.shaper is None else self.shaper.step(u[:, :3], self.v_goal, u[:, 3])[0]
         xy, yaw, local, dyaw = advance_anchor(self.anchor_xy, self.anchor_yaw, v_ref, odometry[:, :2],
                                               odometry[:, 2], self.dt, self.leash)  # fmt: skip
@@ -105,7 +121,7 @@ class StationOffset:
             if self.shaper is not None:
                 self.shaper.reset(ids, u[ids, 3])
             self.fresh[:] = False
-        return block * self.scale * ~moving(command, self.mode)[:, None]
+        return block * self.scale * ~now[:, None]
 
 
 class RecoveryLatch:
