@@ -1,11 +1,13 @@
 """Ship a trained controller as a named reference policy (how x2-lmo and x2-velocity got into the package).
 
     python examples/ship_reference_policy.py runs/train-lmo/<run> x2-lmo [REFERENCE_NAME]
+    python examples/ship_reference_policy.py runs/train-lmo/<run> REFERENCE_NAME --keep-only
 
 Copies the run's final export (policy.onnx, policy.pt, policy.json) into src/wbvla_cli/reference_controllers/<name>/ with a
 training.json record (robot, controller, stages, iterations, environment steps, wall time and CPU hours, the
 resolved config), and the run itself without its TensorBoard files into reference/train-lmo/<name>/ (or
 <REFERENCE_NAME>/), so that a later run can continue from it (``wbvla train-lmo --init reference/train-lmo/<name> --stage 2``).
+``--keep-only`` does the second part alone: a leg kept to continue from, not shipped.
 
 A run that started from another (``--init``) is recorded with the chain of runs before it (``legs``, oldest
 first, read from their own directories) and the totals over the chain (``total_env_steps``, ``total_cpu_hours``).
@@ -94,32 +96,9 @@ def earlier_legs(rec: dict) -> list[dict]:
     return legs[::-1]
 
 
-def main() -> None:
-    run, name = Path(sys.argv[1]), sys.argv[2]
-    cfg = json.loads((run / "config.json").read_text())
-    last = max(cfg["stages"])
-    export = run / f"stage{last}"
-    dst = REPO / "src" / "wbvla_cli" / "reference_controllers" / name
-    dst.mkdir(parents=True, exist_ok=True)
-    for f in ("policy.onnx", "policy.pt", "policy.json"):
-        shutil.copy2(export / f, dst / f)
-    rec = record(run)
-    meta = json.loads((dst / "policy.json").read_text())
-    run_time = apply_run_time(meta)
-    (dst / "policy.json").write_text(json.dumps(meta, indent=2) + "\n")
-    if run_time:
-        rec["run_time"] = run_time
-    ref = REPO / "reference" / "train-lmo" / (sys.argv[3] if len(sys.argv) > 3 else name)
-    this = {k: v for k, v in rec.items() if k != "config"}
-    legs = [
-        *earlier_legs(rec),
-        {**this, "run": str(ref.relative_to(REPO))},
-    ]  # where this run is kept from now on
-    if len(legs) > 1:
-        rec["legs"] = legs
-        rec["total_env_steps"] = sum(x["env_steps"] for x in legs)
-        rec["total_cpu_hours"] = round(sum(x["cpu_hours"] for x in legs), 3)
-    (dst / "training.json").write_text(json.dumps(rec, indent=2) + "\n")
+def keep_run(run: Path, ref: Path) -> None:
+    """Copy a run into reference/train-lmo/ without its TensorBoard files and checkpoints (its stage exports
+    and final model.pt stay: ``--init`` continues from them), its manifest and summary made run-relative."""
     if ref.exists():
         shutil.rmtree(ref)
     shutil.copytree(run, ref, ignore=shutil.ignore_patterns("tensorboard", "checkpoint.pt", "checkpoints"))
@@ -142,6 +121,40 @@ def main() -> None:
     marker = json.loads((ref / "COMPLETE").read_text())
     marker["manifest_sha256"] = fsutil.sha256_file(ref / "manifest.json")
     (ref / "COMPLETE").write_text(json.dumps(marker) + "\n")
+
+
+def main() -> None:
+    args = [a for a in sys.argv[1:] if a != "--keep-only"]
+    run, name = Path(args[0]), args[1]
+    ref = REPO / "reference" / "train-lmo" / (args[2] if len(args) > 2 else name)
+    if "--keep-only" in sys.argv:  # a leg kept to continue from, not shipped
+        keep_run(run, ref)
+        print(json.dumps({"run": str(ref.relative_to(REPO))}))
+        return
+    cfg = json.loads((run / "config.json").read_text())
+    last = max(cfg["stages"])
+    export = run / f"stage{last}"
+    dst = REPO / "src" / "wbvla_cli" / "reference_controllers" / name
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in ("policy.onnx", "policy.pt", "policy.json"):
+        shutil.copy2(export / f, dst / f)
+    rec = record(run)
+    meta = json.loads((dst / "policy.json").read_text())
+    run_time = apply_run_time(meta)
+    (dst / "policy.json").write_text(json.dumps(meta, indent=2) + "\n")
+    if run_time:
+        rec["run_time"] = run_time
+    this = {k: v for k, v in rec.items() if k != "config"}
+    legs = [
+        *earlier_legs(rec),
+        {**this, "run": str(ref.relative_to(REPO))},
+    ]  # where this run is kept from now on
+    if len(legs) > 1:
+        rec["legs"] = legs
+        rec["total_env_steps"] = sum(x["env_steps"] for x in legs)
+        rec["total_cpu_hours"] = round(sum(x["cpu_hours"] for x in legs), 3)
+    (dst / "training.json").write_text(json.dumps(rec, indent=2) + "\n")
+    keep_run(run, ref)
     print(json.dumps({"policy": str(dst.relative_to(REPO)), "run": str(ref.relative_to(REPO))}))
 
 
