@@ -7,7 +7,7 @@
 
 SRC is a shipped name (x2-lmo, x2-velocity) or an export directory (policy.json beside policy.onnx and
 policy.pt). ``--course-keeping`` sets ``command_space.course_keeping`` (lmo/runtime.py CourseKeeper),
-``--station-keeping`` updates ``command_space.station_keeping`` key by key, ``--sweep-scale`` multiplies the
+``--station-keeping`` updates ``command_space.station_keeping`` key by key (``'{}'``: none), ``--sweep-scale`` multiplies the
 stepping reference's trained sweep (``gait_clock.sweep_rad``; the trained value is kept as
 ``sweep_rad_trained``). ``--preset course`` is the course-keeping variant measured in docs/model_card_x2.md
 ("Course keeping"): the heading of a walk held within 0.1 rad once the command has been held 1 s, and on the
@@ -112,9 +112,12 @@ def main() -> None:
             meta["command_space"]["course_keeping"] = dict(change["course_keeping"])
         else:
             meta["command_space"].pop("course_keeping", None)
-    if "station_keeping" in change:
-        meta["command_space"]["station_keeping"] = {**meta["command_space"].get("station_keeping", {}),
-                                                    **change["station_keeping"]}  # fmt: skip
+    if "station_keeping" in change:  # key by key; an empty one: none
+        if change["station_keeping"]:
+            meta["command_space"]["station_keeping"] = {**meta["command_space"].get("station_keeping", {}),
+                                                        **change["station_keeping"]}  # fmt: skip
+        else:
+            meta["command_space"].pop("station_keeping", None)
     if "sweep_scale" in change:
         clock = next((f for f in meta["observation"]["frame"] if f["name"] == "gait_clock"), None)
         if clock is None or not any(clock.get("sweep_rad", [])):
