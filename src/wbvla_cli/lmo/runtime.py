@@ -62,9 +62,9 @@ def advance_anchor(anchor_xy, anchor_yaw, v_ref, base_xy, yaw, dt: float, leash=
 class StationOffset:
     """The policy's observed station offset (sidecar ``observation.extra`` entry ``station_offset``): the
     training env's anchor rebuilt from odometry. The reference of the operator's command (discrete: the
-    sidecar's shaping at the fixed goal speed; velocity: the command itself) is integrated from the last reset and kept within a leash of the base;
-    the observation is (anchor - base) in the base's heading frame and the heading offset, scaled, while the
-    command is still, and zeros while it asks for motion.
+    sidecar's shaping at the fixed goal speed; velocity: the command itself) is integrated from the last reset
+    and kept within a leash of the base; the observation is (anchor - base) in the base's heading frame and
+    the heading offset, scaled, while the command is still, and zeros while it asks for motion.
 
     ``anchor`` (a run-time setting of the block): "reference" (default, as trained) keeps the reference's
     anchor, so a robot that fell short of a walk is told to cover the rest after the command drops (what the
