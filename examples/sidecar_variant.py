@@ -7,17 +7,17 @@
 
 SRC is a shipped name (x2-lmo, x2-velocity) or an export directory (policy.json beside policy.onnx and
 policy.pt). ``--course-keeping`` sets ``command_space.course_keeping`` (lmo/runtime.py CourseKeeper),
-``--station-keeping`` updates ``command_space.station_keeping`` key by key (``'{}'``: none), ``--sweep-scale`` multiplies the
-stepping reference's trained sweep (``gait_clock.sweep_rad``; the trained value is kept as
+``--station-keeping`` updates ``command_space.station_keeping`` key by key (``'{}'``: none), ``--sweep-scale``
+multiplies the stepping reference's trained sweep (``gait_clock.sweep_rad``; the trained value is kept as
 ``sweep_rad_trained``). ``--preset course`` is the course-keeping variant measured in docs/model_card_x2.md
 ("Course keeping"): the heading of a walk held within 0.1 rad once the command has been held 1 s, and on the
 discrete controller the sweep at 0.7 of the trained one; ``--preset course-late`` the same heading with the
 sweep at 0.7 only once the keeper is engaged (``engaged_sweep``); ``--preset off`` (or ``--course-keeping
 '{}'``) no course keeping. ``--station-anchor stop`` re-anchors an observed station offset where the robot is
 when a command drops (lmo/runtime.py StationOffset; "reference", as trained, is the default); ``--run-time``
-writes what examples/ship_reference_policy.py writes into a shipped sidecar (the recovery latch's baseline
-and release, station keeping), so that a run's export is measured as it would ship. The variant is checked by loading it as the runtime
-does; what was changed is recorded in its training.json under ``variant``.
+writes what examples/ship_reference_policy.py writes into a shipped sidecar (the recovery latch's baseline and
+release, station keeping), so that a run's export is measured as it would ship. The variant is checked by
+loading it as the runtime does; what was changed is recorded in its training.json under ``variant``.
 """
 
 from __future__ import annotations
