@@ -125,6 +125,9 @@ def keep_run(run: Path, ref: Path) -> None:
 
 def main() -> None:
     args = [a for a in sys.argv[1:] if a != "--keep-only"]
+    if len(args) not in (2, 3) or not (Path(args[0]) / "COMPLETE").is_file():
+        sys.exit("usage: ship_reference_policy.py RUN NAME [REFERENCE_NAME] [--keep-only] (RUN: a complete "
+                 "train-lmo run)")  # fmt: skip
     run, name = Path(args[0]), args[1]
     ref = REPO / "reference" / "train-lmo" / (args[2] if len(args) > 2 else name)
     if "--keep-only" in sys.argv:  # a leg kept to continue from, not shipped
