@@ -110,6 +110,10 @@ def keep_run(run: Path, ref: Path) -> None:
         if "--runs-root" in argv:
             argv[argv.index("--runs-root") + 1] = "runs"
     man["argv"] = argv
+    for r in man.get("resumes", []):  # a resumed run: its --resume named the run where it was
+        r["argv"] = [Path(a).name if i == 0 else a for i, a in enumerate(r.get("argv", []))]
+        if "--resume" in r["argv"]:
+            r["argv"][r["argv"].index("--resume") + 1] = f"runs/train-lmo/{run.name}"
     man.get("host", {}).pop("hostname", None)
     (ref / "manifest.json").write_text(json.dumps(man, indent=2) + "\n")
     for f in ("manifest.json", "summary.json"):  # outputs named by absolute path: make them run-relative

@@ -208,6 +208,12 @@ def test_kill_and_resume_continues_from_the_checkpoint(tmp_path):
     steps = [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert steps == list(range(1, 17))  # no iteration lost or repeated
     assert out["env_steps"] == 16 * 32 * 24
+    # the stage's times cover both sittings: every iteration's collection, not only the resumed ones
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    stage = json.loads((run / "stage1" / "stage_summary.json").read_text())
+    assert stage["resumed_at_iteration"] == done_before
+    assert stage["collect_s"] == pytest.approx(sum(r["collect_s"] for r in rows), rel=1e-6)
+    assert stage["wall_s"] >= sum(r["collect_s"] + r["learn_s"] for r in rows)
     p = run_cli_here("train-lmo", "--resume", str(run))
     assert_one_line_error(p, "already complete")
 

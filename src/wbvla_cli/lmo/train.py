@@ -338,6 +338,15 @@ def train_stage(
             start = load_weights(runner, ck, full=True)
             if run is not None:
                 run.truncate_metrics(base_it + start)
+                # the sittings before this one, from their iterations' lines, so that the stage's summary
+                # times the whole stage and not only the sitting that finished it
+                earlier = [m for m in run.read_metrics() if m.get("stage") == stage]
+                for key in ("collect_s", "learn_s"):
+                    stats[key] += sum(float(m.get(key, 0.0)) for m in earlier)
+                stats["earlier_s"] = sum(
+                    float(m.get("collect_s", 0.0)) + float(m.get("learn_s", 0.0)) for m in earlier
+                )
+                stats["resumed_at"] = start
             advance(start)
         elif prev_model is not None:
             load_weights(runner, prev_model, full=False)
@@ -352,13 +361,16 @@ def train_stage(
     out = {
         "iterations": n_it,
         "env_steps": int(n_it * steps_per_it),
-        "wall_s": time.time() - t0,
+        # a resumed stage: this sitting's wall time plus the earlier sittings' iteration times
+        "wall_s": time.time() - t0 + stats.get("earlier_s", 0.0),
         "collect_s": stats["collect_s"],
         "learn_s": stats["learn_s"],
         "symmetry": used_sym,
         "nan_resets": int(env.nan_resets),
         "final": last_metrics(run, stage),
     }
+    if "resumed_at" in stats:
+        out["resumed_at_iteration"] = int(stats["resumed_at"])
     write_json(sdir / "stage_summary.json", out)
     return out
 
