@@ -22,7 +22,9 @@ from wbvla_cli.tasks.base import (
 )
 from wbvla_cli.tasks.world import Layout, TaskWorld
 
-SQUAT_REACH_X = 0.33  # box centre ahead of the pelvis (m) that both hands reach in the squat with margin
+# box centre ahead of the pelvis (m) that both hands reach in the squat with margin; 0.31 rather than 0.33, as
+# x2-lmo's pelvis settles 1.5-3.5 cm back in its squat (docs/tasks.md)
+SQUAT_REACH_X = 0.31
 # where the box goes down: on the deck by this much past its near edge, not over the deck's centre. The held box
 # is about 0.4 m ahead of the pelvis, so with the box over the centre (0.3 m in) the robot would stand over the
 # edge: the kinematic executor's legs do not collide, but a walking robot's push the trolley (on low-friction
