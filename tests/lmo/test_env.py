@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -192,23 +194,22 @@ def test_example_config_builds_both_stages():
     assert s2.weights()["direction"] == -1.0 and s1.weights()["direction"] == 0.0
 
 
-@pytest.mark.parametrize(
-    "leg",
-    [
-        "reference",
-        "reference_sweep",
-        "reference_push",
-        "reference_settle",
-        "reference_squat",
-        "reference_hold",
-        "reference_tasks",
-        "reference_tasks_squat",
-    ],
+# every leg of the reference controllers' record (examples/train_lmo_reference*.yaml), so a new leg is covered
+_LEGS = sorted(
+    p.stem.removeprefix("train_lmo_")
+    for p in (Path(__file__).resolve().parents[2] / "examples").glob("train_lmo_reference*.yaml")
 )
+
+
+def test_the_reference_legs_are_found():
+    assert {"reference", "reference_settle", "reference_station_pull", "reference_station_squat"} <= set(
+        _LEGS
+    )
+
+
+@pytest.mark.parametrize("leg", _LEGS)
 def test_reference_leg_configs_validate(leg):
     """Each leg of the reference controllers' record is a config that still builds and validates."""
-    from pathlib import Path
-
     from wbvla_cli.config import build, load_file
 
     ex = Path(__file__).resolve().parents[2] / "examples" / f"train_lmo_{leg}.yaml"
