@@ -104,16 +104,18 @@ def keep_run(run: Path, ref: Path) -> None:
     shutil.copytree(run, ref, ignore=shutil.ignore_patterns("tensorboard", "checkpoint.pt", "checkpoints"))
     # the manifest names this machine's paths: keep the command as a user would type it
     man = json.loads((ref / "manifest.json").read_text())
-    argv = list(man.get("argv", []))
-    if argv:
-        argv[0] = Path(argv[0]).name
-        if "--runs-root" in argv:
-            argv[argv.index("--runs-root") + 1] = "runs"
-    man["argv"] = argv
-    for r in man.get("resumes", []):  # a resumed run: its --resume named the run where it was
-        r["argv"] = [Path(a).name if i == 0 else a for i, a in enumerate(r.get("argv", []))]
-        if "--resume" in r["argv"]:
-            r["argv"][r["argv"].index("--resume") + 1] = f"runs/train-lmo/{run.name}"
+    typed = {"--runs-root": "runs", "--resume": f"runs/train-lmo/{run.name}"}  # a resume named the run's path
+
+    def as_typed(argv: list[str]) -> list[str]:
+        out = [Path(a).name if i == 0 else a for i, a in enumerate(argv)]
+        for i, a in enumerate(out[:-1]):
+            if a in typed:
+                out[i + 1] = typed[a]
+        return out
+
+    man["argv"] = as_typed(list(man.get("argv", [])))
+    for r in man.get("resumes", []):
+        r["argv"] = as_typed(list(r.get("argv", [])))
     man.get("host", {}).pop("hostname", None)
     (ref / "manifest.json").write_text(json.dumps(man, indent=2) + "\n")
     for f in ("manifest.json", "summary.json"):  # outputs named by absolute path: make them run-relative

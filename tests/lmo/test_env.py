@@ -185,8 +185,7 @@ def test_example_config_builds_both_stages():
 
     from wbvla_cli.config import build, load_file
 
-    ex = Path(__file__).resolve().parents[2] / "examples" / "train_lmo.yaml"
-    cfg = build(TrainLmoConfig, load_file(ex))
+    cfg = build(TrainLmoConfig, load_file(_EXAMPLES / "train_lmo.yaml"))
     assert cfg.stages == (1, 2) and cfg.stage_iterations(2) == 100
     s1, s2 = cfg.env_config(1), cfg.env_config(2)
     assert s1.dr.curriculum_start == 0.0 and s1.commands.goal == "uniform" and s1.arms.mode == "random"
@@ -194,17 +193,14 @@ def test_example_config_builds_both_stages():
     assert s2.weights()["direction"] == -1.0 and s1.weights()["direction"] == 0.0
 
 
+_EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 # every leg of the reference controllers' record (examples/train_lmo_reference*.yaml), so a new leg is covered
-_LEGS = sorted(
-    p.stem.removeprefix("train_lmo_")
-    for p in (Path(__file__).resolve().parents[2] / "examples").glob("train_lmo_reference*.yaml")
-)
+_LEGS = sorted(p.stem.removeprefix("train_lmo_") for p in _EXAMPLES.glob("train_lmo_reference*.yaml"))
 
 
 def test_the_reference_legs_are_found():
-    assert {"reference", "reference_settle", "reference_station_pull", "reference_station_squat"} <= set(
-        _LEGS
-    )
+    expected = {"reference", "reference_settle", "reference_station_pull", "reference_station_squat"}
+    assert expected <= set(_LEGS)
 
 
 @pytest.mark.parametrize("leg", _LEGS)
@@ -212,8 +208,7 @@ def test_reference_leg_configs_validate(leg):
     """Each leg of the reference controllers' record is a config that still builds and validates."""
     from wbvla_cli.config import build, load_file
 
-    ex = Path(__file__).resolve().parents[2] / "examples" / f"train_lmo_{leg}.yaml"
-    d = load_file(ex)
+    d = load_file(_EXAMPLES / f"train_lmo_{leg}.yaml")
     if d.get("stages") == [2]:  # a Stage II leg continues an earlier one (--init, as its header says)
         d["init"] = "reference/train-lmo/x2-lmo"
     cfg = build(TrainLmoConfig, d)

@@ -341,11 +341,10 @@ def train_stage(
                 # the sittings before this one, from their iterations' lines, so that the stage's summary
                 # times the whole stage and not only the sitting that finished it
                 earlier = [m for m in run.read_metrics() if m.get("stage") == stage]
-                for key in ("collect_s", "learn_s"):
-                    stats[key] += sum(float(m.get(key, 0.0)) for m in earlier)
-                stats["earlier_s"] = sum(
-                    float(m.get("collect_s", 0.0)) + float(m.get("learn_s", 0.0)) for m in earlier
-                )
+                prior = {k: sum(float(m.get(k, 0.0)) for m in earlier) for k in ("collect_s", "learn_s")}
+                for k, v in prior.items():
+                    stats[k] += v
+                stats["earlier_s"] = sum(prior.values())
                 stats["resumed_at"] = start
             advance(start)
         elif prev_model is not None:
