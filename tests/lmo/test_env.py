@@ -181,7 +181,6 @@ def test_env_builds_for_builtin_robots(robot):
 
 
 def test_example_config_builds_both_stages():
-    from pathlib import Path
 
     from wbvla_cli.config import build, load_file
 
