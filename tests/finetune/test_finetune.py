@@ -502,6 +502,66 @@ def test_time_log_resolves_the_first_ticks_and_training_and_the_policy_read_one_
         assert not root.exists()
 
 
+def test_command_state_sums_the_flags_executed_in_training_and_in_the_loop(demo_store, tmp_path):
+    """--command-state: s_t gains the locomotion flags executed since the instruction, summed per axis; a
+    training step's columns are its demonstration's flags before it, the executing policy's are the flags it
+    executed itself, both normalised alike; without the state, or on demonstrations whose executed flags were
+    not the recorded ones (DART on the base), it is refused in one line."""
+    from wbvla_cli.contracts import EpisodeStart, Proprioception, RobotObservation
+    from wbvla_cli.finetune.data import command_columns, command_sums, load
+    from wbvla_cli.finetune.policy import FinetunedPolicy
+    from wbvla_cli.finetune.train import Encoded
+
+    flags = np.array([[2, 1, 1], [2, 1, 1], [1, 1, 0], [1, 2, 0]])  # classes: +x, +x, -psi, +y
+    assert command_sums(flags).tolist() == [[0, 0, 0], [1, 0, 0], [2, 0, 0], [2, 0, -1]]
+    run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
+                       "--heads", "2", "--command-state")  # fmt: skip
+    meta = json.loads((Path(run["run_dir"]) / "policy.json").read_text())
+    norm = meta["normalisation"]
+    assert meta["command_state"] is True and "command_sums" in meta["state_layout"]
+    demos = load([str(demo_store)])
+    walked = max(range(len(demos.flags)), key=lambda c: int((demos.flags[c][:, 0] == 2).sum()))
+    assert (demos.flags[walked][:, 0] == 2).sum() > 0  # the cart is pushed ahead: forward ticks to sum
+    assert norm["command_std"][0] >= 1.0 and len(norm["command_mean"]) == 3
+    pol = FinetunedPolicy.load(run["run_dir"])
+    assert pol.actor.decoder.state.in_features == 18  # 14 arm joints, the pelvis height, three sums
+    t = len(demos.flags[walked]) - 1
+    enc = Encoded(demos, norm, pol.tokenizer, 2, command_state=True)
+    state = enc(np.array([[walked, t]]), "cpu")[2]
+    want = command_columns(command_sums(demos.flags[walked])[t][None], norm)[0]
+    assert np.allclose(state[0, -3:].numpy(), want, atol=1e-6) and not np.allclose(want, command_columns(
+        np.zeros((1, 3)), norm)[0])  # fmt: skip
+    seen: list[torch.Tensor] = []
+    pol.actor.decoder.state.register_forward_pre_hook(lambda m, a: seen.append(a[0].detach().clone()))
+    pol.reset(EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
+                           np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64))  # fmt: skip
+    n = len(pol.robot.actuated_joints)
+    proprio = Proprioception(np.zeros(n), np.zeros(n), np.array([1.0, 0, 0, 0]), 0.7)
+    obs = RobotObservation(0.0, np.full((64, 64, 3), 90, np.uint8), proprio, "push the cart")
+    executed = [pol.act_chunk(obs)[0].command[:3] for _ in range(3)]
+    for k in range(3):  # tick k read the flags of ticks 0 .. k-1
+        before = np.sum(executed[:k], 0) if k else np.zeros(3)
+        assert np.allclose(seen[k][0, -3:].numpy(), command_columns(before[None], norm)[0], atol=1e-6)
+    assert np.allclose(pol.commanded, np.sum(executed, 0))
+    pol.reset(pol.start)
+    assert not pol.commanded.any()  # a new episode starts from nothing commanded
+    dart = run_cli_here("collect-ego", "--synthetic", "teleop", "--task", "cart-pushing", "--episodes", "2",
+                        "--size", "64", "--workers", "1", "--seed", "5", "--loco-noise", "0.5", "--runs-root",
+                        str(tmp_path / "dart"), "--json", "--quiet")  # fmt: skip
+    assert dart.returncode == 0 and json.loads(dart.stdout)["episodes"]["success"] >= 1, (
+        dart.stderr
+    )  # one kept
+    for bad in (
+        ["--data", str(demo_store), "--no-state"],
+        ["--data", str(demo_store), json.loads(dart.stdout)["store"]],
+    ):
+        root = tmp_path / "bad"
+        p = run_cli_here("finetune", "--runs-root", str(root), "--steps", "2", "--vla", "none", *bad,
+                         "--command-state")  # fmt: skip
+        assert_one_line_error(p, "--command-state")
+        assert not root.exists()
+
+
 def test_the_conv_stem_gives_the_patch_grid_and_one_images_tokens_do_not_depend_on_the_batch():
     """--stem conv: log2(patch) stride-2 convolutions reach the patch embedding's token grid; GroupNorm, not
     BatchNorm, so a 10 Hz tick of one image gets exactly its row of a training batch; bad stems are refused."""

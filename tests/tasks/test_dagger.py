@@ -70,3 +70,30 @@ def test_bad_settings_are_refused():
         _mix(1.5)
     with pytest.raises(ConfigError, match="blocks"):
         _mix(0.5, block_s=0.0)
+
+
+class _Counting(_Const):
+    """A learner that sums the flags it executes, as a --command-state policy does, and is told otherwise."""
+
+    def __init__(self, flag: float):
+        super().__init__(flag)
+        self.commanded = np.zeros(3)
+
+    def act(self, obs):
+        a = super().act(obs)
+        self.commanded += a.command[:3]  # it counts its own action as executed
+        return a
+
+    def executed_instead(self, planned, executed):
+        self.commanded += executed.command[:3] - planned.command[:3]
+
+
+def test_a_learner_that_sums_its_executed_flags_counts_the_operators_in_the_operators_blocks():
+    op, le = _Const(1.0), _Counting(-1.0)
+    m = MixedControl(op, le, 0.5, 2.0, np.random.default_rng(0), image_size=32)
+    m.k, m.learner_drives, m.driver = 0, True, []
+    for _ in range(200):
+        m.act(SimpleNamespace(robot=None))
+    driven = np.asarray(m.driver)
+    assert 0 < driven.sum() < len(driven)
+    assert le.commanded[0] == -driven.sum() + (len(driven) - driven.sum())  # the flags actually executed

@@ -53,6 +53,11 @@ finetune = stage_command(
             "--time-log",
             "s_t also holds log(1 + t/S): the clock resolved in its first seconds (needs --time-state; 0: off).",
         ),
+        Option(
+            "command_state",
+            "--command-state/--no-command-state",
+            "s_t also holds the locomotion flags executed since the instruction, summed per axis.",
+        ),
         Option("chunk", "--chunk", "Actions predicted per 10 Hz tick (temporal ensembling at execution)."),
         Option(
             "ensemble",

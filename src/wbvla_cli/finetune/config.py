@@ -22,6 +22,7 @@ class FinetuneConfig:
     time_state: bool = False  # s_t also holds the seconds since the instruction (the robot's clock)
     time_log: float = 0.0  # s_t also holds log(1 + t / this): the first seconds resolved (0: off)
     height_state: bool = True  # s_t holds the measured pelvis height (off: h* cannot copy it, data.py)
+    command_state: bool = False  # s_t also holds the locomotion flags executed so far, summed per axis
     height_classes: bool = False  # h* also classified over the demonstrations' stance levels, executed as one
     height_weight: float = 1.0  # weight of the h* level cross-entropy (--height-classes)
     chunk: int = 10  # actions predicted per tick (10 Hz; 1 s), executed with temporal ensembling (docs/vla.md: measured)
@@ -95,6 +96,8 @@ class FinetuneConfig:
             raise ConfigError(f"--grip-lead must lie in [0, 10] steps (got {self.grip_lead})")
         if self.time_state and not self.use_state:
             raise ConfigError("--time-state adds to s_t: it needs the state (drop --no-state)")
+        if self.command_state and not self.use_state:
+            raise ConfigError("--command-state adds to s_t: it needs the state (drop --no-state)")
         if self.time_log < 0 or (self.time_log > 0 and not self.time_state):
             raise ConfigError(f"--time-log must be > 0 seconds with --time-state, or 0 (got {self.time_log})")
         if self.shift < 0:

@@ -13,6 +13,12 @@ The pelvis height is the same trap for h*: the executor moves the pelvis to the 
 ticks and holds it there, so on all but the few steps where the demonstration starts a squat, h* equals the
 measured height; ``--no-height-state`` leaves it out of s_t (docs/vla.md: measured).
 
+With ``--command-state`` s_t also holds the locomotion flags executed since the instruction, summed per axis
+(:func:`command_sums`): the policy's own dead reckoning of what it commanded, which it keeps itself at run
+time (finetune/policy.py) and no sensor gives. It tells apart the ticks whose view barely differs (before
+and after a one-tick step, at the start and after a walk), the onsets an image and a clock leave ambiguous.
+Demonstrations whose executed flags are not the recorded ones (DAgger, DART on the base) are refused with it.
+
 With ``--scene-weight`` the stores' ``scene_pose`` (T, 3) is read too: where the task's object lies in the
 pelvis heading frame and the pelvis yaw in the scene, recorded by the simulator for training alone. It is
 the target of an auxiliary head (finetune/model.py), never an input: the policy still acts from the image,
@@ -41,10 +47,27 @@ def state_columns(gripper_state: bool, height_state: bool = True) -> np.ndarray:
     return np.array([*cols, *([STATE_DIM - 1] if height_state else [])], dtype=np.int64)
 
 
-def state_dim(gripper_state: bool, time_state: bool, height_state: bool = True, time_log: float = 0.0) -> int:
-    """Width of the decoder's s_t: the columns of :func:`state_columns`, and the clock with ``time_state``
-    (one column, two with ``time_log``: :func:`clock`)."""
-    return len(state_columns(gripper_state, height_state)) + int(time_state) + int(time_log > 0)
+def state_dim(gripper_state: bool, time_state: bool, height_state: bool = True, time_log: float = 0.0,
+              command_state: bool = False) -> int:  # fmt: skip
+    """Width of the decoder's s_t: the columns of :func:`state_columns`, the clock with ``time_state``
+    (one column, two with ``time_log``: :func:`clock`) and the executed flags' sums with ``command_state``."""
+    return (len(state_columns(gripper_state, height_state)) + int(time_state) + int(time_log > 0)
+            + FLAGS * int(command_state))  # fmt: skip
+
+
+def command_sums(flags: np.ndarray) -> np.ndarray:
+    """(T, FLAGS) float64: at each step the locomotion flags executed before it (classes 0..2 of ``flags``,
+    (T, FLAGS), read as -1, 0, 1), summed per axis: 0 at the first step, one more per tick of a forward walk."""
+    f = np.asarray(flags, np.float64) - 1.0
+    out = np.zeros_like(f)
+    out[1:] = np.cumsum(f[:-1], 0)
+    return out
+
+
+def command_columns(sums: np.ndarray, norm: dict[str, list[float]]) -> np.ndarray:
+    """(N, FLAGS) float32: :func:`command_sums` rows as s_t's columns, normalised by the demonstrations'."""
+    mean, std = (np.asarray(norm[k], np.float64) for k in ("command_mean", "command_std"))
+    return ((np.asarray(sums, np.float64) - mean) / std).astype(np.float32)
 
 
 def clock(t: np.ndarray, norm: dict[str, list[float]], time_log: float = 0.0) -> np.ndarray:
@@ -83,6 +106,9 @@ class Demos:
     image_size: int
     stores: list[str] = field(default_factory=list)
     fps: list[float] = field(default_factory=list)  # per clip: frames per second of its recording
+    dart: int = (
+        0  # demonstrations recorded with wrong flags executed and not recorded (collect-ego --loco-noise)
+    )
     failed: int = 0  # demonstrations left out: the operator's own episode failed (a recorded failure)
     dagger: int = 0  # DAgger episodes kept (a learner drove, the operator labelled), whatever their outcome
     scene: list[np.ndarray] = field(default_factory=list)  # per clip (T, SCENE_DIM), with load(scene=True)
@@ -157,6 +183,8 @@ def load(paths: list[str], grip_lead: int = 0, scene: bool = False) -> Demos:
                 elif not bool(a.get("success", True)):  # a failed demonstration teaches the failure
                     d.failed += 1
                     continue
+                if float(a.get("loco_noise", 0.0) or 0.0) > 0:
+                    d.dart += 1
                 robot = str(a.get("robot", ""))
                 if d.robot and robot != d.robot:
                     raise ConfigError(f"store {st.path} holds demonstrations of robot '{robot}', the others of "
@@ -257,9 +285,9 @@ def height_class(h: np.ndarray, levels: np.ndarray) -> np.ndarray:
     return np.abs(np.asarray(h, np.float64)[..., None] - levels).argmin(-1).astype(np.int64)
 
 
-def normalisation(d: Demos, time_log: float = 0.0) -> dict[str, list[float]]:
-    """Mean and std of the state, the regressed actions and the clock (:func:`clock`) over the training
-    clips (saved with the model)."""
+def normalisation(d: Demos, time_log: float = 0.0, command_state: bool = False) -> dict[str, list[float]]:
+    """Mean and std of the state, the regressed actions, the clock (:func:`clock`) and with ``command_state``
+    the executed flags' sums (:func:`command_sums`) over the training clips (saved with the model)."""
     tr = d.train_clips()
     out = {}
     for key, arrs in (("state", d.state), ("reg", d.reg)):
@@ -274,4 +302,7 @@ def normalisation(d: Demos, time_log: float = 0.0) -> dict[str, list[float]]:
     if time_log > 0:
         lt = np.log1p(t / time_log)
         out["timelog_mean"], out["timelog_std"] = [float(lt.mean())], [float(max(lt.std(), 1e-3))]
+    if command_state:  # in ticks: an axis the demonstrations never move keeps a spread of one tick
+        c = np.concatenate([command_sums(d.flags[i]) for i in tr])
+        out["command_mean"], out["command_std"] = c.mean(0).tolist(), np.maximum(c.std(0), 1.0).tolist()
     return out

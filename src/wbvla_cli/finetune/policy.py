@@ -7,6 +7,8 @@ prediction, regression outputs averaged, gripper and flag probabilities averaged
 taken (a gripper closes at an ensembled probability of at least 0.5; with ``--height-classes`` h* is the
 most likely stance level). Arm targets are clipped to the joint limits, h* to the stance-height range.
 ``flag_bias`` (0 as loaded) moves the flags' decision toward moving (examples/flag_bias_probe.py).
+With ``command_state`` the policy sums the flags it executes, per axis, from its episode's reset: s_t's
+last columns, as the demonstrations' flags before each step were in training.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from wbvla_cli.contracts import (
     WholeBodyAction,
 )
 from wbvla_cli.errors import ConfigError
-from wbvla_cli.finetune.data import clock, state_columns
+from wbvla_cli.finetune.data import clock, command_columns, state_columns
 
 Prediction = tuple[
     np.ndarray, ...
@@ -51,6 +53,7 @@ class FinetunedPolicy:
         )
         self.time_state = bool(self.meta.get("time_state", False))
         self.time_log = float(self.meta.get("time_log", 0.0))
+        self.command_state = bool(self.meta.get("command_state", False))
         self.norm = norm = self.meta["normalisation"]
         self.s_mean, self.s_std, self.r_mean, self.r_std = (
             np.asarray(norm[k], np.float32) for k in ("state_mean", "state_std", "reg_mean", "reg_std")
@@ -81,6 +84,7 @@ class FinetunedPolicy:
         self.pending: deque[list[Prediction]] = deque()  # per future tick: the predictions made for it
         self.moving = np.zeros(3, dtype=bool)  # per axis: the last executed flag moved
         self.moved = False  # any executed flag has moved in this episode
+        self.commanded = np.zeros(3)  # the flags executed so far, summed per axis (--command-state)
         self.lo, self.hi = np.asarray(start.arm_lower), np.asarray(start.arm_upper)
         self.h_lo, self.h_hi = start.stance_height - MAX_SQUAT_DROP, start.stance_height
 
@@ -98,6 +102,8 @@ class FinetunedPolicy:
         s_t = ((state - self.s_mean) / self.s_std)[self.cols]
         if self.time_state:  # the robot's clock: seconds since the instruction, as in training
             s_t = np.append(s_t, clock(np.array([obs.time]), self.norm, self.time_log)[0])
+        if self.command_state:  # what this policy has commanded since the instruction, as in training
+            s_t = np.append(s_t, command_columns(self.commanded[None], self.norm)[0])
         s = torch.from_numpy(s_t.astype(np.float32))[None].to(self.device)
         frame = np.array(obs.head_rgb, dtype=np.uint8)  # a writable copy (wire arrays are read-only)
         img = torch.from_numpy(frame)[None].to(self.device)
@@ -108,6 +114,11 @@ class FinetunedPolicy:
 
     def act(self, obs: RobotObservation) -> WholeBodyAction:
         return self.act_chunk(obs)[0]
+
+    def executed_instead(self, planned: WholeBodyAction, executed: WholeBodyAction) -> None:
+        """Another action than this tick's ``planned`` one was executed (DAgger's operator blocks): its flags
+        count in the sums of what was executed (--command-state) in place of this policy's."""
+        self.commanded += np.asarray(executed.command[:3]) - np.asarray(planned.command[:3])
 
     def _bias(self) -> np.ndarray:
         """(3, 3) log-odds added to the flag classes: ``flag_bias`` on the moving ones; with mode "onset" only on
@@ -144,5 +155,6 @@ class FinetunedPolicy:
         act = self._action(*avg)
         chunk = [self._action(*(o[i] for o in out)) for i in range(self.chunk)]
         self.moving = act.command[:3] != 0.0
+        self.commanded += act.command[:3]
         self.moved = self.moved or bool(self.moving.any())
         return act, chunk

@@ -52,6 +52,10 @@ class FinetuneStage(Stage[FinetuneConfig]):
         paths = [str(resolve_store_path(d)) for d in cfg.data]
         demos = load(paths, cfg.grip_lead, scene=cfg.scene_weight > 0)
         registry.get(demos.robot)  # a robot wbvla knows (its arm layout names the action)
+        if cfg.command_state and (demos.dagger or demos.dart):
+            raise ConfigError(f"--command-state sums the flags executed, and {demos.dagger + demos.dart} "
+                              "demonstration(s) executed flags other than the recorded ones (DAgger, "
+                              "collect-ego --loco-noise): leave those stores out")  # fmt: skip
         levels = None
         if cfg.height_classes:  # the demonstrations hold a few stance levels to classify, before any run
             from wbvla_cli.finetune.data import height_levels

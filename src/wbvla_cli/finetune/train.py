@@ -31,6 +31,8 @@ from wbvla_cli.finetune.data import (
     SCENE_DIM,
     Demos,
     clock,
+    command_columns,
+    command_sums,
     flag_class_weights,
     height_class,
     normalisation,
@@ -54,8 +56,11 @@ class Encoded:
     def __init__(self, demos: Demos, norm: dict[str, list[float]], tokenizer: InstructionTokenizer, chunk: int,
                  gripper_state: bool = False, codes: dict[str, list[np.ndarray]] | None = None,
                  time_state: bool = False, height_state: bool = True,
-                 levels: np.ndarray | None = None, time_log: float = 0.0):  # fmt: skip
+                 levels: np.ndarray | None = None, time_log: float = 0.0,
+                 command_state: bool = False):  # fmt: skip
         self.d, self.chunk, self.time_state, self.time_log = demos, chunk, time_state, time_log
+        # per clip the flags executed before each step, summed per axis (--command-state), or None
+        self.commands = [command_sums(f) for f in demos.flags] if command_state else None
         self.norm = norm
         self.levels = levels  # the h* stance levels (--height-classes), or None
         self.codes = codes  # head -> per clip (T, tokens) latent labels (--latent-weight), or None
@@ -76,6 +81,9 @@ class Encoded:
         if self.time_state:  # the seconds since the instruction, normalised, as the last columns of s_t
             t = np.array([t / d.fps[c] for c, t in idx], np.float64)
             state = np.concatenate([state, clock(t, self.norm, self.time_log)], 1)
+        if self.commands is not None:  # then the executed flags' sums, the last columns
+            sums = np.stack([self.commands[c][t] for c, t in idx])
+            state = np.concatenate([state, command_columns(sums, self.norm)], 1)
         reg, grip, flags = d.targets(idx, self.chunk)
         height = (height_class(reg[..., ARM_DOF], self.levels) if self.levels is not None
                   else np.zeros(reg.shape[:2], np.int64))  # fmt: skip
@@ -306,7 +314,7 @@ def build_actor(cfg: FinetuneConfig, demos: Demos, run_path: Path, run, dist: Di
         peft_model = M.add_lora(vla, cfg.lora_rank, cfg.lora_alpha, tuple(cfg.lora_targets))
     decoder = M.ActionDecoder(arch.width, cfg.decoder_width, cfg.chunk, cfg.use_state,
                               state_dim=state_dim(cfg.gripper_state, cfg.time_state, cfg.height_state,
-                                                  cfg.time_log),
+                                                  cfg.time_log, cfg.command_state),
                               height_levels=len(levels) if levels is not None else 0,
                               scene_dim=SCENE_DIM if cfg.scene_weight > 0 else 0,
                               scene_input=cfg.scene_input)  # fmt: skip
@@ -324,7 +332,7 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
     dist = dist or DistContext(device=cfg.device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    norm = normalisation(demos, cfg.time_log)
+    norm = normalisation(demos, cfg.time_log, cfg.command_state)
     actor, tokenizer, arch, meta, peft_model = build_actor(cfg, demos, run_path, run, dist, levels)
     if arch.image_size != demos.image_size:
         from wbvla_cli.errors import ConfigError
@@ -338,7 +346,7 @@ def train(run, run_path: Path, cfg: FinetuneConfig, ui, resumed: bool, demos: De
 
         codes = label(demos, lams, dist.device)
     enc = Encoded(demos, norm, tokenizer, cfg.chunk, cfg.gripper_state, codes, cfg.time_state,
-                  cfg.height_state, levels, cfg.time_log)  # fmt: skip
+                  cfg.height_state, levels, cfg.time_log, cfg.command_state)  # fmt: skip
     train_idx, val_all = demos.index("train"), demos.index("val")
     if len(val_all) == 0:  # no held-out clip: score on training steps, said in val.json
         val_all = train_idx
@@ -406,10 +414,12 @@ def write_artifacts(run, cfg: FinetuneConfig, actor: M.Actor, peft_model, arch: 
                          **({"gripper_joints": list(robot.grippers)} if cfg.gripper_state else {}),
                          **({"stance_height": "m"} if cfg.height_state else {}),
                          **({"time": "s since the instruction"} if cfg.time_state else {}),
-                         **({"time_log": f"log(1 + t / {cfg.time_log} s)"} if cfg.time_log > 0 else {})}
+                         **({"time_log": f"log(1 + t / {cfg.time_log} s)"} if cfg.time_log > 0 else {}),
+                         **({"command_sums": "s_x, s_y, s_psi executed since the instruction, summed (ticks)"}
+                            if cfg.command_state else {})}
         if cfg.use_state else None,
         "gripper_state": cfg.gripper_state, "time_state": cfg.time_state, "time_log": cfg.time_log,
-        "height_state": cfg.height_state,
+        "height_state": cfg.height_state, "command_state": cfg.command_state,
         "height_levels": [round(float(x), 6) for x in levels] if levels is not None else None,
         "scene_dim": SCENE_DIM if cfg.scene_weight > 0 else 0,  # the auxiliary head's
         "scene_input": cfg.scene_input,  # the decoder reads the head's estimate
@@ -454,7 +464,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[M.Actor, Inst
     decoder = M.ActionDecoder(arch.width, int(meta["decoder_width"]), int(meta["chunk"]), bool(meta["use_state"]),
                               state_dim=state_dim(bool(meta["gripper_state"]), bool(meta.get("time_state")),
                                                   bool(meta.get("height_state", True)),
-                                                  float(meta.get("time_log", 0.0))),
+                                                  float(meta.get("time_log", 0.0)),
+                                                  bool(meta.get("command_state", False))),
                               height_levels=len(meta.get("height_levels") or []),
                               scene_dim=int(meta.get("scene_dim", 0)),
                               scene_input=bool(meta.get("scene_input", False)))  # fmt: skip
