@@ -37,6 +37,16 @@ def option_run_and_refusal(demo_store: Path, tmp_path: Path, option: str, good: 
     return run
 
 
+def start_cart_episode(pol):
+    """Reset the tiny policy for a cart-pushing episode at 64 px; the robot's proprioception at rest."""
+    from wbvla_cli.contracts import EpisodeStart, Proprioception
+
+    pol.reset(EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
+                           np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64))  # fmt: skip
+    n = len(pol.robot.actuated_joints)
+    return Proprioception(np.zeros(n), np.zeros(n), np.array([1.0, 0, 0, 0]), 0.7)
+
+
 def test_lora_finetune_writes_a_policy_that_reloads_from_its_files(lora_run, vla_run):
     from wbvla_cli.finetune.train import load_policy
 
@@ -438,7 +448,7 @@ def test_augmented_finetune_records_its_options_and_refuses_bad_values(demo_stor
 def test_time_state_puts_the_robots_clock_in_s_t(demo_store, tmp_path):
     """--time-state: s_t gains the seconds since the instruction (normalised by the demonstrations'), the
     sidecar says so, and the policy reads the observation's time; without the state it is refused."""
-    from wbvla_cli.contracts import EpisodeStart, Proprioception, RobotObservation
+    from wbvla_cli.contracts import RobotObservation
     from wbvla_cli.finetune.policy import FinetunedPolicy
 
     run = finetune_run(tmp_path, "--vla", "none", "--data", str(demo_store), "--width", "32", "--depth", "1",
@@ -448,10 +458,7 @@ def test_time_state_puts_the_robots_clock_in_s_t(demo_store, tmp_path):
     assert meta["normalisation"]["time_std"][0] > 0
     pol = FinetunedPolicy.load(run["run_dir"])
     assert pol.actor.decoder.state.in_features == 16  # 14 arm joints, the pelvis height, the clock
-    pol.reset(EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
-                           np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64))  # fmt: skip
-    n = len(pol.robot.actuated_joints)
-    proprio = Proprioception(np.zeros(n), np.zeros(n), np.array([1.0, 0, 0, 0]), 0.7)
+    proprio = start_cart_episode(pol)
     img = np.full((64, 64, 3), 90, np.uint8)
     early, late = (pol.predict(RobotObservation(t, img, proprio, "push the cart")) for t in (0.0, 30.0))
     assert not np.allclose(early[0], late[0])  # the same view and joints, another time: another chunk
@@ -466,7 +473,7 @@ def test_time_log_resolves_the_first_ticks_and_training_and_the_policy_read_one_
     """--time-log S: s_t gains log(1 + t/S) beside the linear clock, which tells t = 0 from t = 0.1 s far
     better; the training batches and the executing policy compute the same two columns for the same time;
     without --time-state, or negative, it is refused in one line."""
-    from wbvla_cli.contracts import EpisodeStart, Proprioception, RobotObservation
+    from wbvla_cli.contracts import RobotObservation
     from wbvla_cli.finetune.data import clock, load
     from wbvla_cli.finetune.policy import FinetunedPolicy
     from wbvla_cli.finetune.train import Encoded
@@ -483,10 +490,7 @@ def test_time_log_resolves_the_first_ticks_and_training_and_the_policy_read_one_
     assert pol.actor.decoder.state.in_features == 17  # 14 arm joints, the pelvis height, two clock columns
     seen: list[torch.Tensor] = []
     pol.actor.decoder.state.register_forward_pre_hook(lambda m, a: seen.append(a[0].detach().clone()))
-    pol.reset(EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
-                           np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64))  # fmt: skip
-    n = len(pol.robot.actuated_joints)
-    proprio = Proprioception(np.zeros(n), np.zeros(n), np.array([1.0, 0, 0, 0]), 0.7)
+    proprio = start_cart_episode(pol)
     demos = load([str(demo_store)])
     t = 3 / demos.fps[0]
     pol.predict(RobotObservation(t, np.full((64, 64, 3), 90, np.uint8), proprio, "push the cart"))
@@ -507,7 +511,7 @@ def test_command_state_sums_the_flags_executed_in_training_and_in_the_loop(demo_
     training step's columns are its demonstration's flags before it, the executing policy's are the flags it
     executed itself, both normalised alike; without the state, or on demonstrations whose executed flags were
     not the recorded ones (DART on the base), it is refused in one line."""
-    from wbvla_cli.contracts import EpisodeStart, Proprioception, RobotObservation
+    from wbvla_cli.contracts import RobotObservation
     from wbvla_cli.finetune.data import command_columns, command_sums, load
     from wbvla_cli.finetune.policy import FinetunedPolicy
     from wbvla_cli.finetune.train import Encoded
@@ -533,10 +537,7 @@ def test_command_state_sums_the_flags_executed_in_training_and_in_the_loop(demo_
         np.zeros((1, 3)), norm)[0])  # fmt: skip
     seen: list[torch.Tensor] = []
     pol.actor.decoder.state.register_forward_pre_hook(lambda m, a: seen.append(a[0].detach().clone()))
-    pol.reset(EpisodeStart("push the cart", pol.robot.name, tuple(pol.meta["action_layout"]["arm"]),
-                           np.zeros(14), -np.full(14, 3.0), np.full(14, 3.0), 0.7, 64))  # fmt: skip
-    n = len(pol.robot.actuated_joints)
-    proprio = Proprioception(np.zeros(n), np.zeros(n), np.array([1.0, 0, 0, 0]), 0.7)
+    proprio = start_cart_episode(pol)
     obs = RobotObservation(0.0, np.full((64, 64, 3), 90, np.uint8), proprio, "push the cart")
     executed = [pol.act_chunk(obs)[0].command[:3] for _ in range(3)]
     for k in range(3):  # tick k read the flags of ticks 0 .. k-1
