@@ -4,7 +4,8 @@
 
 Each clip of the stores (of ``--split``, of ``--task`` if given) is fed to the policy frame by frame exactly
 as the robot would feed it (head image, joints, pelvis height, the clock from the recording's timestamps,
-the clip's instruction), without executing anything, and the chunk's first flag probabilities are compared
+the clip's instruction; a ``--command-state`` policy's sums are the operator's flags so far), without
+executing anything, and the chunk's first flag probabilities are compared
 with the flags the operator gave at the first ``--ticks`` ticks. Prints one JSON object: per tick and axis
 (x, y, yaw) the share of clips whose operator gave a flag there, the policy's mean probability of the
 operator's flag on those clips, and the share on which its most likely class is the operator's. The
@@ -65,6 +66,7 @@ def probe(run: str, stores: list[str], ticks: int, split: str, task: str | None)
                     label = (
                         np.clip(np.round(np.asarray(arrays["loco_command"][t][:3])), -1, 1).astype(int) + 1
                     )
+                    pol.commanded += label - 1  # teacher-forced: the operator's flags are what was executed
                     for ax in range(3):
                         if label[ax] != 1:
                             given[t, ax] += 1
