@@ -160,9 +160,10 @@ def test_resume_refusals(tmp_path):
     assert_one_line_error(run_cli_here("sim", "--resume", str(tmp_path)), "not a wbvla run")
 
 
-def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
+def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120, entry: bool = False) -> None:
+    """Until ``path`` exists (with ``entry``: and holds something: a stage's folder before its first run's)."""
     t0 = time.time()
-    while not path.exists():
+    while not path.exists() or (entry and next(path.iterdir(), None) is None):
         if proc.poll() is not None:
             raise AssertionError(f"process ended before {path} appeared: {proc.stderr.read()}")
         if time.time() - t0 > timeout:
@@ -182,7 +183,7 @@ def test_killed_run_is_incomplete_and_resume_matches_uninterrupted(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    _wait_for(killed_root / "sim", proc)
+    _wait_for(killed_root / "sim", proc, entry=True)  # the stage's folder is made before the run's inside it
     run = next((killed_root / "sim").iterdir())
     _wait_for(run / "checkpoints" / "latest", proc)
     os.kill(proc.pid, signal.SIGKILL)
