@@ -106,9 +106,7 @@ class Demos:
     image_size: int
     stores: list[str] = field(default_factory=list)
     fps: list[float] = field(default_factory=list)  # per clip: frames per second of its recording
-    dart: int = (
-        0  # demonstrations recorded with wrong flags executed and not recorded (collect-ego --loco-noise)
-    )
+    dart: int = 0  # demonstrations kept that executed flags not recorded (collect-ego --loco-noise)
     failed: int = 0  # demonstrations left out: the operator's own episode failed (a recorded failure)
     dagger: int = 0  # DAgger episodes kept (a learner drove, the operator labelled), whatever their outcome
     scene: list[np.ndarray] = field(default_factory=list)  # per clip (T, SCENE_DIM), with load(scene=True)
