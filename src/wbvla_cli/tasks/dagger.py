@@ -56,6 +56,8 @@ class MixedControl:
         self.k += 1
         self.executed = mine if self.learner_drives else label
         if not self.learner_drives and hasattr(self.learner, "executed_instead"):
-            self.learner.executed_instead(mine, label)  # its own record of what was executed (--command-state)
+            self.learner.executed_instead(
+                mine, label
+            )  # its own record of what was executed (--command-state)
         self.driver.append(int(self.learner_drives))
         return label
