@@ -56,8 +56,7 @@ class MixedControl:
         self.k += 1
         self.executed = mine if self.learner_drives else label
         if not self.learner_drives and hasattr(self.learner, "executed_instead"):
-            self.learner.executed_instead(
-                mine, label
-            )  # its own record of what was executed (--command-state)
+            # the learner's own record of what was executed (--command-state): the operator's flags, not its own
+            self.learner.executed_instead(mine, label)
         self.driver.append(int(self.learner_drives))
         return label
