@@ -76,6 +76,33 @@ def one_and_two_processes(args: list[str], root: Path, port: int) -> tuple[dict,
     return json.loads(one.stdout), json.loads([ln for ln in two.stdout.splitlines() if ln.startswith("{")][0])
 
 
+def cart_episode(pol, seconds: float = 1.5):
+    """A short cart-pushing episode (scene 0 of seed 0, 64 px head images, the kinematic executor) driven by
+    ``pol``: its result and one row per tick, the executed arm, gripper and command."""
+    import dataclasses
+
+    import numpy as np
+
+    from wbvla_cli import tasks
+    from wbvla_cli.robots import registry
+    from wbvla_cli.tasks import executors
+    from wbvla_cli.tasks.episode import run_episode
+    from wbvla_cli.tasks.world import TaskWorld
+
+    robot, task = registry.get("x2"), tasks.get("cart-pushing")
+    layout = dataclasses.replace(
+        task.layout(np.random.default_rng([0, 0]), "default", 0), max_seconds=seconds
+    )
+    world = TaskWorld(robot, layout)
+    rows: list = []
+    try:
+        r = run_episode(task, world, pol, executors.make("kinematic", robot), variant="default", seed=0, episode=0,
+                        image_size=64, recorder=lambda o, a, g, c, f: rows.append(np.r_[a, g, c]))  # fmt: skip
+    finally:
+        world.close()
+    return r, np.asarray(rows)
+
+
 def assert_one_line_error(proc: subprocess.CompletedProcess, *fragments: str) -> None:
     assert proc.returncode != 0, proc.stdout
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]

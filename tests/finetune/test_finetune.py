@@ -227,7 +227,7 @@ def test_the_flags_can_be_ensembled_with_their_own_decay(lora_run):
 
 
 def test_a_flag_bias_takes_a_move_once_its_odds_against_standing_exceed_exp_minus_b(lora_run):
-    """flag_bias (examples/flag_bias_probe.py B[:onset|:first]): stand 0.75, forward 0.24, back 0.01 stands at
+    """flag_bias (eval-sim --flag-prior B[:onset|:first]): stand 0.75, forward 0.24, back 0.01 stands at
     B = 0 (the argmax), walks forward at B = log 4 (0.24 > 0.75 / 4) and still stands at B = log 3 (0.24 < 0.25);
     the other axes (stand 1.0) never move. With onset the bias applies only to an axis that stood, with first
     only before the episode's first executed move."""

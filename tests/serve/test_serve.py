@@ -4,7 +4,6 @@ robot when the server dies and the loop resumes when it returns, authentication 
 
 from __future__ import annotations
 
-import dataclasses
 import subprocess
 import sys
 import threading
@@ -14,7 +13,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from tests.conftest import assert_one_line_error, run_cli_here
+from tests.conftest import assert_one_line_error, cart_episode, run_cli_here
 from wbvla_cli.serve import wire
 
 
@@ -582,26 +581,11 @@ def test_an_episode_through_the_wire_equals_the_in_process_one(server, lora_run)
     from wbvla_cli import tasks
     from wbvla_cli.robots import registry
     from wbvla_cli.serve.remote import RemotePolicy
-    from wbvla_cli.tasks import executors, policies
-    from wbvla_cli.tasks.episode import run_episode
-    from wbvla_cli.tasks.world import TaskWorld
+    from wbvla_cli.tasks import policies
 
     robot = registry.get("x2")
     task = tasks.get("cart-pushing")
-
-    def episode(pol):
-        layout = dataclasses.replace(
-            task.layout(np.random.default_rng([0, 0]), "default", 0), max_seconds=1.5
-        )
-        world = TaskWorld(robot, layout)
-        rows = []
-        try:
-            r = run_episode(task, world, pol, executors.make("kinematic", robot), variant="default", seed=0,
-                            episode=0, image_size=64, recorder=lambda o, a, g, c, f: rows.append(np.r_[a, g, c]))  # fmt: skip
-        finally:
-            world.close()
-        return r, np.asarray(rows)
-
+    episode = cart_episode
     r1, a1 = episode(policies.make(lora_run["run_dir"], task, robot))
     remote = RemotePolicy(server.endpoint)
     r2, a2 = episode(remote)

@@ -27,6 +27,12 @@ eval_sim = stage_command(
         Option(
             "tasks.size", "--size", "tasks: head-camera side in px given to image policies (default 128)."
         ),
+        Option(
+            "tasks.flag_prior",
+            "--flag-prior",
+            "tasks: a finetune run's flags decoded with a prior toward moving, B[:onset|:first] "
+            "(e.g. 3.0:first; default: the plain argmax). docs/vla.md.",
+        ),  # fmt: skip
         Option("trials", "--trials", "accuracy/coms: trials per table cell."),
         Option("robot", "--robot", "Robot for built-in policies (x2 default)."),
         Option(

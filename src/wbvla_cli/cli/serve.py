@@ -52,6 +52,11 @@ def serve(
     curve_keygen: str = typer.Option(
         None, "--curve-keygen", help="Create a CURVE key directory (server and one robot) and exit."
     ),
+    flag_prior: str = typer.Option(
+        None,
+        "--flag-prior",
+        help="--role vla: the flags decoded with a prior toward moving, B[:onset|:first].",
+    ),
     json_out: bool = typer.Option(False, "--json", help="Print the result as one JSON line."),
 ) -> None:
     """Serve the VLA to a robot over ZeroMQ, or run the robot side against a server."""
@@ -76,6 +81,8 @@ def serve(
     if role not in ("vla", "robot"):
         raise ConfigError(f"--role must be vla or robot (got {role!r})")
     if role == "robot":
+        if flag_prior:
+            raise ConfigError("--flag-prior goes with --role vla (the policy server decodes the flags)")
         if not sim:
             raise ConfigError("--role robot needs --sim TASK here (the simulated robot); a real robot plugs its "
                               "joints into wbvla_cli.serve.lmo_robot.LmoRobot under wbvla_cli.serve.robot.RobotLoop")  # fmt: skip
@@ -83,11 +90,14 @@ def serve(
         return
     if not policy:
         raise ConfigError("--role vla needs --policy RUN (a finetune run)")
-    from wbvla_cli.finetune.policy import FinetunedPolicy
+    from wbvla_cli.finetune.policy import FinetunedPolicy, parse_flag_prior
     from wbvla_cli.serve.server import PolicyServer
 
-    server = PolicyServer(FinetunedPolicy.load(policy), "tcp://127.0.0.1:0" if sim else bind, secret,
-                          curve=curve_dir)  # fmt: skip
+    if flag_prior:
+        parse_flag_prior(flag_prior)  # before the policy loads
+    vla = FinetunedPolicy.load(policy)
+    vla.set_flag_prior(flag_prior)
+    server = PolicyServer(vla, "tcp://127.0.0.1:0" if sim else bind, secret, curve=curve_dir)
     if not sim:
         typer.echo(f"serving {policy} on {server.endpoint} (Ctrl-C stops)", err=True)
         try:

@@ -166,7 +166,14 @@ def run_eval(run: Run, cfg: EvalSimConfig, prep: Prepared, ui) -> dict[str, Any]
 
 
 # ----------------------------------------------------------------------- the stage contract
-TASK_OPTIONS = ("tasks.task", "tasks.variant", "tasks.executor", "tasks.episodes", "tasks.videos")
+TASK_OPTIONS = (
+    "tasks.task",
+    "tasks.variant",
+    "tasks.executor",
+    "tasks.episodes",
+    "tasks.videos",
+    "tasks.flag_prior",
+)
 
 
 class EvalSimStage(Stage[EvalSimConfig]):
@@ -179,7 +186,9 @@ class EvalSimStage(Stage[EvalSimConfig]):
         g = dict(given)
         metric = g.get("metric")
         if metric != "tasks" and any(g.get(k) is not None for k in TASK_OPTIONS):
-            raise ConfigError("--task, --variant, --executor, --episodes and --videos go with --metric tasks")
+            raise ConfigError(
+                "--task, --variant, --executor, --episodes, --videos and --flag-prior go with --metric tasks"
+            )
         if g.get("policies") is None and metric == "tasks":
             g["policies"] = ("scripted",)
         return g

@@ -6,7 +6,8 @@ temporal ensemble of every prediction made for t so far (ACT): weights exp(-m * 
 prediction, regression outputs averaged, gripper and flag probabilities averaged then the most likely class
 taken (a gripper closes at an ensembled probability of at least 0.5; with ``--height-classes`` h* is the
 most likely stance level). Arm targets are clipped to the joint limits, h* to the stance-height range.
-``flag_bias`` (0 as loaded) moves the flags' decision toward moving (examples/flag_bias_probe.py).
+``flag_bias`` (0 as loaded) moves the flags' decision toward moving: the run-time prior of ``eval-sim
+--flag-prior B[:onset|:first]`` and ``serve --flag-prior`` (:func:`parse_flag_prior`, docs/vla.md).
 With ``command_state`` the policy sums the flags it executes, per axis, from its episode's reset: s_t's
 last columns, as the demonstrations' flags before each step were in training.
 """
@@ -34,6 +35,27 @@ Prediction = tuple[
 ]  # regression, gripper probabilities, flag probabilities[, h* level probabilities]
 
 _MOVING = np.array([1.0, 0.0, 1.0])  # the flag classes -1, 0, 1: the two that move
+FLAG_PRIOR_MODES = {"": "always", "onset": "onset", "first": "first"}
+
+
+def parse_flag_prior(text: str) -> tuple[float, str]:
+    """``B[:onset|:first]`` -> (B, mode): each axis's flag becomes the argmax of log p(class) + B over the two
+    moving classes and log p(stand), so a move is taken once its ensembled probability exceeds exp(-B) times
+    standing's (logit adjustment, Menon et al., ICLR 2021); on every tick, with ``:onset`` only on an axis
+    whose last executed flag stood, with ``:first`` only until the episode's first executed move. B = 0 is
+    the plain argmax, to the bit."""
+    b, _, mode = str(text).strip().partition(":")
+    try:
+        bias = float(b)
+    except ValueError:
+        raise ConfigError(
+            f"--flag-prior {text!r}: B must be a number (B[:onset|:first], e.g. 3.0:first)"
+        ) from None
+    if not np.isfinite(bias) or not 0.0 <= bias <= 20.0:
+        raise ConfigError(f"--flag-prior {text!r}: B must be in [0, 20] (log-odds toward moving)")
+    if mode not in FLAG_PRIOR_MODES:
+        raise ConfigError(f"--flag-prior {text!r}: the modes are ':onset' and ':first' (got {mode!r})")
+    return bias, FLAG_PRIOR_MODES[mode]
 
 
 class FinetunedPolicy:
@@ -60,7 +82,7 @@ class FinetunedPolicy:
         )
         self.chunk, self.m = int(self.meta["chunk"]), float(self.meta["ensemble"])
         self.m_flags = self.m  # the flags' own decay: m unless a probe sets it (examples/ensemble_probe.py)
-        self.flag_bias = 0.0  # log-odds added to a move on each axis, unless a probe sets it: 0
+        self.flag_bias = 0.0  # log-odds added to a move on each axis (set_flag_prior): 0, the argmax
         self.flag_bias_mode = "always"  # "onset": only on an axis that stands; "first": until the first move
         self.image_size = int(self.meta["image_size"])
         self.levels = np.asarray(self.meta.get("height_levels") or [], np.float64)  # h* classified over these
@@ -71,6 +93,16 @@ class FinetunedPolicy:
         from wbvla_cli.finetune.train import load_policy
 
         return cls(*load_policy(run_dir, device), device=device)
+
+    def set_flag_prior(self, text: str | None) -> None:
+        """Decode the flags with the run-time prior ``B[:onset|:first]`` (:func:`parse_flag_prior`); None or
+        "" keeps the plain argmax. The weights are not touched."""
+        self.flag_bias, self.flag_bias_mode = parse_flag_prior(text) if text else (0.0, "always")
+
+    @property
+    def decoding(self) -> dict:
+        """How the flags are decoded: what a run record or a handshake states beside the policy."""
+        return {"flag_prior": self.flag_bias, "flag_prior_mode": self.flag_bias_mode, "ensemble": self.m}
 
     def reset(self, start: EpisodeStart) -> None:
         if start.robot != self.meta["robot"]:

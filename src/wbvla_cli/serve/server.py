@@ -210,4 +210,5 @@ def metadata(policy) -> dict[str, Any]:
         "action_vector": [[name, n] for name, n in WholeBodyAction.FIELDS],
         "chunk": int(m["chunk"]), "rates_hz": {"vla": VLA_RATE_HZ, "lmo": LMO_RATE_HZ}, "control_dt": CONTROL_DT,
         "max_bytes": wire.MAX_BYTES,
+        **({"decoding": policy.decoding} if hasattr(policy, "decoding") else {}),
     }  # fmt: skip

@@ -35,6 +35,7 @@ class TaskEvalConfig:
     episodes: int = 10
     videos: int = 1  # episodes per task and policy recorded as MP4
     size: int = 128  # head-camera resolution given to image policies (and recorded)
+    flag_prior: str = ""  # finetune runs: the flags decoded with the prior B[:onset|:first]; "": the argmax
 
     def task_names(self) -> list[str]:
         return list(T.names()) if self.task == "all" else [self.task]
@@ -48,6 +49,10 @@ class TaskEvalConfig:
             raise ConfigError("--size must be in [16, 1024]")
         for name in self.task_names():
             T.check_variant(T.get(name), self.variant)  # every task has "default"
+        if self.flag_prior:
+            from wbvla_cli.finetune.policy import parse_flag_prior
+
+            parse_flag_prior(self.flag_prior)
 
 
 def prepare(cfg: TaskEvalConfig, policy_specs: list[str], robot_name: str):
@@ -59,6 +64,15 @@ def prepare(cfg: TaskEvalConfig, policy_specs: list[str], robot_name: str):
     robot = registry.get(robot_name)
     check_robot(robot)
     for spec in policy_specs:
+        if cfg.flag_prior and (spec == "scripted" or spec.startswith(("python:", "zmq:"))):
+            where = (
+                " (a policy server decodes its own flags: give --flag-prior to serve)"
+                if spec.startswith("zmq:")
+                else ""
+            )
+            raise ConfigError(
+                f"--flag-prior decodes a finetune run's flags; --policy {spec} is not one{where}"
+            )
         size = policies.check(spec, robot.name)
         if size and size != cfg.size:
             raise ConfigError(f"--policy {spec} reads {size}px head images; give --size {size}")
@@ -137,7 +151,7 @@ def run_tasks(run, cfg: TaskEvalConfig, policy_specs: list[str], robot, seed: in
             results: list[EpisodeResult] = []
             for name in names:
                 task = T.get(name)
-                policy = policies.make(spec, task, robot)
+                policy = policies.make(spec, task, robot, flag_prior=cfg.flag_prior)
                 variant = cfg.variant
                 for k in range(cfg.episodes):
                     layout = task.layout(np.random.default_rng([seed, k]), variant, k)
@@ -165,7 +179,8 @@ def run_tasks(run, cfg: TaskEvalConfig, policy_specs: list[str], robot, seed: in
     with run.artifact("episodes.jsonl") as tmp:
         tmp.write_text("\n".join(lines) + "\n")
     head, rows, drows = table_rows(per_policy, names)
-    title = f"eval-sim --metric tasks (robot {robot.name}, executor {cfg.executor}, variant {cfg.variant}, {cfg.episodes} episodes, seed {seed})"
+    prior = f", flag prior {cfg.flag_prior}" if cfg.flag_prior else ""
+    title = f"eval-sim --metric tasks (robot {robot.name}, executor {cfg.executor}, variant {cfg.variant}, {cfg.episodes} episodes, seed {seed}{prior})"
     with run.artifact("table.md") as tmp:
         tmp.write_text(f"# {title}\n\n" + markdown(head, rows))
     with run.artifact("table.csv") as tmp:
@@ -187,7 +202,7 @@ def run_tasks(run, cfg: TaskEvalConfig, policy_specs: list[str], robot, seed: in
         with run.artifact("keyframes.png") as tmp:
             keyframes(tmp, sheet_rows)
     summary = {"robot": robot.name, "executor": cfg.executor, "variant": cfg.variant, "episodes": cfg.episodes,
-               "seed": seed, "policies": per_policy}  # fmt: skip
+               "seed": seed, "flag_prior": cfg.flag_prior or None, "policies": per_policy}  # fmt: skip
     run.write_json("results.json", summary)
     return summary
 

@@ -87,7 +87,9 @@ def _factory(spec: str):
     return f
 
 
-def make(spec: str, task, robot):
+def make(spec: str, task, robot, flag_prior: str = ""):
+    """The task policy named by ``spec``; ``flag_prior`` (a finetune run's only): its flags decoded with the
+    run-time prior ``B[:onset|:first]`` (:func:`wbvla_cli.finetune.policy.parse_flag_prior`)."""
     if spec == "scripted":
         from wbvla_cli.tasks.teleop import ScriptedTeleop
 
@@ -109,7 +111,9 @@ def make(spec: str, task, robot):
     check(spec, robot.name)
     from wbvla_cli.finetune.policy import FinetunedPolicy
 
-    return FinetunedPolicy.load(spec)
+    pol = FinetunedPolicy.load(spec)
+    pol.set_flag_prior(flag_prior)
+    return pol
 
 
 def input_entry(spec: str) -> dict:
