@@ -4,8 +4,8 @@
 
 Panels, per validation step of each run's ``metrics.jsonl``: the arm targets' L1 (rad), the locomotion flags'
 accuracy, and with ``--scene-weight`` the scene head's place error on held-out demonstration frames and on
-the labelled views off the paths (``--scene-views``). Runs that share a LABEL up to a trailing ``/seed N``
-get one colour (solid, dashed, ... per seed), so a recipe's training seeds read as one row.
+the labelled views off the paths (``--scene-views``). Runs whose LABELs agree up to a trailing ``seed N``
+(``"scratch, seed 0"``, ``"scratch, seed 1"``) get one colour (solid, dashed, ... per seed), so a recipe's training seeds read as one row.
 """
 
 from __future__ import annotations
@@ -43,8 +43,8 @@ def main(argv: list[str]) -> int:
         if not (Path(run) / "metrics.jsonl").is_file():
             print(f"error: {run}: not a finetune run (no metrics.jsonl)", file=sys.stderr)
             return 1
-        runs.append((label, Path(run), curves(Path(run))))
-    if not any(c for _, _, c in runs):
+        runs.append((label, curves(Path(run))))
+    if not any(c for _, c in runs):
         print("error: no validation points in these runs", file=sys.stderr)
         return 1
     from wbvla_cli.plotting import _plt
@@ -54,7 +54,7 @@ def main(argv: list[str]) -> int:
     recipes: dict[str, int] = {}
     seen: dict[str, int] = {}
     styles = ("-", "--", ":", "-.")
-    for label, _, c in runs:
+    for label, c in runs:
         recipe = label.rsplit(" seed", 1)[0].rstrip(", ")
         colour = recipes.setdefault(recipe, len(recipes))
         n = seen[recipe] = seen.get(recipe, -1) + 1

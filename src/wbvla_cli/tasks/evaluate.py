@@ -64,7 +64,7 @@ def prepare(cfg: TaskEvalConfig, policy_specs: list[str], robot_name: str):
     robot = registry.get(robot_name)
     check_robot(robot)
     for spec in policy_specs:
-        if cfg.flag_prior and (spec == "scripted" or spec.startswith(("python:", "zmq:"))):
+        if cfg.flag_prior and not policies.is_run(spec):
             where = (
                 " (a policy server decodes its own flags: give --flag-prior to serve)"
                 if spec.startswith("zmq:")

@@ -17,6 +17,11 @@ from wbvla_cli.errors import ConfigError
 POLICY_STAGES = ("finetune",)
 
 
+def is_run(spec: str) -> bool:
+    """``spec`` names a run directory (a finetune run), not the operator, a factory or a policy server."""
+    return not (spec == "scripted" or spec.startswith(("python:", "zmq:")))
+
+
 def check(spec: str, robot_name: str, flag: str = "--policy") -> int:
     """Refuse a policy that cannot run on ``robot_name`` before anything starts; returns the head-image side
     the policy reads (0: any). ``flag``: the option the errors name (the policy given as what)."""
@@ -118,7 +123,7 @@ def make(spec: str, task, robot, flag_prior: str = ""):
 
 def input_entry(spec: str) -> dict:
     """The manifest entry of a task policy read as a parent (a run by its manifest hash)."""
-    if spec == "scripted" or spec.startswith(("python:", "zmq:")):
+    if not is_run(spec):
         return {"policy": spec}
     from wbvla_cli.runs import RunInfo
 
