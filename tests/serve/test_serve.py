@@ -99,6 +99,25 @@ def test_wire_round_trips_arrays_and_refuses_bad_ones():
     assert not wire.decode([msgpack.packb({"a": {"__nd__": ["<f4", [3], b"\0" * 12]}})])["a"].flags.writeable
 
 
+def test_an_encoder_is_freed_when_dropped_without_the_cyclic_collector():
+    """wire.encode makes an encoder per message: one that held itself through its packer's callback would
+    leave each packer's buffer to the cyclic collector, which a process with many live objects runs rarely
+    (the hostile-message test below then saw 30 MB held)."""
+    import gc
+    import weakref
+
+    gc.disable()
+    try:
+        enc = wire.Encoder()
+        frames = enc({"a": np.zeros(5000, np.float32)})
+        assert len(frames) == 2  # the array travelled as its own frame, through the callback
+        ref = weakref.ref(enc)
+        del enc
+        assert ref() is None
+    finally:
+        gc.enable()
+
+
 def test_a_layout_reads_and_writes_the_bytes_msgpack_does():
     from wbvla_cli.serve.layout import Layout
 

@@ -41,21 +41,24 @@ class WireError(ValueError):
     """A message that is not what the protocol allows; its text names the problem in one line."""
 
 
-class Encoder:
-    """:func:`encode` with one msgpack packer kept between messages (a socket's owner keeps one: not for
-    several threads at once). What it sends is byte for byte what :func:`encode` sends."""
+class _Frames:
+    """The packer's callback: an array as its ``__nd__`` map, the large ones kept in ``extra`` to travel as
+    frames of their own. Held by the packer and by the :class:`Encoder`, it holds neither, so an encoder
+    is freed as soon as it is dropped (a callback bound to the encoder would make a cycle, and every
+    :func:`encode` would leave its packer's buffer to the cyclic collector)."""
+
+    __slots__ = ("extra",)
 
     def __init__(self) -> None:
-        self._extra: list[np.ndarray] = []
-        self._packer = msgpack.Packer(default=self._default, use_bin_type=True, autoreset=True)
+        self.extra: list[np.ndarray] = []
 
-    def _default(self, o: Any) -> Any:
+    def __call__(self, o: Any) -> Any:
         if isinstance(o, np.ndarray):
             a, ds = o, _DTYPE_NAMES.get(o.dtype)
             if ds is None:
                 a = a.astype(np.float32 if a.dtype.kind == "f" else np.int64)
                 ds = a.dtype.str
-            extra = self._extra
+            extra = self.extra
             if a.nbytes > INLINE_BYTES and len(extra) < MAX_FRAMES - 1:
                 # its own frame: its own memory, in C order
                 extra.append(a if a.flags.c_contiguous else np.ascontiguousarray(a))
@@ -65,9 +68,18 @@ class Encoder:
             return o.item()
         raise TypeError(f"cannot send a {type(o).__name__}")
 
+
+class Encoder:
+    """:func:`encode` with one msgpack packer kept between messages (a socket's owner keeps one: not for
+    several threads at once). What it sends is byte for byte what :func:`encode` sends."""
+
+    def __init__(self) -> None:
+        self._frames = _Frames()
+        self._packer = msgpack.Packer(default=self._frames, use_bin_type=True, autoreset=True)
+
     def __call__(self, obj: Any) -> list[Any]:
         extra: list[np.ndarray] = []
-        self._extra = extra
+        self._frames.extra = extra
         try:
             head = self._packer.pack(obj)
         except Exception:
